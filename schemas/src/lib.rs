@@ -1,0 +1,62 @@
+//! The recording conventions of the cell, as types: the one place that knows
+//! them (`shared/design/recording.md` in prose).
+//!
+//! This crate owns
+//! - the naming of Zenoh key expressions and MCAP topics and the mapping
+//!   between them ([`topics`]);
+//! - the Foxglove well-known message types we read and write, their schema
+//!   names, FileDescriptorSets and Zenoh encodings ([`msg`]);
+//! - typed, validated views of images and calibrations with errors that
+//!   name the field that is wrong ([`image`], [`calib`]);
+//! - rigid transforms and the `a_from_b` naming convention ([`geom`]);
+//! - the `scene` and `recorder` MCAP metadata records and scene ids ([`meta`]).
+//!
+//! It must not do I/O, and must not depend on zenoh, rayon, or any
+//! runtime: the recorder, the preprocessing and the tools all link it, and
+//! `preprocess` must stay free of zenoh (checked by `cargo tree` in CI).
+//!
+//! ```
+//! use donkit_schemas::{image::RawImageView, msg::MessageKind, topics};
+//! use foxglove::messages::RawImage;
+//!
+//! // Key expression <-> topic.
+//! let topic = topics::topic_from_key("cell", "cell/wrist_camera/color/image").unwrap();
+//! assert_eq!(topic, "/wrist_camera/color/image");
+//!
+//! // A validated view of a 2x1 rgb8 image.
+//! let msg = RawImage {
+//!     width: 2, height: 1, step: 6, encoding: "rgb8".into(),
+//!     data: vec![255, 0, 0, 0, 255, 0].into(), ..Default::default()
+//! };
+//! let view = RawImageView::new(&msg).unwrap();
+//! assert_eq!(view.to_rgb8(), vec![255, 0, 0, 0, 255, 0]);
+//! assert_eq!(MessageKind::RawImage.zenoh_encoding(), "application/protobuf;foxglove.RawImage");
+//! ```
+
+pub mod calib;
+pub mod geom;
+pub mod image;
+pub mod meta;
+pub mod msg;
+pub mod topics;
+
+/// Version of the recording conventions this crate implements. Written into
+/// the `recorder` metadata record of every file; bumped on any change of
+/// topic layout, record keys or message semantics.
+pub const RECORDING_FORMAT_VERSION: u32 = 1;
+
+/// Nanoseconds since the Unix epoch of a Foxglove timestamp.
+#[must_use]
+pub fn stamp_ns(ts: Option<&foxglove::messages::Timestamp>) -> Option<u64> {
+    ts.map(foxglove::messages::Timestamp::total_nanos)
+}
+
+/// A Foxglove timestamp from nanoseconds since the Unix epoch.
+///
+/// Saturates at the largest representable time (year 2106).
+#[must_use]
+pub fn timestamp_from_ns(stamp_ns: u64) -> foxglove::messages::Timestamp {
+    let sec = u32::try_from(stamp_ns / 1_000_000_000).unwrap_or(u32::MAX);
+    let nsec = (stamp_ns % 1_000_000_000) as u32;
+    foxglove::messages::Timestamp::new(sec, nsec)
+}

@@ -1,0 +1,560 @@
+//! The simulated cell: scenes of the wrist camera (RGB-D sequences with the
+//! robot's transform tree) and of the fixed bin camera (unordered stills of
+//! re-shuffled heaps), as a time-ordered stream of messages in the
+//! recording conventions, plus the exact ground truth of every frame.
+
+use crate::motion::{frames, PathKind, Robot, WristPath};
+use crate::render::{render, RenderedFrame};
+use crate::scene::{Scene, SceneConfig};
+use donkit_schemas::calib::Intrinsics;
+use donkit_schemas::geom::Pose;
+use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole};
+use donkit_schemas::msg::{self, CompressedImage, FrameTransforms, MessageKind, RawImage};
+use donkit_schemas::topics::{self, CameraTopics};
+use std::collections::VecDeque;
+
+/// A camera of the cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSpec {
+    /// Camera name (first topic segment).
+    pub name: String,
+    /// Optical frame id.
+    pub frame_id: String,
+    /// Intrinsics (undistorted).
+    pub intrinsics: Intrinsics,
+    /// Frame rate (sequences) or still rate (stills), Hz.
+    pub rate_hz: f64,
+}
+
+impl CameraSpec {
+    /// A RealSense-D435-like wrist camera, 640×480 at 30 Hz.
+    #[must_use]
+    pub fn wrist_default() -> Self {
+        Self {
+            name: topics::WRIST_CAMERA.into(),
+            frame_id: frames::WRIST_OPTICAL.into(),
+            intrinsics: Intrinsics::new(640, 480, 615.3, 615.9, 322.4, 238.1),
+            rate_hz: 30.0,
+        }
+    }
+    /// A Zivid-2-like bin camera: 1944×1200 scaled by `1/downscale`.
+    #[must_use]
+    pub fn bin_default(downscale: u32) -> Self {
+        let full = Intrinsics::new(1944, 1200, 1781.0, 1780.5, 971.2, 601.3);
+        let f = 1.0 / f64::from(downscale.max(1));
+        let (w, h) = (1944 / downscale.max(1), 1200 / downscale.max(1));
+        Self {
+            name: topics::BIN_CAMERA.into(),
+            frame_id: frames::BIN_OPTICAL.into(),
+            intrinsics: full.scaled(f, w, h),
+            rate_hz: 2.0,
+        }
+    }
+}
+
+/// Settings of the whole simulated cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellSettings {
+    /// Master seed.
+    pub seed: u64,
+    /// Time of the first message of the first scene, ns since the epoch.
+    pub start_ns: u64,
+    /// Rate of the robot's flange pose on `/tf`, Hz.
+    pub tf_rate_hz: f64,
+    /// Scene layout settings.
+    pub scene: SceneConfig,
+    /// The wrist camera.
+    pub wrist: CameraSpec,
+    /// The bin camera.
+    pub bin: CameraSpec,
+    /// Publish stills as PNG `CompressedImage` instead of `rgb8` `RawImage`.
+    pub compress_stills: bool,
+}
+
+impl Default for CellSettings {
+    fn default() -> Self {
+        Self {
+            seed: 7,
+            start_ns: 1_765_000_000_000_000_000,
+            tf_rate_hz: 100.0,
+            scene: SceneConfig::default(),
+            wrist: CameraSpec::wrist_default(),
+            bin: CameraSpec::bin_default(3),
+            compress_stills: false,
+        }
+    }
+}
+
+/// One scene to simulate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneSpec {
+    /// Scene id.
+    pub id: SceneId,
+    /// Sequence (wrist camera) or stills (bin camera).
+    pub kind: SceneKind,
+    /// Evaluation role.
+    pub role: SceneRole,
+    /// Wrist path (sequences).
+    pub path: PathKind,
+    /// Number of frames (sequence) or bin configurations (stills).
+    pub frames: u32,
+    /// Scene seed (objects and layout).
+    pub seed: u64,
+    /// Stills: every n-th configuration is captured twice (an exact
+    /// duplicate, as a double trigger would give); 0 = never.
+    pub repeat_every: u32,
+    /// Offset of this scene's clock from the cell start, ns.
+    pub offset_ns: u64,
+}
+
+impl SceneSpec {
+    /// A sequence scene.
+    #[must_use]
+    pub fn sequence(id: &str, path: PathKind, frames: u32, seed: u64) -> Self {
+        Self {
+            id: SceneId::parse(id).expect("valid scene id"),
+            kind: SceneKind::Sequence,
+            role: SceneRole::Fold,
+            path,
+            frames,
+            seed,
+            repeat_every: 0,
+            offset_ns: 0,
+        }
+    }
+    /// A stills scene.
+    #[must_use]
+    pub fn stills(id: &str, configs: u32, seed: u64) -> Self {
+        Self {
+            kind: SceneKind::Stills,
+            path: PathKind::Orbit,
+            frames: configs,
+            ..Self::sequence(id, PathKind::Orbit, 0, seed)
+        }
+    }
+}
+
+/// How a simulated message is encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Payload {
+    /// Protobuf of a Foxglove type.
+    Protobuf(MessageKind),
+    /// JSON without schema.
+    Json,
+}
+
+/// One message of the cell, as it goes on the wire and into MCAP.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimMessage {
+    /// MCAP topic (`/wrist_camera/color/image`).
+    pub topic: String,
+    /// Encoding.
+    pub payload: Payload,
+    /// The message's own timestamp, ns.
+    pub stamp_ns: u64,
+    /// Encoded bytes.
+    pub data: Vec<u8>,
+}
+
+/// The exact ground truth of one frame.
+#[derive(Debug, Clone)]
+pub struct FrameTruth {
+    /// Image timestamp, ns.
+    pub stamp_ns: u64,
+    /// Exact pose of the optical frame.
+    pub world_from_camera: Pose,
+    /// Exact intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Stills: the bin configuration.
+    pub config: Option<u32>,
+    /// Colour, depth, world points, object ids.
+    pub frame: RenderedFrame,
+}
+
+/// A simulated scene.
+#[derive(Debug, Clone)]
+pub struct SimScene {
+    /// Cell settings.
+    pub settings: CellSettings,
+    /// The scene.
+    pub spec: SceneSpec,
+    /// The robot (sequences).
+    pub robot: Robot,
+    /// The wrist path (sequences).
+    pub path: WristPath,
+    /// The heap (sequences; stills re-shuffle per configuration).
+    pub scene: Scene,
+}
+
+/// Pose of the fixed bin camera: 1 m above the bin floor, slightly tilted.
+#[must_use]
+pub fn bin_camera_pose() -> Pose {
+    Pose::look_at([0.03, -0.08, 1.0], [0.0, 0.0, 0.03], [0.0, 1.0, 0.0])
+}
+
+const FIRST_FRAME_OFFSET_NS: u64 = 5_000_000;
+
+impl SimScene {
+    /// Set up a scene.
+    #[must_use]
+    pub fn new(settings: &CellSettings, spec: &SceneSpec) -> Self {
+        let seed = spec.seed ^ settings.seed.rotate_left(32);
+        let duration_s = f64::from(spec.frames.max(1)) / settings.wrist.rate_hz;
+        let phase = (seed % 628) as f64 / 100.0;
+        Self {
+            settings: settings.clone(),
+            spec: spec.clone(),
+            robot: Robot::default(),
+            path: WristPath { kind: spec.path, duration_s, phase, target: [0.0, 0.0, settings.scene.floor_z_m + 0.03] },
+            scene: Scene::heap(&settings.scene, seed, seed),
+        }
+    }
+
+    /// The `scene` metadata record of this scene.
+    #[must_use]
+    pub fn scene_record(&self) -> SceneRecord {
+        let mut r = SceneRecord::new(self.spec.id.clone(), self.spec.kind);
+        r.role = self.spec.role;
+        r.extra.insert("source".into(), "donkit-sim".into());
+        if self.spec.kind == SceneKind::Sequence {
+            r.extra.insert("path".into(), self.spec.path.as_str().into());
+        }
+        r
+    }
+
+    fn base_ns(&self) -> u64 {
+        self.settings.start_ns + self.spec.offset_ns
+    }
+
+    fn camera(&self) -> &CameraSpec {
+        match self.spec.kind {
+            SceneKind::Sequence => &self.settings.wrist,
+            SceneKind::Stills => &self.settings.bin,
+        }
+    }
+
+    /// Number of frames (sequence) or configurations (stills).
+    #[must_use]
+    pub fn frame_count(&self) -> u32 {
+        self.spec.frames
+    }
+
+    /// Timestamp of frame (or configuration) `i`, ns.
+    #[must_use]
+    pub fn frame_stamp_ns(&self, i: u32) -> u64 {
+        self.base_ns() + FIRST_FRAME_OFFSET_NS + (f64::from(i) * 1e9 / self.camera().rate_hz).round() as u64
+    }
+
+    fn seconds_since_start(&self, stamp_ns: u64) -> f64 {
+        (stamp_ns - self.base_ns()) as f64 * 1e-9
+    }
+
+    /// The heap seen in configuration `c` of a stills scene.
+    #[must_use]
+    pub fn still_scene(&self, c: u32) -> Scene {
+        let seed = self.spec.seed ^ self.settings.seed.rotate_left(32);
+        Scene::heap(&self.settings.scene, seed, seed.wrapping_add(1 + u64::from(c)).wrapping_mul(0x9e37_79b9))
+    }
+
+    /// Exact ground truth of frame `i` (renders it).
+    #[must_use]
+    pub fn truth(&self, i: u32) -> FrameTruth {
+        let stamp_ns = self.frame_stamp_ns(i);
+        let cam = self.camera();
+        match self.spec.kind {
+            SceneKind::Sequence => {
+                let pose = self.path.world_from_camera(self.seconds_since_start(stamp_ns));
+                FrameTruth {
+                    stamp_ns,
+                    world_from_camera: pose,
+                    intrinsics: cam.intrinsics.clone(),
+                    config: None,
+                    frame: render(&self.scene, &cam.intrinsics, &pose),
+                }
+            }
+            SceneKind::Stills => {
+                let pose = bin_camera_pose();
+                FrameTruth {
+                    stamp_ns,
+                    world_from_camera: pose,
+                    intrinsics: cam.intrinsics.clone(),
+                    config: Some(i),
+                    frame: render(&self.still_scene(i), &cam.intrinsics, &pose),
+                }
+            }
+        }
+    }
+
+    /// The flange pose sample `k` of `/tf` (sequences): stamp and `base_from_flange`.
+    #[must_use]
+    pub fn tf_sample(&self, k: u64) -> (u64, Pose) {
+        let stamp_ns = self.base_ns() + (k as f64 * 1e9 / self.settings.tf_rate_hz).round() as u64;
+        let cam = self.path.world_from_camera(self.seconds_since_start(stamp_ns));
+        (stamp_ns, self.robot.base_from_flange(&cam))
+    }
+
+    fn tf_count(&self) -> u64 {
+        // Cover the last frame with one sample after it.
+        let last_ns = self.frame_stamp_ns(self.spec.frames.saturating_sub(1)) - self.base_ns();
+        (last_ns as f64 * 1e-9 * self.settings.tf_rate_hz).ceil() as u64 + 2
+    }
+
+    /// The static transforms of this scene (one `FrameTransforms`).
+    #[must_use]
+    pub fn static_transforms(&self) -> FrameTransforms {
+        let t0 = self.base_ns();
+        let transforms = match self.spec.kind {
+            SceneKind::Sequence => vec![
+                self.robot.world_from_base.to_frame_transform(frames::WORLD, frames::BASE, t0),
+                self.robot.flange_from_camera.to_frame_transform(frames::FLANGE, &self.camera().frame_id, t0),
+            ],
+            SceneKind::Stills => vec![bin_camera_pose().to_frame_transform(frames::WORLD, &self.camera().frame_id, t0)],
+        };
+        FrameTransforms { transforms }
+    }
+
+    /// The calibration message of the scene's camera at `stamp_ns`.
+    #[must_use]
+    pub fn calibration(&self, stamp_ns: u64) -> msg::CameraCalibration {
+        let cam = self.camera();
+        cam.intrinsics.to_calibration(&cam.frame_id, stamp_ns)
+    }
+
+    /// The messages of this scene in publish order (frames are rendered lazily).
+    #[must_use]
+    pub fn messages(&self) -> MessageIter<'_> {
+        let mut events = Vec::new();
+        events.push((self.base_ns(), 0u8, Event::Static));
+        if self.spec.kind == SceneKind::Sequence {
+            for k in 0..self.tf_count() {
+                events.push((self.tf_sample(k).0, 1, Event::Tf(k)));
+            }
+        }
+        for i in 0..self.spec.frames {
+            events.push((self.frame_stamp_ns(i), 2, Event::Frame(i)));
+            if self.spec.kind == SceneKind::Stills && self.spec.repeat_every > 0 && i % self.spec.repeat_every == 0 {
+                events.push((self.frame_stamp_ns(i) + 100_000_000, 2, Event::Repeat(i)));
+            }
+        }
+        events.sort_by_key(|e| (e.0, e.1));
+        MessageIter {
+            sim: self,
+            events: events.into_iter().map(|e| e.2).collect(),
+            pending: VecDeque::new(),
+            last_still: None,
+        }
+    }
+
+    fn image_messages(&self, truth: &FrameTruth, stamp_ns: u64) -> Vec<SimMessage> {
+        let cam = self.camera();
+        let t = CameraTopics::new(&cam.name);
+        let ts = Some(donkit_schemas::timestamp_from_ns(stamp_ns));
+        let f = &truth.frame;
+        let calib = msg::encode(&self.calibration(stamp_ns));
+        let mut out = Vec::new();
+        let mk = |topic: String, kind, data| SimMessage { topic, payload: Payload::Protobuf(kind), stamp_ns, data };
+        if let Some(c) = truth.config {
+            let trig = serde_json::json!({ "config": c, "stamp_ns": stamp_ns });
+            out.push(SimMessage {
+                topic: t.trigger(),
+                payload: Payload::Json,
+                stamp_ns,
+                data: trig.to_string().into_bytes(),
+            });
+        }
+        out.push(mk(t.color_info(), MessageKind::CameraCalibration, calib.clone()));
+        out.push(mk(t.depth_info(), MessageKind::CameraCalibration, calib));
+        if self.spec.kind == SceneKind::Stills && self.settings.compress_stills {
+            let png = encode_png_rgb8(f.width, f.height, &f.rgb);
+            let m = CompressedImage {
+                timestamp: ts,
+                frame_id: cam.frame_id.clone(),
+                data: png.into(),
+                format: "png".into(),
+            };
+            out.push(mk(t.color_image(), MessageKind::CompressedImage, msg::encode(&m)));
+        } else {
+            let m = RawImage {
+                timestamp: ts,
+                frame_id: cam.frame_id.clone(),
+                width: f.width,
+                height: f.height,
+                encoding: "rgb8".into(),
+                step: f.width * 3,
+                data: f.rgb.clone().into(),
+            };
+            out.push(mk(t.color_image(), MessageKind::RawImage, msg::encode(&m)));
+        }
+        let (encoding, step, data): (&str, u32, Vec<u8>) = match self.spec.kind {
+            SceneKind::Sequence => ("16UC1", f.width * 2, f.depth_mm().iter().flat_map(|d| d.to_le_bytes()).collect()),
+            SceneKind::Stills => ("32FC1", f.width * 4, f.depth_m32().iter().flat_map(|d| d.to_le_bytes()).collect()),
+        };
+        let m = RawImage {
+            timestamp: ts,
+            frame_id: cam.frame_id.clone(),
+            width: f.width,
+            height: f.height,
+            encoding: encoding.into(),
+            step,
+            data: data.into(),
+        };
+        out.push(mk(t.depth_image(), MessageKind::RawImage, msg::encode(&m)));
+        out
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    Static,
+    Tf(u64),
+    Frame(u32),
+    Repeat(u32),
+}
+
+/// Iterator over a scene's messages; renders one frame at a time.
+pub struct MessageIter<'a> {
+    sim: &'a SimScene,
+    events: VecDeque<Event>,
+    pending: VecDeque<SimMessage>,
+    last_still: Option<(u32, FrameTruth)>,
+}
+
+impl Iterator for MessageIter<'_> {
+    type Item = SimMessage;
+    fn next(&mut self) -> Option<SimMessage> {
+        loop {
+            if let Some(m) = self.pending.pop_front() {
+                return Some(m);
+            }
+            let sim = self.sim;
+            match self.events.pop_front()? {
+                Event::Static => {
+                    let ft = sim.static_transforms();
+                    self.pending.push_back(SimMessage {
+                        topic: topics::TF_STATIC.into(),
+                        payload: Payload::Protobuf(MessageKind::FrameTransforms),
+                        stamp_ns: sim.base_ns(),
+                        data: msg::encode(&ft),
+                    });
+                }
+                Event::Tf(k) => {
+                    let (stamp_ns, base_from_flange) = sim.tf_sample(k);
+                    let ft = FrameTransforms {
+                        transforms: vec![base_from_flange.to_frame_transform(frames::BASE, frames::FLANGE, stamp_ns)],
+                    };
+                    self.pending.push_back(SimMessage {
+                        topic: topics::TF.into(),
+                        payload: Payload::Protobuf(MessageKind::FrameTransforms),
+                        stamp_ns,
+                        data: msg::encode(&ft),
+                    });
+                }
+                Event::Frame(i) => {
+                    let truth = sim.truth(i);
+                    self.pending.extend(sim.image_messages(&truth, truth.stamp_ns));
+                    if sim.spec.kind == SceneKind::Stills {
+                        self.last_still = Some((i, truth));
+                    }
+                }
+                Event::Repeat(i) => {
+                    // The same pixels again with a later stamp: an exact duplicate still.
+                    if let Some((j, truth)) = &self.last_still {
+                        if *j == i {
+                            let stamp = truth.stamp_ns + 100_000_000;
+                            self.pending.extend(sim.image_messages(truth, stamp));
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Encode packed rgb8 as PNG (deterministic: fixed filter and compression).
+#[must_use]
+pub fn encode_png_rgb8(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut out,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Sub,
+    )
+    .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
+    .expect("encoding PNG into memory cannot fail for a consistent buffer");
+    out
+}
+
+/// The default set of scenes of the demo: `sequences` orbit scenes of the
+/// wrist camera (role fold), one stills scene of the bin camera, and the
+/// three invariance recordings.
+#[must_use]
+pub fn default_scenes(sequences: u32, frames: u32, stills: u32) -> Vec<SceneSpec> {
+    let mut v = Vec::new();
+    let gap = 3_600_000_000_000u64; // scenes an hour apart
+    for s in 0..sequences {
+        let mut spec = SceneSpec::sequence(&format!("wrist-{s:02}"), PathKind::Orbit, frames, 100 + u64::from(s));
+        spec.offset_ns = u64::from(s) * gap;
+        v.push(spec);
+    }
+    let mut st = SceneSpec::stills("bin-stills", stills, 900);
+    st.repeat_every = 5;
+    st.offset_ns = u64::from(sequences) * gap;
+    v.push(st);
+    for (i, (path, axis)) in [
+        (PathKind::Twist, donkit_schemas::meta::InvarianceAxis::Twist),
+        (PathKind::Zoom, donkit_schemas::meta::InvarianceAxis::Zoom),
+        (PathKind::Tilt, donkit_schemas::meta::InvarianceAxis::Tilt),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut spec = SceneSpec::sequence(&format!("inv-{}", path.as_str()), path, frames, 500 + i as u64);
+        spec.role = SceneRole::Invariance(axis);
+        spec.offset_ns = (u64::from(sequences) + 1 + i as u64) * gap;
+        v.push(spec);
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small() -> CellSettings {
+        let mut s = CellSettings::default();
+        s.wrist.intrinsics = Intrinsics::new(80, 60, 77.0, 77.0, 40.1, 29.7);
+        s.bin.intrinsics = Intrinsics::new(81, 50, 74.0, 74.0, 40.0, 25.0);
+        s
+    }
+
+    #[test]
+    fn sequence_messages_are_time_ordered_and_complete() {
+        let sim = SimScene::new(&small(), &SceneSpec::sequence("s", PathKind::Orbit, 6, 1));
+        let msgs: Vec<_> = sim.messages().collect();
+        assert!(msgs.windows(2).all(|w| w[0].stamp_ns <= w[1].stamp_ns));
+        assert_eq!(msgs[0].topic, "/tf_static");
+        let count = |t: &str| msgs.iter().filter(|m| m.topic == t).count();
+        assert_eq!(count("/wrist_camera/color/image"), 6);
+        assert_eq!(count("/wrist_camera/depth/image"), 6);
+        assert_eq!(count("/wrist_camera/color/camera_info"), 6);
+        // 30 Hz frames over 6 frames: tf at 100 Hz brackets every frame.
+        let tf: Vec<u64> = msgs.iter().filter(|m| m.topic == "/tf").map(|m| m.stamp_ns).collect();
+        for i in 0..6 {
+            let s = sim.frame_stamp_ns(i);
+            assert!(tf.iter().any(|&t| t <= s) && tf.iter().any(|&t| t >= s));
+        }
+    }
+
+    #[test]
+    fn stills_repeat_exact_duplicates() {
+        let mut spec = SceneSpec::stills("b", 4, 3);
+        spec.repeat_every = 2;
+        let sim = SimScene::new(&small(), &spec);
+        let imgs: Vec<_> = sim.messages().filter(|m| m.topic == "/bin_camera/color/image").collect();
+        assert_eq!(imgs.len(), 6);
+        let dec = |m: &SimMessage| msg::decode::<RawImage>(MessageKind::RawImage, &m.data).unwrap().data;
+        assert_eq!(dec(&imgs[0]), dec(&imgs[1]));
+        assert_ne!(dec(&imgs[0]), dec(&imgs[2]));
+    }
+}

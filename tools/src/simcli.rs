@@ -1,0 +1,87 @@
+//! The `simcell` command: write simulated scenes as MCAP files, or draw a
+//! contact sheet of what the cameras see.
+
+use anyhow::Context;
+use donkit_sim::cell::{default_scenes, CellSettings, SceneSpec, SimScene};
+use donkit_sim::mcap_out::{write_scene, McapOptions};
+use donkit_sim::sheet::{contact_sheet, Rgb8};
+use std::path::Path;
+
+/// The default scene list: `sequences` orbit scenes, one stills scene with
+/// `stills` configurations and the three invariance scenes.
+#[must_use]
+pub fn scenes_from_counts(sequences: u32, frames: u32, stills: u32) -> Vec<SceneSpec> {
+    default_scenes(sequences, frames, stills)
+}
+
+/// Parse a compression name.
+pub fn parse_compression(s: &str) -> anyhow::Result<Option<mcap::Compression>> {
+    match s {
+        "zstd" => Ok(Some(mcap::Compression::Zstd)),
+        "lz4" => Ok(Some(mcap::Compression::Lz4)),
+        "none" => Ok(None),
+        _ => anyhow::bail!("unknown compression `{s}` (expected zstd, lz4 or none)"),
+    }
+}
+
+/// Write every scene as `<out>/<scene>.mcap`; returns (scene, messages, bytes).
+pub fn write_all(
+    settings: &CellSettings,
+    scenes: &[SceneSpec],
+    out: &Path,
+    opts: McapOptions,
+) -> anyhow::Result<Vec<(String, u64, u64)>> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut rows = Vec::new();
+    for spec in scenes {
+        let sim = SimScene::new(settings, spec);
+        let path = out.join(format!("{}.mcap", spec.id));
+        let s = write_scene(&sim, &path, opts)?;
+        rows.push((spec.id.to_string(), s.messages.values().sum(), s.bytes));
+    }
+    Ok(rows)
+}
+
+/// A contact sheet: `per_scene` wrist frames of each sequence scene and
+/// `per_scene` stills, plus a depth rendering of the first frame.
+#[must_use]
+pub fn sheet(settings: &CellSettings, scenes: &[SceneSpec], per_scene: u32) -> Rgb8 {
+    let mut tiles = Vec::new();
+    for spec in scenes {
+        let sim = SimScene::new(settings, spec);
+        let n = sim.frame_count().max(1);
+        for j in 0..per_scene {
+            let i = (j * (n - 1)) / per_scene.saturating_sub(1).max(1);
+            let t = sim.truth(i.min(n - 1));
+            tiles.push(Rgb8 { width: t.frame.width, height: t.frame.height, data: t.frame.rgb.clone() });
+            if j == 0 {
+                tiles.push(depth_to_rgb(&t.frame));
+            }
+        }
+    }
+    contact_sheet(&tiles, per_scene + 1, 240, 4)
+}
+
+/// Depth as a picture: near is bright, no return is dark red.
+#[must_use]
+pub fn depth_to_rgb(f: &donkit_sim::render::RenderedFrame) -> Rgb8 {
+    let finite: Vec<f64> = f.depth_m.iter().copied().filter(|z| z.is_finite()).collect();
+    let lo = finite.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = finite.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let mut data = Vec::with_capacity(f.depth_m.len() * 3);
+    for &z in &f.depth_m {
+        if z.is_finite() {
+            let g = (255.0 * (1.0 - (z - lo) / (hi - lo).max(1e-9))) as u8;
+            data.extend_from_slice(&[g, g, g]);
+        } else {
+            data.extend_from_slice(&[90, 0, 0]);
+        }
+    }
+    Rgb8 { width: f.width, height: f.height, data }
+}
+
+/// Save an rgb8 picture as PNG.
+pub fn save_png(img: &Rgb8, path: &Path) -> anyhow::Result<()> {
+    let png = donkit_sim::cell::encode_png_rgb8(img.width, img.height, &img.data);
+    std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))
+}
