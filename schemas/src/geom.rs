@@ -54,12 +54,14 @@ impl Quat {
 
     /// Dot product of the 4-vectors.
     #[must_use]
+    #[inline]
     pub fn dot(self, o: Self) -> f64 {
         self.w * o.w + self.x * o.x + self.y * o.y + self.z * o.z
     }
 
     /// Rotate a vector.
     #[must_use]
+    #[inline]
     pub fn rotate(self, v: [f64; 3]) -> [f64; 3] {
         let m = self.to_matrix();
         mat3_mul_vec(&m, v)
@@ -67,6 +69,7 @@ impl Quat {
 
     /// The 3×3 rotation matrix, row-major.
     #[must_use]
+    #[inline]
     pub fn to_matrix(self) -> [[f64; 3]; 3] {
         let Self { w, x, y, z } = self;
         [
@@ -149,6 +152,7 @@ impl Mul for Quat {
 
 /// 3×3 matrix times vector.
 #[must_use]
+#[inline]
 pub fn mat3_mul_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
     [
         m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
@@ -185,6 +189,7 @@ impl Pose {
 
     /// Map a point of `b` into `a`.
     #[must_use]
+    #[inline]
     pub fn transform_point(&self, p: [f64; 3]) -> [f64; 3] {
         let r = self.rotation.rotate(p);
         [r[0] + self.translation[0], r[1] + self.translation[1], r[2] + self.translation[2]]
@@ -192,6 +197,7 @@ impl Pose {
 
     /// Map a direction of `b` into `a` (rotation only).
     #[must_use]
+    #[inline]
     pub fn transform_vector(&self, v: [f64; 3]) -> [f64; 3] {
         self.rotation.rotate(v)
     }
@@ -281,24 +287,28 @@ impl Mul for Pose {
 
 /// a − b.
 #[must_use]
+#[inline]
 pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
 /// a × b.
 #[must_use]
+#[inline]
 pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// a · b.
 #[must_use]
+#[inline]
 pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// a / |a|.
 #[must_use]
+#[inline]
 pub fn normalize(a: [f64; 3]) -> [f64; 3] {
     let n = dot(a, a).sqrt();
     [a[0] / n, a[1] / n, a[2] / n]

@@ -193,13 +193,17 @@ pub fn bin_camera_pose() -> Pose {
 }
 
 const FIRST_FRAME_OFFSET_NS: u64 = 5_000_000;
+/// Shortest duration of a wrist path (an orbit of 1.2π rad at about 10 cm/s).
+pub const PATH_SECONDS: f64 = 12.0;
 
 impl SimScene {
     /// Set up a scene.
     #[must_use]
     pub fn new(settings: &CellSettings, spec: &SceneSpec) -> Self {
         let seed = spec.seed ^ settings.seed.rotate_left(32);
-        let duration_s = f64::from(spec.frames.max(1)) / settings.wrist.rate_hz;
+        // Paths take at least `PATH_SECONDS` at realistic robot speeds; longer
+        // sequences move more slowly over the same path.
+        let duration_s = (f64::from(spec.frames.max(1)) / settings.wrist.rate_hz).max(PATH_SECONDS);
         let phase = (seed % 628) as f64 / 100.0;
         Self {
             settings: settings.clone(),

@@ -3,7 +3,7 @@
 
 use crate::rng::SimRng;
 use crate::texture::Texture;
-use donkit_schemas::geom::{dot, Pose, Quat};
+use donkit_schemas::geom::{dot, mat3_mul_vec, Pose, Quat};
 
 /// Object id of pixels that hit nothing.
 pub const ID_NONE: u16 = 0;
@@ -119,6 +119,9 @@ pub struct Solid {
     /// Pose of the solid in the world.
     pub world_from_object: Pose,
     object_from_world: Pose,
+    /// `object_from_world` as a rotation matrix and translation.
+    r_ow: [[f64; 3]; 3],
+    t_ow: [f64; 3],
     radius: f64,
     /// Surface texture, evaluated in the solid's frame.
     pub texture: Texture,
@@ -128,11 +131,14 @@ impl Solid {
     /// A solid at a pose.
     #[must_use]
     pub fn new(id: u16, shape: Shape, world_from_object: Pose, texture: Texture) -> Self {
+        let object_from_world = world_from_object.inverse();
         Self {
+            r_ow: object_from_world.rotation.to_matrix(),
+            t_ow: object_from_world.translation,
             id,
             shape,
             world_from_object,
-            object_from_world: world_from_object.inverse(),
+            object_from_world,
             radius: shape.bounding_radius(),
             texture,
         }
@@ -341,8 +347,9 @@ impl Scene {
                     continue;
                 }
             }
-            let ol = s.object_from_world.transform_point(o);
-            let dl = s.object_from_world.transform_vector(d);
+            let ol = mat3_mul_vec(&s.r_ow, o);
+            let ol = [ol[0] + s.t_ow[0], ol[1] + s.t_ow[1], ol[2] + s.t_ow[2]];
+            let dl = mat3_mul_vec(&s.r_ow, d);
             if let Some((t, n)) = s.shape.intersect(ol, dl) {
                 if best.as_ref().is_none_or(|b| t < b.t) {
                     let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];

@@ -2,8 +2,6 @@
 //! surface point in the object's own frame, so it is the same from every
 //! viewpoint (what descriptor learning needs) and sharp at any distance.
 
-use crate::rng::fnv1a;
-
 /// Parameters of one object's texture.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Texture {
@@ -20,12 +18,14 @@ pub struct Texture {
 }
 
 fn hash3(seed: u32, x: i32, y: i32, z: i32) -> f32 {
-    let mut b = [0u8; 16];
-    b[..4].copy_from_slice(&seed.to_le_bytes());
-    b[4..8].copy_from_slice(&x.to_le_bytes());
-    b[8..12].copy_from_slice(&y.to_le_bytes());
-    b[12..].copy_from_slice(&z.to_le_bytes());
-    (fnv1a(&b) >> 40) as f32 / (1u64 << 24) as f32
+    // Integer mixing (a SplitMix64 finaliser over the packed lattice point).
+    let mut h = u64::from(seed) ^ (x as u32 as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    h ^= (y as u32 as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f).rotate_left(21);
+    h ^= (z as u32 as u64).wrapping_mul(0x1656_67b1_9e37_79f9).rotate_left(42);
+    h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    h ^= h >> 31;
+    (h >> 40) as f32 / (1u64 << 24) as f32
 }
 
 fn smooth(t: f32) -> f32 {
