@@ -1,1 +1,2 @@
+//! `preprocess`: recordings to training data (issue 4).
 fn main() {}

@@ -1,1 +1,2 @@
+//! `recorder`: the capture daemon (issue 3).
 fn main() {}

@@ -10,7 +10,11 @@ use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole};
 use donkit_schemas::msg::{self, MessageKind, RawImage};
 
 fn hex(b: &[u8]) -> String {
-    b.iter().map(|x| format!("{x:02x}")).collect()
+    use std::fmt::Write;
+    b.iter().fold(String::new(), |mut s, x| {
+        write!(s, "{x:02x}").expect("writing to a String");
+        s
+    })
 }
 
 #[test]

@@ -48,12 +48,15 @@ fn to_srgb8(c: f32) -> u8 {
     (s * 255.0 + 0.5) as u8
 }
 
+/// One rendered row: colour, depth, world points, ids.
+type Row = (Vec<u8>, Vec<f64>, Vec<[f64; 3]>, Vec<u16>);
+
 /// Render a view of `scene` by a pinhole camera with pose `world_from_camera`.
 #[must_use]
 pub fn render(scene: &Scene, k: &Intrinsics, world_from_camera: &Pose) -> RenderedFrame {
     let (w, h) = (k.width as usize, k.height as usize);
     let o = world_from_camera.translation;
-    let rows: Vec<(Vec<u8>, Vec<f64>, Vec<[f64; 3]>, Vec<u16>)> = (0..h)
+    let rows: Vec<Row> = (0..h)
         .into_par_iter()
         .map(|v| {
             let mut rgb = Vec::with_capacity(w * 3);
@@ -64,20 +67,17 @@ pub fn render(scene: &Scene, k: &Intrinsics, world_from_camera: &Pose) -> Render
                 let y = (v as f64 - k.cy) / k.fy;
                 let x = (u as f64 - k.cx - k.skew * y) / k.fx;
                 let d = world_from_camera.transform_vector([x, y, 1.0]);
-                match scene.cast(o, d) {
-                    Some(hit) => {
-                        let c = scene.shade(&hit);
-                        rgb.extend_from_slice(&[to_srgb8(c[0]), to_srgb8(c[1]), to_srgb8(c[2])]);
-                        depth.push(hit.t);
-                        xyz.push(hit.point);
-                        ids.push(scene.solids[hit.solid].id);
-                    }
-                    None => {
-                        rgb.extend_from_slice(&[0, 0, 0]);
-                        depth.push(f64::NAN);
-                        xyz.push([f64::NAN; 3]);
-                        ids.push(ID_NONE);
-                    }
+                if let Some(hit) = scene.cast(o, d) {
+                    let c = scene.shade(&hit);
+                    rgb.extend_from_slice(&[to_srgb8(c[0]), to_srgb8(c[1]), to_srgb8(c[2])]);
+                    depth.push(hit.t);
+                    xyz.push(hit.point);
+                    ids.push(scene.solids[hit.solid].id);
+                } else {
+                    rgb.extend_from_slice(&[0, 0, 0]);
+                    depth.push(f64::NAN);
+                    xyz.push([f64::NAN; 3]);
+                    ids.push(ID_NONE);
                 }
             }
             (rgb, depth, xyz, ids)

@@ -211,12 +211,8 @@ fn random_texture(rng: &mut SimRng, saturated: bool) -> Texture {
     let (s0, s1) = if saturated { (0.5, 0.9) } else { (0.05, 0.2) };
     Texture {
         base: [
-            hsv(h, rng.range(f64::from(s0), f64::from(s1)) as f32, rng.range(0.35, 0.6) as f32),
-            hsv(
-                h + rng.range(-0.08, 0.08) as f32,
-                rng.range(f64::from(s0), f64::from(s1)) as f32,
-                rng.range(0.6, 0.95) as f32,
-            ),
+            hsv(h, rng.range(s0, s1) as f32, rng.range(0.35, 0.6) as f32),
+            hsv(h + rng.range(-0.08, 0.08) as f32, rng.range(s0, s1) as f32, rng.range(0.6, 0.95) as f32),
         ],
         accent: hsv(h + rng.range(0.3, 0.7) as f32, rng.range(0.3, 1.0) as f32, rng.range(0.1, 1.0) as f32),
         scale_m: rng.range(0.006, 0.02) as f32,
@@ -385,13 +381,13 @@ mod tests {
     fn cuboid_and_cylinder_hits() {
         let b = Shape::Cuboid { half: [1.0, 1.0, 1.0] };
         let (t, n) = b.intersect([0.0, 0.0, 5.0], [0.0, 0.0, -1.0]).unwrap();
-        assert!((t - 4.0).abs() < 1e-12 && n == [0.0, 0.0, 1.0]);
+        assert!((t - 4.0).abs() < 1e-12 && n.iter().zip([0.0, 0.0, 1.0]).all(|(a, b)| (a - b).abs() < 1e-12));
         assert!(b.intersect([3.0, 0.0, 5.0], [0.0, 0.0, -1.0]).is_none());
         let c = Shape::Cylinder { radius: 1.0, half_height: 1.0 };
         let (t, n) = c.intersect([5.0, 0.0, 0.0], [-1.0, 0.0, 0.0]).unwrap();
         assert!((t - 4.0).abs() < 1e-12 && (n[0] - 1.0).abs() < 1e-12);
         let (t, n) = c.intersect([0.5, 0.0, 3.0], [0.0, 0.0, -1.0]).unwrap();
-        assert!((t - 2.0).abs() < 1e-12 && n == [0.0, 0.0, 1.0]);
+        assert!((t - 2.0).abs() < 1e-12 && n.iter().zip([0.0, 0.0, 1.0]).all(|(a, b)| (a - b).abs() < 1e-12));
     }
 
     #[test]

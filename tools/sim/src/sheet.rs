@@ -35,15 +35,15 @@ impl Rgb8 {
                 for yy in y0..y1 {
                     for xx in x0..x1 {
                         let i = (yy as usize * self.width as usize + xx as usize) * 3;
-                        for c in 0..3 {
-                            acc[c] += u32::from(self.data[i + c]);
+                        for (a, &p) in acc.iter_mut().zip(&self.data[i..i + 3]) {
+                            *a += u32::from(p);
                         }
                     }
                 }
                 let n = (y1 - y0) * (x1 - x0);
                 let o = (y as usize * w as usize + x as usize) * 3;
-                for c in 0..3 {
-                    out.data[o + c] = ((acc[c] + n / 2) / n) as u8;
+                for (t, a) in out.data[o..o + 3].iter_mut().zip(acc) {
+                    *t = ((a + n / 2) / n) as u8;
                 }
             }
         }
