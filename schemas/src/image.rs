@@ -322,6 +322,35 @@ impl DepthView<'_> {
     }
 }
 
+/// The content hash of a raw colour frame (dataset.md, "Frame hash"):
+/// blake3 over `width` (u32 LE), `height` (u32 LE) and the pixels
+/// normalised to packed rgb8. The same picture sent as bgr8 or with row
+/// padding hashes the same. Depth images (not frames of the dataset, but
+/// deduplicated by the recorder too) hash their encoding name and packed
+/// native samples after the size.
+#[must_use]
+pub fn frame_hash_raw(view: &RawImageView<'_>) -> [u8; 32] {
+    let mut h = blake3::Hasher::new();
+    h.update(&view.width.to_le_bytes());
+    h.update(&view.height.to_le_bytes());
+    if view.encoding.is_color() {
+        h.update(&view.to_rgb8());
+    } else {
+        h.update(view.encoding.as_str().as_bytes());
+        for v in 0..view.height {
+            h.update(view.row(v));
+        }
+    }
+    *h.finalize().as_bytes()
+}
+
+/// The content hash of a compressed frame: blake3 over the compressed bytes
+/// (decoders differ, bytes do not).
+#[must_use]
+pub fn frame_hash_compressed(data: &[u8]) -> [u8; 32] {
+    *blake3::hash(data).as_bytes()
+}
+
 /// Compressed image formats we decode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum CompressedFormat {
@@ -444,6 +473,35 @@ mod tests {
         assert_eq!(d.unit, DepthUnit::Metres);
         assert_eq!(d.depth_m(0, 0), Some(1.234));
         assert_eq!(d.depth_m(1, 0), None);
+    }
+
+    #[test]
+    fn frame_hash_ignores_layout_but_not_pixels() {
+        let rgb = RawImage {
+            width: 1,
+            height: 2,
+            step: 3,
+            encoding: "rgb8".into(),
+            data: vec![1, 2, 3, 4, 5, 6].into(),
+            ..Default::default()
+        };
+        let bgr_padded = RawImage {
+            width: 1,
+            height: 2,
+            step: 4,
+            encoding: "bgr8".into(),
+            data: vec![3, 2, 1, 9, 6, 5, 4, 9].into(),
+            ..Default::default()
+        };
+        let a = frame_hash_raw(&RawImageView::new(&rgb).unwrap());
+        assert_eq!(a, frame_hash_raw(&RawImageView::new(&bgr_padded).unwrap()));
+        let mut other = rgb.clone();
+        other.data = vec![1, 2, 3, 4, 5, 7].into();
+        assert_ne!(a, frame_hash_raw(&RawImageView::new(&other).unwrap()));
+        // Same bytes, other shape: different frame.
+        let mut wide = rgb.clone();
+        (wide.width, wide.height, wide.step) = (2, 1, 6);
+        assert_ne!(a, frame_hash_raw(&RawImageView::new(&wide).unwrap()));
     }
 
     #[test]

@@ -141,6 +141,20 @@ impl PayloadEncoding {
     }
 }
 
+/// Per-stream sequence numbers travel as the Zenoh attachment of each
+/// sample: 8 bytes, little-endian u64, counting from 0 per publisher. A
+/// recorder that sees a jump knows how many samples were lost upstream.
+#[must_use]
+pub fn seq_attachment(seq: u64) -> [u8; 8] {
+    seq.to_le_bytes()
+}
+
+/// The sequence number of an attachment, if it is one.
+#[must_use]
+pub fn parse_seq_attachment(bytes: &[u8]) -> Option<u64> {
+    <[u8; 8]>::try_from(bytes).ok().map(u64::from_le_bytes)
+}
+
 /// A payload that does not decode as the message it claims to be.
 #[derive(Debug, Error)]
 #[error("payload of {len} bytes does not decode as {schema}: {source}")]

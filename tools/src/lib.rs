@@ -11,4 +11,5 @@
 //! assert_eq!(scenes.iter().filter(|s| s.role == donkit_schemas::meta::SceneRole::Fold).count(), 9);
 //! ```
 
+pub mod cell;
 pub mod simcli;

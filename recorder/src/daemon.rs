@@ -1,0 +1,602 @@
+//! The recorder: Zenoh subscriptions → validation → bounded queue → one
+//! writer thread → scene files; control and status over Zenoh queryables.
+
+use crate::config::{OverflowPolicy, RecorderConfig};
+use crate::ingest::{ingest, Encoding, Incoming, IngestSettings};
+use crate::queue::{ByteQueue, Pushed};
+use crate::recover;
+use crate::status::{QueueStatus, SceneStatus, Status};
+use crate::writer::{next_part, FileOptions, SceneFile, WriteError};
+use bytes::Bytes;
+use donkit_schemas::image::{frame_hash_compressed, frame_hash_raw, RawImageView};
+use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole};
+use donkit_schemas::msg::{self, MessageKind};
+use donkit_schemas::topics;
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use thiserror::Error;
+use zenoh::Wait;
+
+/// The recorder could not start or act.
+#[derive(Debug, Error)]
+pub enum RecorderError {
+    /// Zenoh session or declaration failed.
+    #[error("zenoh: {what}: {reason}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// Zenoh's message.
+        reason: String,
+    },
+    /// Recovering a file left by a crash failed.
+    #[error("recovering {path}: {source}")]
+    Recover {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The error.
+        source: recover::RecoverError,
+    },
+    /// A bad scene request.
+    #[error("scene request: {reason}")]
+    BadRequest {
+        /// What is wrong.
+        reason: String,
+    },
+    /// The writer thread is gone.
+    #[error("the writer thread stopped: {reason}")]
+    WriterGone {
+        /// Why.
+        reason: String,
+    },
+}
+
+/// Start recording a scene.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+pub struct SceneRequest {
+    /// Scene id (sanitised to `[A-Za-z0-9_-]{1,64}` before it becomes a file name).
+    pub id: String,
+    /// `sequence` or `stills`.
+    pub kind: SceneKind,
+    /// `fold` (default), `invariance:<twist|zoom|tilt>`, `novel`, `holdout`.
+    #[serde(default)]
+    pub role: Option<String>,
+    /// Extra keys for the scene record.
+    #[serde(default)]
+    pub extra: BTreeMap<String, String>,
+}
+
+impl SceneRequest {
+    fn record(&self) -> Result<SceneRecord, RecorderError> {
+        let id = SceneId::sanitize(&self.id).map_err(|e| RecorderError::BadRequest { reason: e.to_string() })?;
+        let role = match &self.role {
+            None => SceneRole::Fold,
+            Some(r) => SceneRole::parse(r).ok_or_else(|| RecorderError::BadRequest {
+                reason: format!("role `{r}` is not fold, invariance:<twist|zoom|tilt>, novel or holdout"),
+            })?,
+        };
+        let mut rec = SceneRecord::new(id, self.kind);
+        rec.role = role;
+        rec.extra.clone_from(&self.extra);
+        if rec.id.as_str() != self.id {
+            rec.extra.insert("requested_id".into(), self.id.clone());
+        }
+        Ok(rec)
+    }
+}
+
+enum Control {
+    Start(SceneRecord),
+    Stop,
+    Flush(std::sync::mpsc::Sender<()>),
+}
+
+enum Item {
+    Msg(Incoming),
+    Control(Control),
+}
+
+struct Shared {
+    cfg: RecorderConfig,
+    queue: ByteQueue<Item>,
+    status: Mutex<Status>,
+    ingest: IngestSettings,
+}
+
+impl Shared {
+    fn status(&self) -> std::sync::MutexGuard<'_, Status> {
+        self.status.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    fn snapshot(&self) -> Status {
+        let mut s = self.status().clone();
+        let (items, bytes, peak) = self.queue.depth();
+        s.queue = QueueStatus { items, bytes, peak_bytes: peak, capacity_bytes: self.cfg.queue_bytes };
+        s
+    }
+
+    fn on_sample(&self, key: &str, encoding: &str, payload: Bytes, attachment: Option<Vec<u8>>) {
+        let now = now_ns();
+        match ingest(&self.ingest, key, encoding, payload, attachment.as_deref(), now) {
+            Ok(m) => {
+                let topic = m.topic.clone();
+                let size = m.size();
+                self.status().topic(&topic).received += 1;
+                match self.queue.push(Item::Msg(m), size, self.cfg.overflow) {
+                    Pushed::Queued => {}
+                    Pushed::Dropped => {
+                        self.status().topic(&topic).dropped += 1;
+                        tracing::warn!(topic, bytes = size, "queue full: message dropped");
+                    }
+                    Pushed::Closed => {}
+                }
+            }
+            Err(rej) => {
+                let topic = topics::topic_from_key(&self.ingest.prefix, key).unwrap_or_else(|_| key.to_owned());
+                {
+                    let mut st = self.status();
+                    let t = st.topic(&topic);
+                    t.received += 1;
+                    *t.rejected.entry(rej.label().to_owned()).or_default() += 1;
+                }
+                tracing::warn!(topic, reason = %rej, "message rejected");
+            }
+        }
+    }
+}
+
+/// Nanoseconds since the Unix epoch, now.
+#[must_use]
+pub fn now_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// A running recorder.
+pub struct Recorder {
+    shared: Arc<Shared>,
+    session: zenoh::Session,
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    queryables: Vec<zenoh::query::Queryable<()>>,
+    writer: Option<JoinHandle<()>>,
+    status_thread: Option<JoinHandle<()>>,
+    stop_status: Arc<AtomicBool>,
+}
+
+impl Recorder {
+    /// Recover unfinished files in the output directory, open the Zenoh
+    /// session, subscribe, and start the writer.
+    pub fn start(cfg: RecorderConfig, zenoh_config: zenoh::Config) -> Result<Self, RecorderError> {
+        let mut status = Status { name: cfg.name.clone(), state: "idle".into(), ..Status::default() };
+        for part in recover::unfinished_files(&cfg.output_dir) {
+            let r = recover::recover(&part, cfg.compression.to_mcap())
+                .map_err(|source| RecorderError::Recover { path: part.clone(), source })?;
+            tracing::info!(file = %r.path.display(), messages = r.messages, tail = ?r.tail, "recovered a file left unfinished");
+            status.recovered.push(r.path.display().to_string());
+        }
+        let shared = Arc::new(Shared {
+            queue: ByteQueue::new(cfg.queue_bytes, cfg.small_reserve_bytes, cfg.small_message_bytes),
+            status: Mutex::new(status),
+            ingest: IngestSettings {
+                prefix: cfg.prefix.clone(),
+                clock_offset_ns: cfg.clock_offset_ns.clone(),
+                max_future_ns: cfg.max_future_s.saturating_mul(1_000_000_000),
+            },
+            cfg,
+        });
+        let writer = {
+            let sh = Arc::clone(&shared);
+            std::thread::Builder::new()
+                .name("recorder-writer".into())
+                .spawn(move || writer_loop(&sh))
+                .map_err(|e| RecorderError::WriterGone { reason: e.to_string() })?
+        };
+        let zerr = |what: &str, e: zenoh::Error| RecorderError::Zenoh { what: what.into(), reason: e.to_string() };
+        let session = zenoh::open(zenoh_config).wait().map_err(|e| zerr("open session", e))?;
+        let mut subscribers = Vec::new();
+        for ke in shared.cfg.subscriptions() {
+            let sh = Arc::clone(&shared);
+            let sub = session
+                .declare_subscriber(&ke)
+                .callback(move |sample: zenoh::sample::Sample| {
+                    let payload = Bytes::from(sample.payload().to_bytes().into_owned());
+                    let att = sample.attachment().map(|a| a.to_bytes().into_owned());
+                    sh.on_sample(sample.key_expr().as_str(), &sample.encoding().to_string(), payload, att);
+                })
+                .wait()
+                .map_err(|e| zerr(&format!("subscribe {ke}"), e))?;
+            subscribers.push(sub);
+        }
+        let mut queryables = Vec::new();
+        let control_key = topics::recorder_control_key(&shared.cfg.prefix, &shared.cfg.name);
+        {
+            let sh = Arc::clone(&shared);
+            let q = session
+                .declare_queryable(&control_key)
+                .callback(move |query: zenoh::query::Query| {
+                    let body = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                    let reply = handle_control(&sh, &body);
+                    let _ =
+                        query.reply(query.key_expr().clone(), reply.to_string()).encoding("application/json").wait();
+                })
+                .wait()
+                .map_err(|e| zerr(&format!("queryable {control_key}"), e))?;
+            queryables.push(q);
+        }
+        let status_key = topics::recorder_status_key(&shared.cfg.prefix, &shared.cfg.name);
+        {
+            let sh = Arc::clone(&shared);
+            let q = session
+                .declare_queryable(&status_key)
+                .callback(move |query: zenoh::query::Query| {
+                    let s = serde_json::to_string(&sh.snapshot()).unwrap_or_default();
+                    let _ = query.reply(query.key_expr().clone(), s).encoding("application/json").wait();
+                })
+                .wait()
+                .map_err(|e| zerr(&format!("queryable {status_key}"), e))?;
+            queryables.push(q);
+        }
+        let stop_status = Arc::new(AtomicBool::new(false));
+        let status_thread = if shared.cfg.status_interval_ms > 0 {
+            let sh = Arc::clone(&shared);
+            let stop = Arc::clone(&stop_status);
+            let publisher = session
+                .declare_publisher(status_key.clone())
+                .encoding("application/json")
+                .wait()
+                .map_err(|e| zerr(&format!("publisher {status_key}"), e))?;
+            Some(
+                std::thread::Builder::new()
+                    .name("recorder-status".into())
+                    .spawn(move || status_loop(&sh, &stop, &publisher))
+                    .map_err(|e| RecorderError::WriterGone { reason: e.to_string() })?,
+            )
+        } else {
+            None
+        };
+        Ok(Self { shared, session, subscribers, queryables, writer: Some(writer), status_thread, stop_status })
+    }
+
+    /// Start recording a scene (finishing the current one, if any).
+    pub fn start_scene(&self, req: &SceneRequest) -> Result<SceneRecord, RecorderError> {
+        let rec = req.record()?;
+        self.control(Control::Start(rec.clone()))?;
+        Ok(rec)
+    }
+
+    /// Finish the current scene.
+    pub fn stop_scene(&self) -> Result<(), RecorderError> {
+        self.control(Control::Stop)
+    }
+
+    /// Wait until everything received so far has been written and flushed.
+    pub fn flush(&self) -> Result<(), RecorderError> {
+        let (tx, rx) = std::sync::mpsc::channel();
+        self.control(Control::Flush(tx))?;
+        rx.recv().map_err(|e| RecorderError::WriterGone { reason: e.to_string() })
+    }
+
+    fn control(&self, c: Control) -> Result<(), RecorderError> {
+        match self.shared.queue.push(Item::Control(c), 0, OverflowPolicy::Block) {
+            Pushed::Queued => Ok(()),
+            _ => Err(RecorderError::WriterGone { reason: "queue closed".into() }),
+        }
+    }
+
+    /// A snapshot of the status.
+    #[must_use]
+    pub fn status(&self) -> Status {
+        self.shared.snapshot()
+    }
+
+    /// The Zenoh session (for tests and embedding).
+    #[must_use]
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Stop subscribing, write out everything queued, finish the open file
+    /// and close the session.
+    pub fn shutdown(mut self) -> Status {
+        for s in self.subscribers.drain(..) {
+            let _ = s.undeclare().wait();
+        }
+        for q in self.queryables.drain(..) {
+            let _ = q.undeclare().wait();
+        }
+        self.shared.queue.close();
+        if let Some(w) = self.writer.take() {
+            let _ = w.join();
+        }
+        self.stop_status.store(true, Ordering::SeqCst);
+        if let Some(t) = self.status_thread.take() {
+            let _ = t.join();
+        }
+        let _ = self.session.close().wait();
+        self.shared.snapshot()
+    }
+}
+
+fn handle_control(sh: &Shared, body: &[u8]) -> serde_json::Value {
+    #[derive(serde::Deserialize)]
+    #[serde(tag = "cmd", rename_all = "lowercase")]
+    enum Cmd {
+        Start(SceneRequest),
+        Stop,
+        Status,
+    }
+    let cmd: Cmd = match serde_json::from_slice(body) {
+        Ok(c) => c,
+        Err(e) => {
+            return serde_json::json!({"ok": false, "error": format!("bad control request: {e}; expected {{\"cmd\": \"start\"|\"stop\"|\"status\", …}}")})
+        }
+    };
+    let r = match cmd {
+        Cmd::Start(req) => match req.record() {
+            Ok(rec) => {
+                let id = rec.id.to_string();
+                sh.queue.push(Item::Control(Control::Start(rec)), 0, OverflowPolicy::Block);
+                Ok(serde_json::json!({"ok": true, "scene": id}))
+            }
+            Err(e) => Err(e.to_string()),
+        },
+        Cmd::Stop => {
+            sh.queue.push(Item::Control(Control::Stop), 0, OverflowPolicy::Block);
+            Ok(serde_json::json!({"ok": true}))
+        }
+        Cmd::Status => Ok(serde_json::json!({"ok": true, "status": sh.snapshot()})),
+    };
+    r.unwrap_or_else(|e| serde_json::json!({"ok": false, "error": e}))
+}
+
+fn status_loop(sh: &Shared, stop: &AtomicBool, publisher: &zenoh::pubsub::Publisher<'_>) {
+    let interval = Duration::from_millis(sh.cfg.status_interval_ms);
+    let mut last = (Instant::now(), 0u64, 0u64);
+    while !stop.load(Ordering::SeqCst) {
+        std::thread::sleep(interval.min(Duration::from_millis(100)));
+        if last.0.elapsed() < interval {
+            continue;
+        }
+        let mut s = sh.snapshot();
+        let (n, b) = (s.total(|t| t.recorded), s.total(|t| t.bytes));
+        let dt = last.0.elapsed().as_secs_f64();
+        s.messages_per_s = (n - last.1) as f64 / dt;
+        s.mb_per_s = (b - last.2) as f64 / dt / 1e6;
+        {
+            let mut st = sh.status();
+            st.messages_per_s = s.messages_per_s;
+            st.mb_per_s = s.mb_per_s;
+        }
+        last = (Instant::now(), n, b);
+        if let Ok(j) = serde_json::to_string(&s) {
+            let _ = publisher.put(j).wait();
+        }
+        tracing::debug!(recorded = n, mb_per_s = s.mb_per_s, queue_bytes = s.queue.bytes, "status");
+    }
+}
+
+struct WriterState {
+    file: Option<SceneFile>,
+    latched: BTreeMap<String, Incoming>,
+    seen_frames: HashMap<String, HashSet<[u8; 32]>>,
+    last_stamp: HashMap<String, u64>,
+    last_seq: HashMap<String, u64>,
+    next_flush: Instant,
+    next_sync: Instant,
+}
+
+fn library() -> String {
+    format!("donkit-recorder {}", env!("CARGO_PKG_VERSION"))
+}
+
+fn file_options(cfg: &RecorderConfig) -> FileOptions {
+    FileOptions { compression: cfg.compression.to_mcap(), chunk_size_bytes: cfg.chunk_size_bytes }
+}
+
+fn writer_loop(sh: &Shared) {
+    let flush_every = Duration::from_millis(sh.cfg.flush_interval_ms);
+    let sync_every = Duration::from_millis(sh.cfg.fsync_interval_ms.max(sh.cfg.flush_interval_ms));
+    let mut st = WriterState {
+        file: None,
+        latched: BTreeMap::new(),
+        seen_frames: HashMap::new(),
+        last_stamp: HashMap::new(),
+        last_seq: HashMap::new(),
+        next_flush: Instant::now() + flush_every,
+        next_sync: Instant::now() + sync_every,
+    };
+    loop {
+        let deadline = st.next_flush.min(st.next_sync).min(Instant::now() + Duration::from_millis(100));
+        match sh.queue.pop_until(deadline) {
+            Some(Item::Msg(m)) => on_message(sh, &mut st, m),
+            Some(Item::Control(Control::Start(rec))) => {
+                finish_file(sh, &mut st);
+                open_file(sh, &mut st, rec);
+            }
+            Some(Item::Control(Control::Stop)) => finish_file(sh, &mut st),
+            Some(Item::Control(Control::Flush(tx))) => {
+                if let Some(f) = st.file.as_mut() {
+                    if let Err(e) = f.flush() {
+                        on_write_error(sh, &mut st, &e);
+                    }
+                }
+                let _ = tx.send(());
+            }
+            None if sh.queue.is_drained() => {
+                finish_file(sh, &mut st);
+                return;
+            }
+            None => {}
+        }
+        let now = Instant::now();
+        if now >= st.next_flush {
+            st.next_flush = now + flush_every;
+            if let Some(f) = st.file.as_mut() {
+                if let Err(e) = f.flush() {
+                    on_write_error(sh, &mut st, &e);
+                }
+            }
+        }
+        if now >= st.next_sync {
+            st.next_sync = now + sync_every;
+            if let Some(f) = st.file.as_mut() {
+                if let Err(e) = f.sync() {
+                    on_write_error(sh, &mut st, &e);
+                }
+            }
+        }
+    }
+}
+
+fn open_file(sh: &Shared, st: &mut WriterState, mut rec: SceneRecord) {
+    rec.part = next_part(&sh.cfg.output_dir, rec.id.as_str());
+    st.seen_frames.clear();
+    match SceneFile::create(&sh.cfg.output_dir, &rec, file_options(&sh.cfg), &library()) {
+        Ok(mut f) => {
+            let now = now_ns();
+            for m in st.latched.values() {
+                if let Err(e) = f.write(m, now) {
+                    on_write_error(sh, st, &e);
+                    return;
+                }
+            }
+            tracing::info!(scene = %rec.id, part = rec.part, file = %f.part_path().display(), "recording");
+            let mut s = sh.status();
+            s.state = "recording".into();
+            s.scene = Some(SceneStatus {
+                id: rec.id.to_string(),
+                kind: rec.kind.as_str().into(),
+                part: rec.part,
+                file: f.part_path().display().to_string(),
+                messages: 0,
+            });
+            st.file = Some(f);
+        }
+        Err(e) => on_write_error(sh, st, &e),
+    }
+}
+
+fn finish_file(sh: &Shared, st: &mut WriterState) {
+    let Some(f) = st.file.take() else { return };
+    let mut info = BTreeMap::new();
+    info.insert("tool".to_owned(), "donkit-recorder".to_owned());
+    info.insert("version".to_owned(), env!("CARGO_PKG_VERSION").to_owned());
+    info.insert("format_version".to_owned(), donkit_schemas::RECORDING_FORMAT_VERSION.to_string());
+    info.insert("recorder".to_owned(), sh.cfg.name.clone());
+    info.insert("end_time_ns".to_owned(), now_ns().to_string());
+    info.insert("messages".to_owned(), f.messages.to_string());
+    info.insert("settings".to_owned(), serde_json::to_string(&sh.cfg).unwrap_or_default());
+    {
+        let s = sh.status();
+        let counts: BTreeMap<&String, _> = s.topics.iter().collect();
+        info.insert("counts".to_owned(), serde_json::to_string(&counts).unwrap_or_default());
+    }
+    match f.finish(&info) {
+        Ok(path) => {
+            tracing::info!(file = %path.display(), "finished");
+            let mut s = sh.status();
+            s.files.push(path.display().to_string());
+            s.scene = None;
+            if s.state == "recording" {
+                s.state = "idle".into();
+            }
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "finishing the file failed; it stays as .part and is recovered at the next start");
+            let mut s = sh.status();
+            s.errors += 1;
+            s.last_error = Some(e.to_string());
+            s.state = "error".into();
+            s.scene = None;
+        }
+    }
+}
+
+fn on_write_error(sh: &Shared, st: &mut WriterState, e: &WriteError) {
+    let disk_full = e.is_disk_full();
+    let kept = st.file.take().map(SceneFile::abandon);
+    tracing::error!(
+        error = %e,
+        disk_full,
+        kept = ?kept,
+        "write failed: the scene is stopped; the file is kept up to its last complete chunk (recover it with `recorder recover`)"
+    );
+    let mut s = sh.status();
+    s.errors += 1;
+    s.last_error = Some(if disk_full { format!("disk full: {e}") } else { e.to_string() });
+    s.state = "error".into();
+    s.scene = None;
+}
+
+fn frame_hash(m: &Incoming) -> Option<[u8; 32]> {
+    match &m.encoding {
+        Encoding::Foxglove(MessageKind::RawImage) => {
+            let img: msg::RawImage = prost::Message::decode(m.payload.clone()).ok()?;
+            let v = RawImageView::new(&img).ok()?;
+            Some(frame_hash_raw(&v))
+        }
+        Encoding::Foxglove(MessageKind::CompressedImage) => {
+            let img: msg::CompressedImage = prost::Message::decode(m.payload.clone()).ok()?;
+            Some(frame_hash_compressed(&img.data))
+        }
+        _ => None,
+    }
+}
+
+fn on_message(sh: &Shared, st: &mut WriterState, m: Incoming) {
+    if let Some(seq) = m.seq {
+        if let Some(prev) = st.last_seq.insert(m.topic.clone(), seq) {
+            if seq > prev + 1 {
+                sh.status().topic(&m.topic).upstream_missed += seq - prev - 1;
+                tracing::warn!(topic = m.topic, missed = seq - prev - 1, "samples lost upstream (sequence gap)");
+            }
+        }
+    }
+    if let Some(k) = &m.latch_key {
+        st.latched.insert(k.clone(), m.clone());
+    }
+    let Some(file) = st.file.as_mut() else {
+        sh.status().topic(&m.topic).idle += 1;
+        return;
+    };
+    if m.is_image && sh.cfg.dedupe_stills && file.record.kind == SceneKind::Stills {
+        if let Some(h) = frame_hash(&m) {
+            if !st.seen_frames.entry(m.topic.clone()).or_default().insert(h) {
+                sh.status().topic(&m.topic).duplicates += 1;
+                tracing::info!(topic = m.topic, "exact duplicate still skipped");
+                return;
+            }
+        }
+    }
+    if let Some(prev) = st.last_stamp.insert(m.topic.clone(), m.publish_time_ns) {
+        if m.publish_time_ns < prev && m.latch_key.is_none() {
+            sh.status().topic(&m.topic).backwards += 1;
+            tracing::warn!(topic = m.topic, from_ns = prev, to_ns = m.publish_time_ns, "timestamp went backwards");
+        }
+    }
+    match file.write(&m, m.log_time_ns) {
+        Ok(()) => {
+            let mut s = sh.status();
+            let t = s.topic(&m.topic);
+            t.recorded += 1;
+            t.bytes += m.payload.len() as u64;
+            if let Some(sc) = s.scene.as_mut() {
+                sc.messages += 1;
+            }
+        }
+        Err(e) => {
+            sh.status().topic(&m.topic).write_failed += 1;
+            on_write_error(sh, st, &e);
+            return;
+        }
+    }
+    let split_size = sh.cfg.split_size_bytes > 0 && file.payload_bytes >= sh.cfg.split_size_bytes;
+    let split_time =
+        sh.cfg.split_duration_s > 0 && file.opened.elapsed() >= Duration::from_secs(sh.cfg.split_duration_s);
+    if split_size || split_time {
+        let rec = file.record.clone();
+        finish_file(sh, st);
+        open_file(sh, st, rec);
+    }
+}

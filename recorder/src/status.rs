@@ -1,0 +1,102 @@
+//! The recorder's status: counts per topic, queue depth, the open file,
+//! errors. Published as JSON on `<prefix>/@recorder/<name>/status` and
+//! answered to queries there and on the control key.
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// Counters of one topic.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct TopicStats {
+    /// Samples received.
+    pub received: u64,
+    /// Messages written to a file.
+    pub recorded: u64,
+    /// Rejected, by reason label (`invalid`, `undecodable`, `timestamp`, …).
+    pub rejected: BTreeMap<String, u64>,
+    /// Dropped because the queue was full (drop policy or small reserve exhausted).
+    pub dropped: u64,
+    /// Exact duplicate stills skipped.
+    pub duplicates: u64,
+    /// Received while no scene was recording.
+    pub idle: u64,
+    /// Payload bytes written.
+    pub bytes: u64,
+    /// Samples lost upstream (gaps in the attachment sequence numbers).
+    pub upstream_missed: u64,
+    /// Messages whose timestamp went backwards on this stream.
+    pub backwards: u64,
+    /// Lost to a write error (disk full).
+    pub write_failed: u64,
+}
+
+/// The scene being recorded.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct SceneStatus {
+    /// Scene id.
+    pub id: String,
+    /// `sequence` or `stills`.
+    pub kind: String,
+    /// Current part.
+    pub part: u32,
+    /// The file being written (`.part`).
+    pub file: String,
+    /// Messages in the current file.
+    pub messages: u64,
+}
+
+/// The queue between subscriber and writer.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct QueueStatus {
+    /// Items queued.
+    pub items: usize,
+    /// Bytes queued.
+    pub bytes: u64,
+    /// Highest bytes queued so far.
+    pub peak_bytes: u64,
+    /// Capacity in bytes (without the small-message reserve).
+    pub capacity_bytes: u64,
+}
+
+/// Everything the recorder reports.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Status {
+    /// Recorder name.
+    pub name: String,
+    /// `idle`, `recording` or `error`.
+    pub state: String,
+    /// The scene being recorded.
+    pub scene: Option<SceneStatus>,
+    /// Per-topic counters.
+    pub topics: BTreeMap<String, TopicStats>,
+    /// Queue depth.
+    pub queue: QueueStatus,
+    /// Files finished since start.
+    pub files: Vec<String>,
+    /// Files recovered at start-up.
+    pub recovered: Vec<String>,
+    /// The last error, if any.
+    pub last_error: Option<String>,
+    /// Number of errors.
+    pub errors: u64,
+    /// Messages per second written over the last status interval.
+    pub messages_per_s: f64,
+    /// Payload megabytes per second written over the last status interval.
+    pub mb_per_s: f64,
+}
+
+impl Status {
+    /// Counters of `topic`, created on first use.
+    pub fn topic(&mut self, topic: &str) -> &mut TopicStats {
+        if !self.topics.contains_key(topic) {
+            self.topics.insert(topic.to_owned(), TopicStats::default());
+        }
+        self.topics.get_mut(topic).expect("inserted above")
+    }
+
+    /// Sum of a counter over topics.
+    #[must_use]
+    pub fn total(&self, f: impl Fn(&TopicStats) -> u64) -> u64 {
+        self.topics.values().map(f).sum()
+    }
+}

@@ -1,0 +1,256 @@
+//! One MCAP file of a scene: `scene` record right after the header, latched
+//! static transforms and calibrations at the start, channels registered
+//! once, chunks closed on a timer and on size, fsync on a longer timer,
+//! `.part` while being written and renamed when finished.
+
+use crate::ingest::{Encoding, Incoming};
+use donkit_schemas::meta::{SceneRecord, MCAP_EXTENSION, PARTIAL_SUFFIX, RECORDER_RECORD, SCENE_RECORD};
+use donkit_schemas::msg::{MCAP_JSON, MCAP_PROTOBUF};
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use thiserror::Error;
+
+/// Writing a recording failed.
+#[derive(Debug, Error)]
+pub enum WriteError {
+    /// File system error (the path says which file).
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed (usually an I/O error underneath).
+    #[error("{path}: {source}")]
+    Mcap {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: mcap::McapError,
+    },
+}
+
+impl WriteError {
+    /// True when the underlying error is "no space left on device".
+    #[must_use]
+    pub fn is_disk_full(&self) -> bool {
+        let io = match self {
+            Self::Io { source, .. } => Some(source),
+            Self::Mcap { source: mcap::McapError::Io(e), .. } => Some(e),
+            Self::Mcap { .. } => None,
+        };
+        io.and_then(std::io::Error::raw_os_error) == Some(libc::ENOSPC)
+            || io.is_some_and(|e| e.kind() == std::io::ErrorKind::StorageFull)
+    }
+}
+
+/// Settings of a file.
+#[derive(Debug, Clone, Copy)]
+pub struct FileOptions {
+    /// Chunk compression.
+    pub compression: Option<mcap::Compression>,
+    /// Largest uncompressed chunk.
+    pub chunk_size_bytes: u64,
+}
+
+/// File name of part `part` of scene `id`: `<id>_<part:03>.mcap`.
+#[must_use]
+pub fn part_file_name(id: &str, part: u32) -> String {
+    format!("{id}_{part:03}.{MCAP_EXTENSION}")
+}
+
+/// The next free part number of scene `id` in `dir` (finished or unfinished files count).
+#[must_use]
+pub fn next_part(dir: &Path, id: &str) -> u32 {
+    let Ok(rd) = std::fs::read_dir(dir) else { return 0 };
+    let prefix = format!("{id}_");
+    rd.filter_map(Result::ok)
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let rest = name.strip_prefix(&prefix)?;
+            let num = rest.split('.').next()?;
+            (num.len() == 3).then(|| num.parse::<u32>().ok()).flatten()
+        })
+        .max()
+        .map_or(0, |p| p + 1)
+}
+
+/// An open scene file.
+pub struct SceneFile {
+    /// Final path.
+    pub path: PathBuf,
+    part_path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    sync_handle: File,
+    schemas: HashMap<String, u16>,
+    channels: HashMap<(String, Encoding), (u16, u32)>,
+    /// When the file was opened.
+    pub opened: Instant,
+    /// Bytes of message payload written.
+    pub payload_bytes: u64,
+    /// Messages written.
+    pub messages: u64,
+    /// Messages per topic.
+    pub per_topic: BTreeMap<String, u64>,
+    /// File length at the last completed flush (a crash keeps at least this).
+    pub flushed_len: u64,
+    /// The scene record of this file.
+    pub record: SceneRecord,
+}
+
+impl SceneFile {
+    /// Create `<dir>/<id>_<part>.mcap.part` with the scene record.
+    pub fn create(dir: &Path, record: &SceneRecord, opts: FileOptions, library: &str) -> Result<Self, WriteError> {
+        let path = dir.join(part_file_name(record.id.as_str(), record.part));
+        let part_path = PathBuf::from(format!("{}{PARTIAL_SUFFIX}", path.display()));
+        let io = |source| WriteError::Io { path: part_path.clone(), source };
+        std::fs::create_dir_all(dir).map_err(|source| WriteError::Io { path: dir.to_owned(), source })?;
+        let file = File::options().write(true).create_new(true).open(&part_path).map_err(io)?;
+        let sync_handle = file.try_clone().map_err(io)?;
+        let mc = |source| WriteError::Mcap { path: part_path.clone(), source };
+        let mut writer = mcap::WriteOptions::new()
+            .compression(opts.compression)
+            .chunk_size(Some(opts.chunk_size_bytes))
+            .profile("")
+            .library(library)
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(mc)?;
+        writer
+            .write_metadata(&mcap::records::Metadata { name: SCENE_RECORD.into(), metadata: record.to_map() })
+            .map_err(mc)?;
+        let mut f = Self {
+            path,
+            part_path,
+            writer,
+            sync_handle,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            opened: Instant::now(),
+            payload_bytes: 0,
+            messages: 0,
+            per_topic: BTreeMap::new(),
+            flushed_len: 0,
+            record: record.clone(),
+        };
+        // The scene record must survive a crash: write it out now.
+        f.flush()?;
+        Ok(f)
+    }
+
+    /// The `.part` path while writing.
+    #[must_use]
+    pub fn part_path(&self) -> &Path {
+        &self.part_path
+    }
+
+    fn channel(&mut self, topic: &str, enc: &Encoding) -> Result<u16, WriteError> {
+        if let Some((id, _)) = self.channels.get(&(topic.to_owned(), enc.clone())) {
+            return Ok(*id);
+        }
+        let part = self.part_path.clone();
+        let mc = move |source| WriteError::Mcap { path: part.clone(), source };
+        let (schema_id, msg_enc) = match enc {
+            Encoding::Foxglove(kind) => {
+                let s = kind.schema();
+                let id = match self.schemas.get(s.name) {
+                    Some(id) => *id,
+                    None => {
+                        let id = self.writer.add_schema(s.name, s.encoding, &s.data).map_err(&mc)?;
+                        self.schemas.insert(s.name.to_owned(), id);
+                        id
+                    }
+                };
+                (id, MCAP_PROTOBUF.to_owned())
+            }
+            Encoding::Json => (0, MCAP_JSON.to_owned()),
+            Encoding::Raw(e) => (0, e.clone()),
+        };
+        let id = self.writer.add_channel(schema_id, topic, &msg_enc, &BTreeMap::new()).map_err(&mc)?;
+        self.channels.insert((topic.to_owned(), enc.clone()), (id, 0));
+        Ok(id)
+    }
+
+    /// Write one message (log_time overridable for latched messages).
+    pub fn write(&mut self, m: &Incoming, log_time_ns: u64) -> Result<(), WriteError> {
+        let channel_id = self.channel(&m.topic, &m.encoding)?;
+        let entry = self.channels.get_mut(&(m.topic.clone(), m.encoding.clone())).expect("just registered");
+        let sequence = entry.1;
+        entry.1 = entry.1.wrapping_add(1);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence,
+            log_time: log_time_ns,
+            publish_time: m.publish_time_ns,
+        };
+        let part = self.part_path.clone();
+        self.writer
+            .write_to_known_channel(&header, &m.payload)
+            .map_err(|source| WriteError::Mcap { path: part, source })?;
+        self.messages += 1;
+        self.payload_bytes += m.payload.len() as u64;
+        *self.per_topic.entry(m.topic.clone()).or_default() += 1;
+        Ok(())
+    }
+
+    /// Close the open chunk and hand it to the OS (write(2)): survives a
+    /// crash of the process.
+    pub fn flush(&mut self) -> Result<(), WriteError> {
+        let part = self.part_path.clone();
+        self.writer.flush().map_err(|source| WriteError::Mcap { path: part, source })?;
+        self.flushed_len = self
+            .sync_handle
+            .metadata()
+            .map_err(|source| WriteError::Io { path: self.part_path.clone(), source })?
+            .len();
+        Ok(())
+    }
+
+    /// fsync: survives a power cut.
+    pub fn sync(&mut self) -> Result<(), WriteError> {
+        self.flush()?;
+        self.sync_handle.sync_data().map_err(|source| WriteError::Io { path: self.part_path.clone(), source })
+    }
+
+    /// Write the recorder record and the summary, sync, rename to the final name.
+    pub fn finish(mut self, info: &BTreeMap<String, String>) -> Result<PathBuf, WriteError> {
+        let part = self.part_path.clone();
+        let mc = |source| WriteError::Mcap { path: part.clone(), source };
+        self.writer
+            .write_metadata(&mcap::records::Metadata { name: RECORDER_RECORD.into(), metadata: info.clone() })
+            .map_err(mc)?;
+        self.writer.finish().map_err(mc)?;
+        let buf = self.writer.into_inner();
+        let file = buf.into_inner().map_err(|e| WriteError::Io { path: part.clone(), source: e.into_error() })?;
+        file.sync_all().map_err(|source| WriteError::Io { path: part.clone(), source })?;
+        drop(file);
+        std::fs::rename(&part, &self.path).map_err(|source| WriteError::Io { path: self.path.clone(), source })?;
+        if let Some(dir) = self.path.parent() {
+            // Persist the rename.
+            if let Ok(d) = File::open(dir) {
+                let _ = d.sync_all();
+            }
+        }
+        Ok(self.path)
+    }
+
+    /// Give up on the file after a write error: cut it back to the end of the
+    /// last complete flush (so it ends on a whole chunk: readable up to there,
+    /// and repairable by `recover` later) and leave it as `.part`.
+    pub fn abandon(self) -> PathBuf {
+        let len = self.flushed_len;
+        let part = self.part_path.clone();
+        let handle = self.sync_handle.try_clone();
+        // Dropping the mcap writer tries to finish it; on a full disk that
+        // fails partway, which the truncation below undoes.
+        drop(self.writer);
+        if let Ok(h) = handle {
+            let _ = h.set_len(len);
+            let _ = h.sync_all();
+        }
+        part
+    }
+}

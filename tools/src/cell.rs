@@ -1,0 +1,234 @@
+//! The simulated cell on Zenoh: publishes a [`SimScene`]'s messages with
+//! the conventions of recording.md (protobuf payloads with
+//! `application/protobuf;<schema>` encodings, congestion control *block*
+//! for images, *drop* and a higher priority for the robot pose, sequence
+//! numbers as attachments, static transforms re-published periodically so
+//! a recorder that starts later still gets them).
+
+use donkit_schemas::msg::MessageKind;
+use donkit_schemas::topics;
+use donkit_sim::cell::{Payload, SimMessage, SimScene};
+use std::collections::{BTreeMap, HashMap};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+/// Publishing failed.
+#[derive(Debug, Error)]
+#[error("zenoh: {what}: {reason}")]
+pub struct PublishError {
+    /// What was being done.
+    pub what: String,
+    /// Zenoh's message.
+    pub reason: String,
+}
+
+fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> PublishError {
+    let what = what.into();
+    move |e| PublishError { what, reason: e.to_string() }
+}
+
+/// Pacing and latching of a published scene.
+#[derive(Debug, Clone, Copy)]
+pub struct PublishOptions {
+    /// Playback speed against the message stamps (1 = real time, 0 = as fast as possible).
+    pub speed: f64,
+    /// Re-publish the latest static transforms this often (wall time).
+    pub latch_period: Duration,
+    /// Wait this long for a subscriber before the first message of each topic.
+    pub wait_for_subscriber: Duration,
+    /// Stamp messages with the current wall clock (live cell) instead of the
+    /// simulator's deterministic clock.
+    pub live_clock: bool,
+}
+
+impl Default for PublishOptions {
+    fn default() -> Self {
+        Self {
+            speed: 1.0,
+            latch_period: Duration::from_secs(1),
+            wait_for_subscriber: Duration::from_secs(5),
+            live_clock: false,
+        }
+    }
+}
+
+/// What was published: per message (topic, publish stamp, blake3 of payload).
+#[derive(Debug, Clone, Default)]
+pub struct Published {
+    /// Every message, in order.
+    pub messages: Vec<(String, u64, [u8; 32])>,
+    /// Messages per topic.
+    pub per_topic: BTreeMap<String, u64>,
+    /// Payload bytes.
+    pub bytes: u64,
+}
+
+struct Stream {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    seq: u64,
+}
+
+/// A Zenoh publisher of simulated messages.
+pub struct CellPublisher {
+    session: zenoh::Session,
+    prefix: String,
+    streams: HashMap<String, Stream>,
+}
+
+impl CellPublisher {
+    /// Open a session.
+    pub fn open(config: zenoh::Config, prefix: &str) -> Result<Self, PublishError> {
+        let session = zenoh::open(config).wait().map_err(zerr("open session"))?;
+        Ok(Self { session, prefix: prefix.to_owned(), streams: HashMap::new() })
+    }
+
+    /// The session.
+    #[must_use]
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    fn stream(&mut self, topic: &str, payload: Payload, wait: Duration) -> Result<&mut Stream, PublishError> {
+        if !self.streams.contains_key(topic) {
+            let key = topics::key_from_topic(&self.prefix, topic)
+                .map_err(|e| PublishError { what: format!("topic {topic}"), reason: e.to_string() })?;
+            let encoding = match payload {
+                Payload::Protobuf(k) => k.zenoh_encoding(),
+                Payload::Json => donkit_schemas::msg::ZENOH_JSON.to_owned(),
+            };
+            let is_tf = topic == topics::TF;
+            let is_image = matches!(payload, Payload::Protobuf(MessageKind::RawImage | MessageKind::CompressedImage));
+            let publisher = self
+                .session
+                .declare_publisher(key.clone())
+                .encoding(encoding)
+                .congestion_control(if is_tf { CongestionControl::Drop } else { CongestionControl::Block })
+                .priority(if is_tf {
+                    Priority::InteractiveHigh
+                } else if is_image {
+                    Priority::DataLow
+                } else {
+                    Priority::Data
+                })
+                .wait()
+                .map_err(zerr(format!("declare publisher {key}")))?;
+            let t0 = Instant::now();
+            while t0.elapsed() < wait {
+                if publisher.matching_status().wait().map(|s| s.matching()).unwrap_or(false) {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            self.streams.insert(topic.to_owned(), Stream { publisher, seq: 0 });
+        }
+        Ok(self.streams.get_mut(topic).expect("inserted above"))
+    }
+
+    /// Publish one message with its sequence number attached.
+    pub fn publish(&mut self, m: &SimMessage, wait: Duration) -> Result<(), PublishError> {
+        let s = self.stream(&m.topic, m.payload, wait)?;
+        let seq = s.seq;
+        s.seq += 1;
+        s.publisher
+            .put(m.data.clone())
+            .attachment(donkit_schemas::msg::seq_attachment(seq).to_vec())
+            .wait()
+            .map_err(zerr(format!("put {}", m.topic)))
+    }
+
+    /// Publish a whole scene, paced by its stamps.
+    pub fn publish_scene(&mut self, sim: &SimScene, opts: PublishOptions) -> Result<Published, PublishError> {
+        let mut out = Published::default();
+        let t0 = Instant::now();
+        let mut first_stamp = None;
+        let mut last_static: Option<SimMessage> = None;
+        let mut last_latch = Instant::now();
+        let offset = if opts.live_clock {
+            let now = donkit_recorder::daemon::now_ns();
+            Some(now.saturating_sub(sim.frame_stamp_ns(0)) as i128)
+        } else {
+            None
+        };
+        for mut m in sim.messages() {
+            if let Some(off) = offset {
+                m = restamp(&m, off);
+            }
+            let first = *first_stamp.get_or_insert(m.stamp_ns);
+            if opts.speed > 0.0 {
+                let due = Duration::from_secs_f64((m.stamp_ns.saturating_sub(first)) as f64 * 1e-9 / opts.speed);
+                if let Some(rest) = due.checked_sub(t0.elapsed()) {
+                    std::thread::sleep(rest);
+                }
+            }
+            if m.topic == topics::TF_STATIC {
+                last_static = Some(m.clone());
+            } else if last_latch.elapsed() >= opts.latch_period {
+                if let Some(s) = &last_static {
+                    self.publish(s, opts.wait_for_subscriber)?;
+                    out.record(s);
+                }
+                last_latch = Instant::now();
+            }
+            self.publish(&m, opts.wait_for_subscriber)?;
+            out.record(&m);
+        }
+        Ok(out)
+    }
+
+    /// Close the session.
+    pub fn close(self) {
+        drop(self.streams);
+        let _ = self.session.close().wait();
+    }
+}
+
+impl Published {
+    fn record(&mut self, m: &SimMessage) {
+        self.messages.push((m.topic.clone(), m.stamp_ns, *blake3::hash(&m.data).as_bytes()));
+        *self.per_topic.entry(m.topic.clone()).or_default() += 1;
+        self.bytes += m.data.len() as u64;
+    }
+}
+
+/// Shift a message's timestamps by `offset_ns` (re-encoding it).
+fn restamp(m: &SimMessage, offset_ns: i128) -> SimMessage {
+    use donkit_schemas::msg::{self, CameraCalibration, CompressedImage, FrameTransforms, RawImage};
+    let shift = |ts: &mut Option<msg::Timestamp>| {
+        if let Some(t) = ts.as_mut() {
+            let ns = (i128::from(t.total_nanos()) + offset_ns).max(0) as u64;
+            *t = donkit_schemas::timestamp_from_ns(ns);
+        }
+    };
+    let stamp_ns = (i128::from(m.stamp_ns) + offset_ns).max(0) as u64;
+    let data = match m.payload {
+        Payload::Protobuf(MessageKind::RawImage) => {
+            let mut x: RawImage = prost::Message::decode(&m.data[..]).expect("simulator output decodes");
+            shift(&mut x.timestamp);
+            msg::encode(&x)
+        }
+        Payload::Protobuf(MessageKind::CompressedImage) => {
+            let mut x: CompressedImage = prost::Message::decode(&m.data[..]).expect("simulator output decodes");
+            shift(&mut x.timestamp);
+            msg::encode(&x)
+        }
+        Payload::Protobuf(MessageKind::CameraCalibration) => {
+            let mut x: CameraCalibration = prost::Message::decode(&m.data[..]).expect("simulator output decodes");
+            shift(&mut x.timestamp);
+            msg::encode(&x)
+        }
+        Payload::Protobuf(MessageKind::FrameTransforms) => {
+            let mut x: FrameTransforms = prost::Message::decode(&m.data[..]).expect("simulator output decodes");
+            x.transforms.iter_mut().for_each(|t| shift(&mut t.timestamp));
+            msg::encode(&x)
+        }
+        Payload::Json => {
+            let mut v: serde_json::Value = serde_json::from_slice(&m.data).expect("simulator JSON parses");
+            v["stamp_ns"] = serde_json::json!(stamp_ns);
+            v.to_string().into_bytes()
+        }
+        Payload::Protobuf(_) => m.data.clone(),
+    };
+    SimMessage { topic: m.topic.clone(), payload: m.payload, stamp_ns, data }
+}
