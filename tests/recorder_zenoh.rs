@@ -93,8 +93,7 @@ fn run_scenes(rec: &Recorder, cell: &mut CellPublisher, dir: &Path) -> Vec<(Publ
     let mut out = Vec::new();
     let mut expected = 0;
     for (sim, kind) in [(&seq, SceneKind::Sequence), (&stills, SceneKind::Stills)] {
-        rec.start_scene(&SceneRequest { id: sim.spec.id.to_string(), kind, role: None, extra: Default::default() })
-            .unwrap();
+        rec.start_scene(&SceneRequest::new(sim.spec.id.as_str(), kind)).unwrap();
         let p = cell.publish_scene(sim, fast()).unwrap();
         expected += p.messages.len() as u64;
         wait_for(rec, expected);
@@ -221,13 +220,7 @@ fn bad_input_is_counted_and_never_stops_the_recording() {
     let rec =
         Recorder::start(recorder_cfg(dir.path()), SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap())
             .unwrap();
-    rec.start_scene(&SceneRequest {
-        id: "bad".into(),
-        kind: SceneKind::Sequence,
-        role: None,
-        extra: Default::default(),
-    })
-    .unwrap();
+    rec.start_scene(&SceneRequest::new("bad", SceneKind::Sequence)).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
     let raw_enc = MessageKind::RawImage.zenoh_encoding();
     let img = |w: u32, h: u32, step: u32, enc: &str, len: usize, stamp_ns: u64| -> Vec<u8> {

@@ -69,6 +69,12 @@ pub struct SceneRequest {
 }
 
 impl SceneRequest {
+    /// A request with role `fold` and no extra keys.
+    #[must_use]
+    pub fn new(id: &str, kind: SceneKind) -> Self {
+        Self { id: id.to_owned(), kind, role: None, extra: BTreeMap::new() }
+    }
+
     fn record(&self) -> Result<SceneRecord, RecorderError> {
         let id = SceneId::sanitize(&self.id).map_err(|e| RecorderError::BadRequest { reason: e.to_string() })?;
         let role = match &self.role {
@@ -117,20 +123,16 @@ impl Shared {
         s
     }
 
-    fn on_sample(&self, key: &str, encoding: &str, payload: Bytes, attachment: Option<Vec<u8>>) {
+    fn on_sample(&self, key: &str, encoding: &str, payload: Bytes, attachment: Option<&[u8]>) {
         let now = now_ns();
-        match ingest(&self.ingest, key, encoding, payload, attachment.as_deref(), now) {
+        match ingest(&self.ingest, key, encoding, payload, attachment, now) {
             Ok(m) => {
                 let topic = m.topic.clone();
                 let size = m.size();
                 self.status().topic(&topic).received += 1;
-                match self.queue.push(Item::Msg(m), size, self.cfg.overflow) {
-                    Pushed::Queued => {}
-                    Pushed::Dropped => {
-                        self.status().topic(&topic).dropped += 1;
-                        tracing::warn!(topic, bytes = size, "queue full: message dropped");
-                    }
-                    Pushed::Closed => {}
+                if self.queue.push(Item::Msg(m), size, self.cfg.overflow) == Pushed::Dropped {
+                    self.status().topic(&topic).dropped += 1;
+                    tracing::warn!(topic, bytes = size, "queue full: message dropped");
                 }
             }
             Err(rej) => {
@@ -202,7 +204,7 @@ impl Recorder {
                 .callback(move |sample: zenoh::sample::Sample| {
                     let payload = Bytes::from(sample.payload().to_bytes().into_owned());
                     let att = sample.attachment().map(|a| a.to_bytes().into_owned());
-                    sh.on_sample(sample.key_expr().as_str(), &sample.encoding().to_string(), payload, att);
+                    sh.on_sample(sample.key_expr().as_str(), &sample.encoding().to_string(), payload, att.as_deref());
                 })
                 .wait()
                 .map_err(|e| zerr(&format!("subscribe {ke}"), e))?;
@@ -298,6 +300,7 @@ impl Recorder {
 
     /// Stop subscribing, write out everything queued, finish the open file
     /// and close the session.
+    #[must_use]
     pub fn shutdown(mut self) -> Status {
         for s in self.subscribers.drain(..) {
             let _ = s.undeclare().wait();
@@ -409,7 +412,7 @@ fn writer_loop(sh: &Shared) {
     loop {
         let deadline = st.next_flush.min(st.next_sync).min(Instant::now() + Duration::from_millis(100));
         match sh.queue.pop_until(deadline) {
-            Some(Item::Msg(m)) => on_message(sh, &mut st, m),
+            Some(Item::Msg(m)) => on_message(sh, &mut st, &m),
             Some(Item::Control(Control::Start(rec))) => {
                 finish_file(sh, &mut st);
                 open_file(sh, &mut st, rec);
@@ -544,7 +547,7 @@ fn frame_hash(m: &Incoming) -> Option<[u8; 32]> {
     }
 }
 
-fn on_message(sh: &Shared, st: &mut WriterState, m: Incoming) {
+fn on_message(sh: &Shared, st: &mut WriterState, m: &Incoming) {
     if let Some(seq) = m.seq {
         if let Some(prev) = st.last_seq.insert(m.topic.clone(), seq) {
             if seq > prev + 1 {
@@ -561,7 +564,7 @@ fn on_message(sh: &Shared, st: &mut WriterState, m: Incoming) {
         return;
     };
     if m.is_image && sh.cfg.dedupe_stills && file.record.kind == SceneKind::Stills {
-        if let Some(h) = frame_hash(&m) {
+        if let Some(h) = frame_hash(m) {
             if !st.seen_frames.entry(m.topic.clone()).or_default().insert(h) {
                 sh.status().topic(&m.topic).duplicates += 1;
                 tracing::info!(topic = m.topic, "exact duplicate still skipped");
@@ -575,7 +578,7 @@ fn on_message(sh: &Shared, st: &mut WriterState, m: Incoming) {
             tracing::warn!(topic = m.topic, from_ns = prev, to_ns = m.publish_time_ns, "timestamp went backwards");
         }
     }
-    match file.write(&m, m.log_time_ns) {
+    match file.write(m, m.log_time_ns) {
         Ok(()) => {
             let mut s = sh.status();
             let t = s.topic(&m.topic);

@@ -280,7 +280,11 @@ mod tests {
     use donkit_schemas::msg::RawImage;
 
     fn settings() -> IngestSettings {
-        IngestSettings { prefix: "cell".into(), clock_offset_ns: Default::default(), max_future_ns: 60_000_000_000 }
+        IngestSettings {
+            prefix: "cell".into(),
+            clock_offset_ns: std::collections::BTreeMap::new(),
+            max_future_ns: 60_000_000_000,
+        }
     }
     const NOW: u64 = 1_765_000_000_000_000_000;
 

@@ -17,7 +17,7 @@
 //! let cfg = RecorderConfig { output_dir: "recordings".into(), ..RecorderConfig::default() };
 //! let zenoh = SessionSpec::loopback_peer(Some(7447), &[]).build(None)?;
 //! let rec = Recorder::start(cfg, zenoh)?;
-//! rec.start_scene(&SceneRequest { id: "bin-01".into(), kind: SceneKind::Stills, role: None, extra: Default::default() })?;
+//! rec.start_scene(&SceneRequest::new("bin-01", SceneKind::Stills))?;
 //! std::thread::sleep(std::time::Duration::from_secs(10));
 //! let status = rec.shutdown();
 //! println!("{} files", status.files.len());

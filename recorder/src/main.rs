@@ -190,7 +190,7 @@ fn run() -> anyhow::Result<ExitCode> {
             let stop = signals()?;
             let rec = Recorder::start(cfg, zc)?;
             if let Some(id) = scene {
-                rec.start_scene(&SceneRequest { id, kind: parse_kind(&kind)?, role, extra: Default::default() })?;
+                rec.start_scene(&SceneRequest { role, ..SceneRequest::new(&id, parse_kind(&kind)?) })?;
             }
             wait(&stop, None);
             Ok(finish(rec))
@@ -200,7 +200,7 @@ fn run() -> anyhow::Result<ExitCode> {
             let zc = common.zenoh.build(cfg.zenoh_config.as_deref())?;
             let stop = signals()?;
             let rec = Recorder::start(cfg, zc)?;
-            rec.start_scene(&SceneRequest { id: scene, kind: parse_kind(&kind)?, role, extra: Default::default() })?;
+            rec.start_scene(&SceneRequest { role, ..SceneRequest::new(&scene, parse_kind(&kind)?) })?;
             wait(&stop, (duration > 0.0).then(|| Duration::from_secs_f64(duration)));
             rec.stop_scene()?;
             Ok(finish(rec))

@@ -130,41 +130,37 @@ pub fn recover(input: &Path, compression: Option<mcap::Compression>) -> Result<R
                         channels.insert(c.id, c);
                     }
                     Record::Message { header, data } => {
-                        let cid = match new_channel.get(&header.channel_id) {
-                            Some(id) => *id,
-                            None => {
-                                let Some(c) = channels.get(&header.channel_id) else {
-                                    tail = Some(format!("message on unknown channel {}", header.channel_id));
+                        let cid = if let Some(id) = new_channel.get(&header.channel_id) {
+                            *id
+                        } else {
+                            let Some(c) = channels.get(&header.channel_id) else {
+                                tail = Some(format!("message on unknown channel {}", header.channel_id));
+                                break 'outer;
+                            };
+                            let sid = if c.schema_id == 0 {
+                                0
+                            } else if let Some(id) = new_schema.get(&c.schema_id) {
+                                *id
+                            } else {
+                                let Some((name, enc, sdata)) = schemas.get(&c.schema_id) else {
+                                    tail = Some(format!("channel {} refers to unknown schema {}", c.id, c.schema_id));
                                     break 'outer;
                                 };
-                                let sid = if c.schema_id == 0 {
-                                    0
-                                } else if let Some(id) = new_schema.get(&c.schema_id) {
-                                    *id
-                                } else {
-                                    let Some((name, enc, sdata)) = schemas.get(&c.schema_id) else {
-                                        tail =
-                                            Some(format!("channel {} refers to unknown schema {}", c.id, c.schema_id));
-                                        break 'outer;
-                                    };
-                                    let id = w.add_schema(name, enc, sdata).map_err(mc)?;
-                                    new_schema.insert(c.schema_id, id);
-                                    id
-                                };
-                                let id = w.add_channel(sid, &c.topic, &c.message_encoding, &c.metadata).map_err(mc)?;
-                                new_channel.insert(header.channel_id, id);
+                                let id = w.add_schema(name, enc, sdata).map_err(mc)?;
+                                new_schema.insert(c.schema_id, id);
                                 id
-                            }
+                            };
+                            let id = w.add_channel(sid, &c.topic, &c.message_encoding, &c.metadata).map_err(mc)?;
+                            new_channel.insert(header.channel_id, id);
+                            id
                         };
                         let h = mcap::records::MessageHeader { channel_id: cid, ..header };
                         w.write_to_known_channel(&h, &data).map_err(mc)?;
                         messages += 1;
                     }
-                    Record::Metadata(m) => {
-                        if m.name != RECORDER_RECORD {
-                            w.write_metadata(&m).map_err(mc)?;
-                            metadata += 1;
-                        }
+                    Record::Metadata(m) if m.name != RECORDER_RECORD => {
+                        w.write_metadata(&m).map_err(mc)?;
+                        metadata += 1;
                     }
                     Record::Attachment { header, data, .. } => {
                         let a = mcap::Attachment {

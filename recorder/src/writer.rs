@@ -156,13 +156,12 @@ impl SceneFile {
         let (schema_id, msg_enc) = match enc {
             Encoding::Foxglove(kind) => {
                 let s = kind.schema();
-                let id = match self.schemas.get(s.name) {
-                    Some(id) => *id,
-                    None => {
-                        let id = self.writer.add_schema(s.name, s.encoding, &s.data).map_err(&mc)?;
-                        self.schemas.insert(s.name.to_owned(), id);
-                        id
-                    }
+                let id = if let Some(id) = self.schemas.get(s.name) {
+                    *id
+                } else {
+                    let id = self.writer.add_schema(s.name, s.encoding, &s.data).map_err(&mc)?;
+                    self.schemas.insert(s.name.to_owned(), id);
+                    id
                 };
                 (id, MCAP_PROTOBUF.to_owned())
             }
@@ -240,6 +239,7 @@ impl SceneFile {
     /// Give up on the file after a write error: cut it back to the end of the
     /// last complete flush (so it ends on a whole chunk: readable up to there,
     /// and repairable by `recover` later) and leave it as `.part`.
+    #[must_use]
     pub fn abandon(self) -> PathBuf {
         let len = self.flushed_len;
         let part = self.part_path.clone();

@@ -116,7 +116,7 @@ impl CellPublisher {
                 .map_err(zerr(format!("declare publisher {key}")))?;
             let t0 = Instant::now();
             while t0.elapsed() < wait {
-                if publisher.matching_status().wait().map(|s| s.matching()).unwrap_or(false) {
+                if publisher.matching_status().wait().is_ok_and(|s| s.matching()) {
                     break;
                 }
                 std::thread::sleep(Duration::from_millis(10));

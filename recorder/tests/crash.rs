@@ -1,0 +1,199 @@
+//! Crash safety with the real binary: `kill -9` mid-recording, then
+//! `recorder recover`, keeps every message received up to at least
+//! (kill time − flush interval); a restarted daemon recovers leftovers by
+//! itself; a full disk stops the scene with a clear error and leaves a
+//! file that ends on a whole chunk.
+
+use donkit_recorder::config::RecorderConfig;
+use donkit_recorder::daemon::{now_ns, Recorder, SceneRequest};
+use donkit_recorder::zconf::{free_port, SessionSpec};
+use donkit_schemas::meta::SceneKind;
+use donkit_schemas::msg::{self, MessageKind, RawImage};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+const FLUSH_MS: u64 = 200;
+
+fn image(i: u64, stamp_ns: u64, w: u32, h: u32) -> Vec<u8> {
+    let mut data = vec![0u8; (w * h * 3) as usize];
+    for (k, b) in data.iter_mut().enumerate() {
+        *b = (k as u64 ^ i.wrapping_mul(2_654_435_761)) as u8;
+    }
+    msg::encode(&RawImage {
+        timestamp: Some(donkit_schemas::timestamp_from_ns(stamp_ns)),
+        frame_id: "cam".into(),
+        width: w,
+        height: h,
+        step: w * 3,
+        encoding: "rgb8".into(),
+        data: data.into(),
+    })
+}
+
+fn spawn_recorder(dir: &Path, port: u16, scene: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_recorder"))
+        .args(["record", "--scene", scene, "--kind", "sequence", "--output"])
+        .arg(dir)
+        .args(["--flush-interval-ms", &FLUSH_MS.to_string(), "--mode", "peer", "--no-multicast", "--listen"])
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawning the recorder binary")
+}
+
+/// Publish images at ~50 Hz until `stop_after`, returning (wall ns at put, stamp ns) per message.
+fn publish_for(port: u16, stop_after: Duration) -> (zenoh::Session, Vec<(u64, u64)>) {
+    let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
+    let p = s
+        .declare_publisher("cell/cam/color/image")
+        .encoding(MessageKind::RawImage.zenoh_encoding())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .unwrap();
+    let t0 = Instant::now();
+    while !p.matching_status().wait().unwrap().matching() {
+        assert!(t0.elapsed() < Duration::from_secs(20), "recorder never subscribed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let t0 = Instant::now();
+    let mut sent = Vec::new();
+    let mut i = 0;
+    while t0.elapsed() < stop_after {
+        let stamp = now_ns();
+        p.put(image(i, stamp, 64, 48)).wait().unwrap();
+        sent.push((now_ns(), stamp));
+        i += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (s, sent)
+}
+
+fn stamps_in(path: &Path) -> Vec<u64> {
+    let buf = std::fs::read(path).unwrap();
+    mcap::MessageStream::new(&buf).unwrap().map(|m| m.unwrap().publish_time).collect()
+}
+
+#[test]
+fn kill_9_then_recover_keeps_everything_older_than_the_flush_interval() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut child = spawn_recorder(dir.path(), port, "crash");
+    let (session, sent) = publish_for(port, Duration::from_millis(2500));
+    let kill_ns = now_ns();
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    session.close().wait().unwrap();
+
+    let part = dir.path().join("crash_000.mcap.part");
+    assert!(part.exists(), "the unfinished file keeps its temporary name");
+    let out = Command::new(env!("CARGO_BIN_EXE_recorder")).arg("recover").arg(&part).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let fixed = dir.path().join("crash_000.mcap");
+    assert!(fixed.exists() && !part.exists());
+    let got: std::collections::HashSet<u64> = stamps_in(&fixed).into_iter().collect();
+    // Received by t is on disk by t + queue latency + flush interval; allow 150 ms of latency.
+    let horizon = kill_ns - (FLUSH_MS + 150) * 1_000_000;
+    let must: Vec<u64> = sent.iter().filter(|(put, _)| *put < horizon).map(|x| x.1).collect();
+    assert!(must.len() > 50, "published {} before the horizon", must.len());
+    let missing: Vec<&u64> = must.iter().filter(|s| !got.contains(s)).collect();
+    assert!(missing.is_empty(), "{} of {} messages lost: {missing:?}", missing.len(), must.len());
+    // And the recovered file is a proper MCAP with summary and the scene record.
+    let buf = std::fs::read(&fixed).unwrap();
+    let summary = mcap::Summary::read(&buf).unwrap().expect("summary rebuilt");
+    assert!(summary.metadata_indexes.iter().any(|m| m.name == "scene"));
+    assert_eq!(summary.stats.unwrap().message_count as usize, got.len());
+}
+
+#[test]
+fn a_restarted_daemon_recovers_leftovers_before_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut child = spawn_recorder(dir.path(), port, "again");
+    let (session, sent) = publish_for(port, Duration::from_millis(1200));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    session.close().wait().unwrap();
+    let cfg = RecorderConfig { output_dir: dir.path().to_owned(), status_interval_ms: 0, ..RecorderConfig::default() };
+    let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(free_port()), &[]).build(None).unwrap()).unwrap();
+    let st = rec.status();
+    assert_eq!(st.recovered.len(), 1, "{st:?}");
+    // A new recording of the same scene continues the part numbering.
+    rec.start_scene(&SceneRequest::new("again", SceneKind::Sequence)).unwrap();
+    rec.flush().unwrap();
+    let st = rec.shutdown();
+    assert!(st.files[0].ends_with("again_001.mcap"), "{:?}", st.files);
+    let n = stamps_in(&dir.path().join("again_000.mcap")).len();
+    assert!(n > 0 && n <= sent.len());
+}
+
+fn tmpfs(dir: &Path, bytes: u64) -> Option<TmpfsGuard> {
+    let ok = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", &format!("size={bytes}"), "tmpfs"])
+        .arg(dir)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    ok.then(|| TmpfsGuard(dir.to_owned()))
+}
+
+struct TmpfsGuard(PathBuf);
+
+impl Drop for TmpfsGuard {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn disk_full_stops_the_scene_with_a_clear_error_and_a_readable_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(_mount) = tmpfs(dir.path(), 3 << 20) else {
+        // Mounting needs root; CI runs as root, so there this test always runs.
+        assert!(std::env::var_os("CI").is_none(), "CI must be able to mount a tmpfs for the disk-full test");
+        eprintln!("skipped: cannot mount a tmpfs here (needs root)");
+        return;
+    };
+    let port = free_port();
+    let cfg = RecorderConfig {
+        output_dir: dir.path().to_owned(),
+        status_interval_ms: 0,
+        flush_interval_ms: 50,
+        compression: donkit_recorder::config::Compression::None,
+        ..RecorderConfig::default()
+    };
+    let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
+    rec.start_scene(&SceneRequest::new("full", SceneKind::Sequence)).unwrap();
+    let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
+    let p =
+        s.declare_publisher("cell/cam/color/image").encoding(MessageKind::RawImage.zenoh_encoding()).wait().unwrap();
+    let t0 = Instant::now();
+    while !p.matching_status().wait().unwrap().matching() {
+        assert!(t0.elapsed() < Duration::from_secs(10));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut i = 0;
+    let t0 = Instant::now();
+    while rec.status().state != "error" {
+        assert!(t0.elapsed() < Duration::from_secs(20), "the disk never filled: {:?}", rec.status());
+        p.put(image(i, now_ns(), 160, 120)).wait().unwrap();
+        i += 1;
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let st = rec.shutdown();
+    s.close().wait().unwrap();
+    let err = st.last_error.clone().unwrap();
+    assert!(err.starts_with("disk full:") && err.contains("full_000.mcap.part"), "{err}");
+    let t = &st.topics["/cam/color/image"];
+    assert!(t.recorded > 5, "{t:?}");
+    // The file ends on a whole chunk: copy it off the full disk and recover it.
+    let part = dir.path().join("full_000.mcap.part");
+    let elsewhere = tempfile::tempdir().unwrap();
+    let copy = elsewhere.path().join("full_000.mcap.part");
+    std::fs::copy(&part, &copy).unwrap();
+    let r = donkit_recorder::recover::recover(&copy, None).unwrap();
+    assert!(r.tail.is_none(), "no torn chunk after truncation: {:?}", r.tail);
+    assert!(r.messages > 0 && r.messages <= t.recorded, "{r:?} vs {t:?}");
+}
