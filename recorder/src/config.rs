@@ -196,3 +196,14 @@ mod tests {
         assert!(toml::from_str::<RecorderConfig>("nmae = 1").is_err(), "unknown keys are errors");
     }
 }
+
+#[cfg(test)]
+mod example_tests {
+    #[test]
+    fn the_shipped_example_parses() {
+        let text = include_str!("../dist/recorder.toml");
+        let cfg: super::RecorderConfig = toml::from_str(text).unwrap();
+        cfg.validate().unwrap();
+        assert_eq!(cfg.output_dir, std::path::PathBuf::from("/var/lib/donkit/recordings"));
+    }
+}

@@ -1,13 +1,20 @@
 //! `donkit-demo`: the main job on the embedded default — the simulated cell
-//! writing a set of recordings (grows into cell → Zenoh → recorder →
-//! preprocess as the pipeline lands).
+//! publishing over Zenoh (loopback peers, multicast scouting off), the
+//! recorder writing one MCAP file per scene, driven by a cell controller
+//! over the recorder's Zenoh control queryable.
 
+use anyhow::Context;
 use clap::Parser;
-use donkit_sim::cell::CellSettings;
-use donkit_sim::mcap_out::McapOptions;
+use donkit_recorder::config::RecorderConfig;
+use donkit_recorder::daemon::Recorder;
+use donkit_recorder::zconf::{free_port, SessionSpec};
+use donkit_sim::cell::{CellSettings, SimScene};
+use donkit_tools::cell::{CellPublisher, PublishOptions};
 use donkit_tools::simcli;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 #[derive(Parser)]
 #[command(version, about = "Run the pipeline end to end on the simulated cell")]
@@ -27,19 +34,87 @@ struct Cli {
     /// Bin configurations of the stills scene.
     #[arg(long, default_value_t = 12)]
     stills: u32,
+    /// Playback speed of the cell (0 = as fast as possible).
+    #[arg(long, default_value_t = 0.0)]
+    speed: f64,
+}
+
+fn control(session: &zenoh::Session, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
+    let t0 = Instant::now();
+    loop {
+        let replies = session
+            .get("cell/@recorder/demo/control")
+            .payload(body.to_string())
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh get: {e}"))?;
+        if let Ok(r) = replies.recv() {
+            let s = r.result().map_err(|e| anyhow::anyhow!("error reply: {e:?}"))?;
+            let v: serde_json::Value = serde_json::from_slice(&s.payload().to_bytes())?;
+            anyhow::ensure!(v["ok"] == true, "recorder refused {body}: {v}");
+            return Ok(v);
+        }
+        anyhow::ensure!(t0.elapsed() < Duration::from_secs(20), "the recorder does not answer on its control key");
+    }
 }
 
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
+    let t0 = Instant::now();
     let mut settings = CellSettings::default();
     settings.wrist.rate_hz = cli.wrist_rate;
     let scenes = simcli::scenes_from_counts(cli.sequences, cli.frames, cli.stills);
-    let rec = cli.out.join("recordings");
-    let t0 = std::time::Instant::now();
-    let rows = simcli::write_all(&settings, &scenes, &rec, McapOptions::default())?;
-    println!("simulated cell -> {} ({:.1} s)", rec.display(), t0.elapsed().as_secs_f64());
-    for (id, n, bytes) in &rows {
-        println!("  {id:<12} {n:>6} messages {:>8.1} MB", *bytes as f64 / 1e6);
+    let rec_dir = cli.out.join("recordings");
+    std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;
+
+    // The recorder listens on a free loopback port; the cell connects to it.
+    let port = free_port();
+    let cfg = RecorderConfig {
+        name: "demo".into(),
+        output_dir: rec_dir.clone(),
+        status_interval_ms: 0,
+        ..RecorderConfig::default()
+    };
+    let recorder = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None)?)?;
+    let mut cell = CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None)?, "cell")?;
+    let opts = PublishOptions { speed: cli.speed, ..PublishOptions::default() };
+    println!("simulated cell -> zenoh (tcp/127.0.0.1:{port}) -> recorder -> {}", rec_dir.display());
+    let mut published = 0u64;
+    for spec in &scenes {
+        let sim = SimScene::new(&settings, spec);
+        control(
+            cell.session(),
+            &serde_json::json!({"cmd": "start", "id": spec.id.as_str(), "kind": spec.kind, "role": spec.role.as_str()}),
+        )?;
+        let p = cell.publish_scene(&sim, opts)?;
+        published += p.messages.len() as u64;
+        // Wait until the recorder has handled everything published so far.
+        let t = Instant::now();
+        while {
+            let s = recorder.status();
+            s.total(|t| t.recorded + t.duplicates + t.dropped) < published
+        } {
+            anyhow::ensure!(t.elapsed() < Duration::from_secs(60), "recorder fell behind: {:?}", recorder.status());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        control(cell.session(), &serde_json::json!({"cmd": "stop"}))?;
+        println!("  {:<12} {:>6} messages published", spec.id.as_str(), p.messages.len());
+    }
+    recorder.flush()?;
+    cell.close();
+    let status = recorder.shutdown();
+    anyhow::ensure!(status.errors == 0, "recorder errors: {:?}", status.last_error);
+    println!(
+        "recorded {} messages in {} files ({} duplicate stills skipped, {} dropped) in {:.1} s",
+        status.total(|t| t.recorded),
+        status.files.len(),
+        status.total(|t| t.duplicates),
+        status.total(|t| t.dropped),
+        t0.elapsed().as_secs_f64()
+    );
+    for f in &status.files {
+        let len = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
+        println!("  {f} ({:.1} MB)", len as f64 / 1e6);
     }
     println!("open any of them in Foxglove (File > Open local file): no plugin needed");
     Ok(ExitCode::SUCCESS)

@@ -1,0 +1,306 @@
+//! `bench-recorder`: sustained throughput of the recorder binary at
+//! increasing offered load (simulated RGB-D cameras at 30 Hz over Zenoh on
+//! loopback), with drops, queue peak and peak RSS, next to `dd` writing the
+//! same bytes with the same sync cadence in the same run.
+//!
+//! A level "holds" when, over the whole window, the recorder wrote every
+//! offered message and dropped none.
+
+use anyhow::Context;
+use clap::Parser;
+use donkit_recorder::zconf::{free_port, SessionSpec};
+use donkit_schemas::msg::{self, MessageKind, RawImage};
+use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::motion::PathKind;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+#[derive(Parser)]
+#[command(about = "Recorder throughput benchmark")]
+struct Cli {
+    /// Seconds per load level.
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// Load levels: CAMERASxWIDTH[@FPS] (640 → 640x480, 1280 → 1280x720;
+    /// 30 Hz unless given), comma-separated.
+    #[arg(long, default_value = "1x640,4x640,1x1280,2x1280,2x1280@36,3x1280")]
+    levels: String,
+    /// Chunk compression of the recorder: lz4, zstd or none.
+    #[arg(long, default_value = "lz4")]
+    compression: String,
+    /// Overflow policy of the recorder: drop (counts drops) or block.
+    #[arg(long, default_value = "drop")]
+    overflow: String,
+    /// Directory for the recordings (removed afterwards).
+    #[arg(long, default_value = "/tmp/donkit-bench")]
+    dir: PathBuf,
+}
+
+struct Level {
+    cameras: u32,
+    width: u32,
+    height: u32,
+    fps: f64,
+}
+
+fn parse_levels(s: &str) -> anyhow::Result<Vec<Level>> {
+    s.split(',')
+        .map(|l| {
+            let (l, fps) = match l.split_once('@') {
+                Some((a, f)) => (a, f.parse::<f64>().with_context(|| format!("level `{a}@{f}`: bad rate"))?),
+                None => (l, 30.0),
+            };
+            let (c, w) = l.split_once('x').with_context(|| format!("level `{l}`: expected CAMERASxWIDTH[@FPS]"))?;
+            let width: u32 = w.parse()?;
+            let height = match width {
+                640 => 480,
+                848 => 480,
+                1280 => 720,
+                1920 => 1080,
+                _ => anyhow::bail!("level `{l}`: width must be 640, 848, 1280 or 1920"),
+            };
+            Ok(Level { cameras: c.parse()?, width, height, fps })
+        })
+        .collect()
+}
+
+fn rss_peak_kb(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM:")).map(str::to_owned))
+        .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse().ok()))
+        .unwrap_or(0)
+}
+
+/// Frames to cycle through per camera: (colour, depth) payload templates.
+fn frames(width: u32, height: u32, cam: u32) -> Vec<(RawImage, RawImage)> {
+    let mut s = CellSettings::default();
+    s.wrist.intrinsics = donkit_schemas::calib::Intrinsics::new(
+        width,
+        height,
+        f64::from(width) * 0.96,
+        f64::from(width) * 0.96,
+        f64::from(width) / 2.0,
+        f64::from(height) / 2.0,
+    );
+    let sim = SimScene::new(&s, &SceneSpec::sequence("bench", PathKind::Orbit, 400, 40 + u64::from(cam)));
+    (0..4)
+        .map(|i| {
+            let t = sim.truth(i * 97);
+            let f = &t.frame;
+            let color = RawImage {
+                timestamp: None,
+                frame_id: format!("cam{cam}"),
+                width,
+                height,
+                encoding: "rgb8".into(),
+                step: width * 3,
+                data: f.rgb.clone().into(),
+            };
+            let depth = RawImage {
+                encoding: "16UC1".into(),
+                step: width * 2,
+                data: f.depth_mm().iter().flat_map(|d| d.to_le_bytes()).collect::<Vec<u8>>().into(),
+                ..color.clone()
+            };
+            (color, depth)
+        })
+        .collect()
+}
+
+struct Outcome {
+    offered_mb_s: f64,
+    written_mb_s: f64,
+    offered: u64,
+    recorded: u64,
+    dropped: u64,
+    peak_queue_mb: f64,
+    rss_mb: f64,
+}
+
+fn status_of(session: &zenoh::Session, name: &str) -> anyhow::Result<serde_json::Value> {
+    let replies = session
+        .get(format!("cell/@recorder/{name}/status"))
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let r = replies.recv().map_err(|e| anyhow::anyhow!("no status reply: {e}"))?;
+    let s = r.result().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok(serde_json::from_slice(&s.payload().to_bytes())?)
+}
+
+fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcome> {
+    let port = free_port();
+    let out_dir = cli.dir.join(format!("{}x{}", level.cameras, level.width));
+    let _ = std::fs::remove_dir_all(&out_dir);
+    let cfg_path = cli.dir.join("bench.toml");
+    std::fs::create_dir_all(&cli.dir)?;
+    std::fs::write(
+        &cfg_path,
+        format!(
+            "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nflush_interval_ms = 1000\nfsync_interval_ms = 10000\nstatus_interval_ms = 0\n",
+            cli.compression, cli.overflow
+        ),
+    )?;
+    let mut child = Command::new(recorder)
+        .args(["run", "--scene", "bench", "--config"])
+        .arg(&cfg_path)
+        .arg("--output")
+        .arg(&out_dir)
+        .args(["--mode", "peer", "--no-multicast", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting {}", recorder.display()))?;
+    let pid = child.id();
+    let session = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut pubs = Vec::new();
+    for c in 0..level.cameras {
+        let mk = |kind: &str| {
+            session
+                .declare_publisher(format!("cell/cam{c}/{kind}/image"))
+                .encoding(MessageKind::RawImage.zenoh_encoding())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("{e}"))
+        };
+        pubs.push((mk("color")?, mk("depth")?, frames(level.width, level.height, c)));
+    }
+    let t0 = Instant::now();
+    while !pubs.iter().all(|p| p.0.matching_status().wait().is_ok_and(|s| s.matching())) {
+        anyhow::ensure!(t0.elapsed() < Duration::from_secs(20), "recorder did not subscribe");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Encode payloads ahead of time so the publisher measures the recorder, not prost.
+    let period = Duration::from_secs_f64(1.0 / level.fps);
+    let mut offered_bytes = 0u64;
+    let mut offered = 0u64;
+    let t0 = Instant::now();
+    let mut k = 0u64;
+    while t0.elapsed().as_secs_f64() < cli.seconds {
+        let due = period * u32::try_from(k).unwrap_or(u32::MAX);
+        if let Some(rest) = due.checked_sub(t0.elapsed()) {
+            std::thread::sleep(rest);
+        }
+        let stamp = donkit_recorder::daemon::now_ns();
+        for (pc, pd, fr) in &pubs {
+            let (c, d) = &fr[(k % fr.len() as u64) as usize];
+            let ts = Some(donkit_schemas::timestamp_from_ns(stamp));
+            let cb = msg::encode(&RawImage { timestamp: ts, ..c.clone() });
+            let db = msg::encode(&RawImage { timestamp: ts, ..d.clone() });
+            offered_bytes += (cb.len() + db.len()) as u64;
+            offered += 2;
+            pc.put(cb).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+            pd.put(db).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        k += 1;
+    }
+    let elapsed = t0.elapsed().as_secs_f64();
+    // Let the recorder drain, then read its counters and memory.
+    let t1 = Instant::now();
+    let mut st;
+    loop {
+        st = status_of(&session, "bench")?;
+        let done: u64 = st["topics"].as_object().map_or(0, |m| {
+            m.values().map(|t| t["recorded"].as_u64().unwrap_or(0) + t["dropped"].as_u64().unwrap_or(0)).sum()
+        });
+        if done >= offered || t1.elapsed() > Duration::from_secs(30) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let drain = t1.elapsed().as_secs_f64();
+    let rss_mb = rss_peak_kb(pid) as f64 / 1024.0;
+    let sum = |f: &str| -> u64 {
+        st["topics"].as_object().map_or(0, |m| m.values().map(|t| t[f].as_u64().unwrap_or(0)).sum())
+    };
+    let (recorded, dropped) = (sum("recorded"), sum("dropped"));
+    let written: u64 = sum("bytes");
+    let peak_queue_mb = st["queue"]["peak_bytes"].as_u64().unwrap_or(0) as f64 / 1e6;
+    unsafe_free_sigterm(pid);
+    let _ = child.wait();
+    drop(pubs);
+    let _ = session.close().wait();
+    let _ = std::fs::remove_dir_all(&out_dir);
+    Ok(Outcome {
+        offered_mb_s: offered_bytes as f64 / elapsed / 1e6,
+        written_mb_s: written as f64 / (elapsed + drain) / 1e6,
+        offered,
+        recorded,
+        dropped,
+        peak_queue_mb,
+        rss_mb,
+    })
+}
+
+fn unsafe_free_sigterm(pid: u32) {
+    let _ = Command::new("kill").args(["-TERM", &pid.to_string()]).status();
+}
+
+/// `dd` writing `mb` MB with one fsync at the end per 10 s of data (the
+/// recorder's fsync cadence), in MB/s.
+fn dd_rate(dir: &Path, mb: u64) -> anyhow::Result<f64> {
+    std::fs::create_dir_all(dir)?;
+    let f = dir.join("dd.bin");
+    let t = Instant::now();
+    let st = Command::new("dd")
+        .arg("if=/dev/zero")
+        .arg(format!("of={}", f.display()))
+        .args(["bs=1M", &format!("count={mb}"), "conv=fsync", "status=none"])
+        .status()?;
+    anyhow::ensure!(st.success(), "dd failed");
+    let rate = mb as f64 * 1.048_576 / t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_file(f);
+    Ok(rate)
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    let recorder = std::env::current_exe()?.parent().context("exe dir")?.join("recorder");
+    anyhow::ensure!(recorder.exists(), "{} not built (cargo build -p donkit-recorder)", recorder.display());
+    let levels = parse_levels(&cli.levels)?;
+    println!(
+        "| load | offered MB/s | written MB/s | offered msgs | recorded | dropped | peak queue MB | peak RSS MB | dd MB/s | recorder/dd |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    let mut best = 0.0f64;
+    for l in &levels {
+        let o = run_level(&cli, l, &recorder)?;
+        let dd = dd_rate(&cli.dir, (o.offered_mb_s * cli.seconds).max(64.0) as u64)?;
+        let holds = o.dropped == 0 && o.recorded == o.offered;
+        if holds {
+            best = best.max(o.offered_mb_s);
+        }
+        println!(
+            "| {}x {}x{} @{} Hz | {:.0} | {:.0} | {} | {} | {} | {:.1} | {:.0} | {:.0} | {:.2} |{}",
+            l.cameras,
+            l.width,
+            l.height,
+            l.fps,
+            o.offered_mb_s,
+            o.written_mb_s,
+            o.offered,
+            o.recorded,
+            o.dropped,
+            o.peak_queue_mb,
+            o.rss_mb,
+            dd,
+            o.written_mb_s / dd,
+            if holds { "" } else { " (does not hold)" }
+        );
+    }
+    println!("highest load that held for {} s with zero drops: {best:.0} MB/s", cli.seconds);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("bench-recorder: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
