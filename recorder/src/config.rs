@@ -56,6 +56,8 @@ pub struct RecorderConfig {
     pub zenoh_config: Option<PathBuf>,
     /// Chunk compression.
     pub compression: Compression,
+    /// LZ4 fast acceleration (1 = LZ4's default; higher trades ratio for speed).
+    pub lz4_acceleration: u32,
     /// Close and write out the open chunk at least this often (bounds the
     /// loss of a crash of the process), milliseconds.
     pub flush_interval_ms: u64,
@@ -98,6 +100,7 @@ impl Default for RecorderConfig {
             output_dir: PathBuf::from("recordings"),
             zenoh_config: None,
             compression: Compression::Lz4,
+            lz4_acceleration: 1,
             flush_interval_ms: 1000,
             fsync_interval_ms: 10_000,
             chunk_size_bytes: 16 << 20,

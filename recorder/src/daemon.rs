@@ -394,7 +394,15 @@ fn library() -> String {
 }
 
 fn file_options(cfg: &RecorderConfig) -> FileOptions {
-    FileOptions { compression: cfg.compression.to_mcap(), chunk_size_bytes: cfg.chunk_size_bytes }
+    FileOptions {
+        compression: cfg.compression.to_mcap(),
+        chunk_size_bytes: cfg.chunk_size_bytes,
+        compression_level: if cfg.compression == crate::config::Compression::Lz4 {
+            crate::writer::lz4_acceleration_level(cfg.lz4_acceleration)
+        } else {
+            0
+        },
+    }
 }
 
 fn writer_loop(sh: &Shared) {

@@ -55,6 +55,21 @@ pub struct FileOptions {
     pub compression: Option<mcap::Compression>,
     /// Largest uncompressed chunk.
     pub chunk_size_bytes: u64,
+    /// Compression level as the mcap crate takes it (0 = the codec's default).
+    pub compression_level: u32,
+}
+
+/// The mcap crate's compression level for LZ4 fast acceleration `a` (1 =
+/// LZ4's default speed; higher is faster and compresses less). LZ4F reads
+/// a negative level −k as acceleration k + 1; the crate passes its `u32`
+/// through to that C `int`, so −k is written as its two's complement.
+#[must_use]
+pub fn lz4_acceleration_level(a: u32) -> u32 {
+    if a <= 1 {
+        0
+    } else {
+        (1 - i64::from(a)) as i32 as u32
+    }
 }
 
 /// File name of part `part` of scene `id`: `<id>_<part:03>.mcap`.
@@ -79,6 +94,45 @@ pub fn next_part(dir: &Path, id: &str) -> u32 {
         .map_or(0, |p| p + 1)
 }
 
+/// fsync on a thread of its own: the writer thread asks for a sync and
+/// goes on writing; requests coalesce while one is running.
+struct Syncer {
+    tx: Option<std::sync::mpsc::SyncSender<()>>,
+    done: Option<std::thread::JoinHandle<Option<std::io::Error>>>,
+}
+
+impl Syncer {
+    fn new(file: File) -> Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<()>(1);
+        let done = std::thread::Builder::new()
+            .name("recorder-fsync".into())
+            .spawn(move || {
+                let mut last_err = None;
+                while rx.recv().is_ok() {
+                    if let Err(e) = file.sync_data() {
+                        last_err = Some(e);
+                    }
+                }
+                last_err
+            })
+            .ok();
+        Self { tx: Some(tx), done }
+    }
+
+    fn request(&self) {
+        if let Some(tx) = &self.tx {
+            // Full = a sync is pending already: that one covers this request.
+            let _ = tx.try_send(());
+        }
+    }
+
+    /// Stop the thread; the error of the last failed sync, if any.
+    fn stop(&mut self) -> Option<std::io::Error> {
+        self.tx.take();
+        self.done.take().and_then(|h| h.join().ok().flatten())
+    }
+}
+
 /// An open scene file.
 pub struct SceneFile {
     /// Final path.
@@ -86,6 +140,7 @@ pub struct SceneFile {
     part_path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
     sync_handle: File,
+    syncer: Syncer,
     schemas: HashMap<String, u16>,
     channels: HashMap<(String, Encoding), (u16, u32)>,
     /// When the file was opened.
@@ -111,10 +166,12 @@ impl SceneFile {
         std::fs::create_dir_all(dir).map_err(|source| WriteError::Io { path: dir.to_owned(), source })?;
         let file = File::options().write(true).create_new(true).open(&part_path).map_err(io)?;
         let sync_handle = file.try_clone().map_err(io)?;
+        let syncer = Syncer::new(file.try_clone().map_err(io)?);
         let mc = |source| WriteError::Mcap { path: part_path.clone(), source };
         let mut writer = mcap::WriteOptions::new()
             .compression(opts.compression)
             .chunk_size(Some(opts.chunk_size_bytes))
+            .compression_level(opts.compression_level)
             .profile("")
             .library(library)
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -127,6 +184,7 @@ impl SceneFile {
             part_path,
             writer,
             sync_handle,
+            syncer,
             schemas: HashMap::new(),
             channels: HashMap::new(),
             opened: Instant::now(),
@@ -208,15 +266,20 @@ impl SceneFile {
         Ok(())
     }
 
-    /// fsync: survives a power cut.
+    /// Flush, then fsync in the background (survives a power cut once done;
+    /// the writer does not wait for it).
     pub fn sync(&mut self) -> Result<(), WriteError> {
         self.flush()?;
-        self.sync_handle.sync_data().map_err(|source| WriteError::Io { path: self.part_path.clone(), source })
+        self.syncer.request();
+        Ok(())
     }
 
     /// Write the recorder record and the summary, sync, rename to the final name.
     pub fn finish(mut self, info: &BTreeMap<String, String>) -> Result<PathBuf, WriteError> {
         let part = self.part_path.clone();
+        if let Some(source) = self.syncer.stop() {
+            return Err(WriteError::Io { path: part, source });
+        }
         let mc = |source| WriteError::Mcap { path: part.clone(), source };
         self.writer
             .write_metadata(&mcap::records::Metadata { name: RECORDER_RECORD.into(), metadata: info.clone() })
@@ -240,7 +303,8 @@ impl SceneFile {
     /// last complete flush (so it ends on a whole chunk: readable up to there,
     /// and repairable by `recover` later) and leave it as `.part`.
     #[must_use]
-    pub fn abandon(self) -> PathBuf {
+    pub fn abandon(mut self) -> PathBuf {
+        let _ = self.syncer.stop();
         let len = self.flushed_len;
         let part = self.part_path.clone();
         let handle = self.sync_handle.try_clone();
