@@ -1,1 +1,38 @@
-//! placeholder
+//! Recordings to everything training needs: WebDataset shards with
+//! precomputed synthetic correspondence pairs, frame tables, the wids
+//! index, the manifest — and (with `--folds`) geometric correspondences,
+//! ground-truth match tables and the k-fold splits.
+//!
+//! This crate owns the dataset format (`docs/DATASET_FORMAT.md`): the
+//! augmentation geometry ([`aug`], [`geom`], [`render`]), its portable
+//! generator ([`rng`]), streaming MCAP reading ([`mcapread`]), scene
+//! grouping ([`scene`]), the frame scan ([`scan`]), the transform tree
+//! ([`tf`]), `.npy`/`.npz` and tar encodings ([`npy`], [`tar`]) and the
+//! pipeline ([`dataset`]). It must never link zenoh (it runs on training
+//! machines and batch nodes; checked by `cargo tree` in CI).
+//!
+//! ```
+//! use donkit_preprocess::aug::{sample_pair, AugSettings};
+//! use donkit_preprocess::rng::PairRng;
+//!
+//! // One pair of views of a 640x480 frame with 256 correspondences.
+//! let mut rng = PairRng::new(7, "scene-a", &[0u8; 32], 0);
+//! let pair = sample_pair(&mut rng, &AugSettings::default(), 640, 480, 256, 3);
+//! assert_eq!(pair.corr.rows.len(), 256);
+//! let m = pair.geom2.view_from_orig_idx(); // 3x3, idx convention
+//! assert!((m[2][2] - 1.0).abs() < 1e-12);
+//! ```
+
+pub mod aug;
+pub mod dataset;
+pub mod error;
+pub mod geom;
+pub mod mcapread;
+pub mod npy;
+pub mod render;
+pub mod rng;
+pub mod scan;
+pub mod scene;
+pub mod settings;
+pub mod tar;
+pub mod tf;

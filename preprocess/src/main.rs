@@ -1,2 +1,190 @@
-//! `preprocess`: recordings to training data (issue 4).
-fn main() {}
+//! `preprocess`: recordings to training data.
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use donkit_preprocess::dataset::{run as run_shard, RunOptions};
+use donkit_preprocess::settings::{Pairs, ShardSettings};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(version, about = "Turn recordings into everything training needs")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Write shards with synthetic pairs, frame tables, the index and the manifest.
+    Shard(Box<ShardArgs>),
+}
+
+#[derive(clap::Args)]
+struct ShardArgs {
+    /// Recordings: files or directories (repeatable).
+    #[arg(long, required = true)]
+    input: Vec<PathBuf>,
+    /// Output directory.
+    #[arg(long)]
+    output: PathBuf,
+    /// Settings as JSON (any subset of the manifest's `settings`); flags override it.
+    #[arg(long)]
+    settings: Option<PathBuf>,
+    /// Seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Pairs per frame: a number, or `auto` (ceil(draws / training frames), capped).
+    #[arg(long)]
+    pairs: Option<String>,
+    /// Cap of the automatic pairs per frame.
+    #[arg(long)]
+    max_pairs: Option<u32>,
+    /// Correspondences per pair.
+    #[arg(long)]
+    correspondences: Option<usize>,
+    /// Output size of the views, HxW (default: the input size).
+    #[arg(long)]
+    size: Option<String>,
+    /// Samples per shard.
+    #[arg(long)]
+    samples_per_shard: Option<usize>,
+    /// Render the views into the shards.
+    #[arg(long)]
+    render_views: bool,
+    /// Probability of each augmentation (synthetic: 1.0; geometric baseline: 0.5).
+    #[arg(long)]
+    p: Option<f64>,
+    /// Augment only view 2 (view 1 is the original): the method's `#v = 1`.
+    #[arg(long)]
+    one_view: bool,
+    /// k-fold splits over the scenes (writes folds.json).
+    #[arg(long)]
+    folds: Option<u32>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
+    let mut s: ShardSettings = match &a.settings {
+        Some(p) => serde_json::from_slice(&std::fs::read(p).with_context(|| format!("reading {}", p.display()))?)
+            .with_context(|| format!("parsing {}", p.display()))?,
+        None => ShardSettings::default(),
+    };
+    if let Some(x) = a.seed {
+        s.seed = x;
+    }
+    if let Some(p) = &a.pairs {
+        s.pairs =
+            if p == "auto" { Pairs::Auto } else { Pairs::Fixed(p.parse().with_context(|| format!("--pairs `{p}`"))?) };
+    }
+    if let Some(x) = a.max_pairs {
+        s.max_pairs = x;
+    }
+    if let Some(x) = a.correspondences {
+        s.correspondences = x;
+    }
+    if let Some(sz) = &a.size {
+        let (h, w) = sz.split_once('x').with_context(|| format!("--size `{sz}`: expected HxW"))?;
+        s.aug.size = Some([h.parse()?, w.parse()?]);
+    }
+    if let Some(x) = a.samples_per_shard {
+        s.samples_per_shard = x;
+    }
+    if a.render_views {
+        s.render_views = true;
+    }
+    if let Some(p) = a.p {
+        s.aug.p = [p; 4];
+    }
+    if a.one_view {
+        s.aug.both_views = false;
+    }
+    if a.folds.is_some() {
+        s.folds = a.folds;
+    }
+    Ok(s)
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.cmd {
+        Cmd::Shard(a) => {
+            if let Some(t) = a.threads {
+                rayon::ThreadPoolBuilder::new().num_threads(t).build_global().context("thread pool")?;
+            }
+            let opts = RunOptions {
+                inputs: a.input.clone(),
+                output: a.output.clone(),
+                settings: settings(&a)?,
+                progress: !a.quiet && std::io::stderr().is_terminal(),
+            };
+            let t0 = std::time::Instant::now();
+            let m = run_shard(&opts)?;
+            for w in &m.warnings {
+                eprintln!("warning: {}: {}", w.file, w.message);
+            }
+            if a.json {
+                let summary = serde_json::json!({
+                    "output": a.output,
+                    "seconds": t0.elapsed().as_secs_f64(),
+                    "pairs_per_frame": m.pairs_per_frame,
+                    "counts": m.counts,
+                    "scenes": m.scenes.iter().map(|e| serde_json::json!({
+                        "id": e.id, "kind": e.kind, "role": e.role, "frames": e.frames, "duplicates": e.duplicates,
+                        "pairs": e.pairs, "shortfalls": e.shortfalls, "shards": e.shards.len(), "reused": e.reused,
+                        "no_pose": e.no_pose,
+                    })).collect::<Vec<_>>(),
+                    "warnings": m.warnings,
+                });
+                println!("{}", serde_json::to_string_pretty(&summary)?);
+            } else {
+                println!(
+                    "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6}",
+                    "scene", "kind", "frames", "dups", "pairs", "short", "shards"
+                );
+                for e in &m.scenes {
+                    println!(
+                        "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6}{}",
+                        e.id,
+                        e.kind,
+                        e.frames,
+                        e.duplicates,
+                        e.pairs,
+                        e.shortfalls,
+                        e.shards.len(),
+                        if e.reused { "  (reused)" } else { "" }
+                    );
+                }
+                println!(
+                    "{} frames, {} pairs ({} per frame), {} shards -> {} in {:.1} s",
+                    m.counts["frames"],
+                    m.counts["pairs"],
+                    m.pairs_per_frame,
+                    m.counts["shards"],
+                    a.output.display(),
+                    t0.elapsed().as_secs_f64()
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("preprocess: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

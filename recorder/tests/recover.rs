@@ -29,8 +29,13 @@ fn cut_anywhere_keeps_exactly_the_complete_chunks() {
     for compression in [Some(mcap::Compression::Lz4), Some(mcap::Compression::Zstd), None] {
         let dir = tempfile::tempdir().unwrap();
         let rec = SceneRecord::new(SceneId::parse("cut").unwrap(), SceneKind::Sequence);
-        let mut f = SceneFile::create(dir.path(), &rec, FileOptions { compression, chunk_size_bytes: 1 << 20, compression_level: 0 }, "test")
-            .unwrap();
+        let mut f = SceneFile::create(
+            dir.path(),
+            &rec,
+            FileOptions { compression, chunk_size_bytes: 1 << 20, compression_level: 0 },
+            "test",
+        )
+        .unwrap();
         for i in 0..30 {
             f.write(&msg(i), 2_000 + i).unwrap();
             if i % 5 == 4 {

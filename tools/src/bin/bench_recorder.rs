@@ -155,7 +155,9 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         .spawn()
         .with_context(|| format!("starting {}", recorder.display()))?;
     let pid = child.id();
-    let session = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None)?).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None)?)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut pubs = Vec::new();
     for c in 0..level.cameras {
         let mk = |kind: &str| {

@@ -1,0 +1,571 @@
+//! Synthetic correspondences: torchvision-exact parameter sampling of
+//! affine → perspective → resized crop (+ colour jitter), composed into one
+//! `view_from_orig` homography per view, validity through every stage, and
+//! rejection sampling of correspondences between two views.
+//!
+//! Everything follows `shared/design/augmentations.md`; maths in cont
+//! (pixel i covers [i, i+1)), storage in idx (`idx = cont − 0.5`).
+
+use crate::geom::{self, Mat3};
+use crate::rng::PairRng;
+use serde::{Deserialize, Serialize};
+
+/// Augmentation settings (the method's defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugSettings {
+    /// RandomAffine `degrees` range, degrees.
+    pub degrees: [f64; 2],
+    /// RandomAffine `translate` fractions (None = no translation).
+    pub translate: Option<[f64; 2]>,
+    /// RandomAffine `scale` range.
+    pub scale: [f64; 2],
+    /// RandomAffine `shear` (x0, x1, y0, y1) degrees (None = no shear).
+    pub shear: Option<[f64; 4]>,
+    /// RandomPerspective `distortion_scale`.
+    pub distortion: f64,
+    /// RandomResizedCrop `scale`.
+    pub crop_scale: [f64; 2],
+    /// RandomResizedCrop `ratio`.
+    pub crop_ratio: [f64; 2],
+    /// ColorJitter (brightness, contrast, saturation, hue).
+    pub jitter: [f64; 4],
+    /// Probability of each augmentation (affine, perspective, crop, jitter).
+    pub p: [f64; 4],
+    /// Output size `[H, W]` of the views (None = the input size).
+    pub size: Option<[u32; 2]>,
+    /// Augment both views (`#v = 2`); false keeps view 1 the original image.
+    pub both_views: bool,
+}
+
+impl Default for AugSettings {
+    fn default() -> Self {
+        Self {
+            degrees: [0.0, 359.0],
+            translate: None,
+            scale: [0.5, 1.0],
+            shear: None,
+            distortion: 0.4,
+            crop_scale: [0.7, 1.0],
+            crop_ratio: [3.0 / 4.0, 4.0 / 3.0],
+            jitter: [0.2, 0.2, 0.2, 0.2],
+            p: [1.0, 1.0, 1.0, 1.0],
+            size: None,
+            both_views: true,
+        }
+    }
+}
+
+impl AugSettings {
+    /// The geometric baseline's settings: every augmentation with p = 0.5.
+    #[must_use]
+    pub fn baseline() -> Self {
+        Self { p: [0.5; 4], ..Self::default() }
+    }
+}
+
+/// Affine parameters, torchvision argument names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Affine {
+    /// Applied?
+    pub applied: bool,
+    /// Degrees.
+    pub angle: f64,
+    /// Pixels (integers).
+    pub translate: [i64; 2],
+    /// Scale factor.
+    pub scale: f64,
+    /// Degrees (x, y).
+    pub shear: [f64; 2],
+}
+
+/// Perspective parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Perspective {
+    /// Applied?
+    pub applied: bool,
+    /// Start points TL, TR, BR, BL (x, y).
+    pub startpoints: [[i64; 2]; 4],
+    /// End points TL, TR, BR, BL (x, y).
+    pub endpoints: [[i64; 2]; 4],
+}
+
+/// Resized-crop parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Crop {
+    /// Applied?
+    pub applied: bool,
+    /// Top row.
+    pub top: i64,
+    /// Left column.
+    pub left: i64,
+    /// Crop height.
+    pub height: i64,
+    /// Crop width.
+    pub width: i64,
+    /// Output size [H, W].
+    pub size: [u32; 2],
+}
+
+/// Colour-jitter parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Jitter {
+    /// Applied?
+    pub applied: bool,
+    /// Order of application: 0 brightness, 1 contrast, 2 saturation, 3 hue.
+    pub order: [u8; 4],
+    /// Brightness factor.
+    pub brightness: f64,
+    /// Contrast factor.
+    pub contrast: f64,
+    /// Saturation factor.
+    pub saturation: f64,
+    /// Hue shift.
+    pub hue: f64,
+}
+
+/// All parameters of one view.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewParams {
+    /// Colour jitter (applied first, on the original).
+    pub jitter: Jitter,
+    /// RandomAffine.
+    pub affine: Affine,
+    /// RandomPerspective.
+    pub perspective: Perspective,
+    /// RandomResizedCrop.
+    pub crop: Crop,
+}
+
+/// Python's `round()` (half to even), as torchvision's `int(round(x))`.
+#[must_use]
+pub fn round_half_even(x: f64) -> f64 {
+    let r = x.round();
+    if (x - x.trunc()).abs() == 0.5 {
+        2.0 * (x / 2.0).round()
+    } else {
+        r
+    }
+}
+
+fn sample_jitter(rng: &mut PairRng, s: &AugSettings) -> Jitter {
+    let applied = rng.unit() < s.p[3];
+    if !applied {
+        return Jitter { applied, order: [0, 1, 2, 3], brightness: 1.0, contrast: 1.0, saturation: 1.0, hue: 0.0 };
+    }
+    let perm = rng.randperm(4);
+    let order = [perm[0] as u8, perm[1] as u8, perm[2] as u8, perm[3] as u8];
+    let f = |rng: &mut PairRng, x: f64| rng.uniform((1.0 - x).max(0.0), 1.0 + x);
+    let brightness = f(rng, s.jitter[0]);
+    let contrast = f(rng, s.jitter[1]);
+    let saturation = f(rng, s.jitter[2]);
+    let hue = rng.uniform(-s.jitter[3], s.jitter[3]);
+    Jitter { applied, order, brightness, contrast, saturation, hue }
+}
+
+fn sample_affine(rng: &mut PairRng, s: &AugSettings, w: u32, h: u32) -> Affine {
+    let applied = rng.unit() < s.p[0];
+    if !applied {
+        return Affine { applied, angle: 0.0, translate: [0, 0], scale: 1.0, shear: [0.0, 0.0] };
+    }
+    let angle = rng.uniform(s.degrees[0], s.degrees[1]);
+    let translate = match s.translate {
+        Some([fx, fy]) => {
+            let mx = fx * f64::from(w);
+            let my = fy * f64::from(h);
+            let tx = round_half_even(rng.uniform(-mx, mx)) as i64;
+            let ty = round_half_even(rng.uniform(-my, my)) as i64;
+            [tx, ty]
+        }
+        None => [0, 0],
+    };
+    let scale = rng.uniform(s.scale[0], s.scale[1]);
+    let shear = match s.shear {
+        Some([x0, x1, y0, y1]) => [rng.uniform(x0, x1), rng.uniform(y0, y1)],
+        None => [0.0, 0.0],
+    };
+    Affine { applied, angle, translate, scale, shear }
+}
+
+fn sample_perspective(rng: &mut PairRng, s: &AugSettings, w: u32, h: u32) -> Perspective {
+    let (wi, hi) = (i64::from(w), i64::from(h));
+    let startpoints = [[0, 0], [wi - 1, 0], [wi - 1, hi - 1], [0, hi - 1]];
+    let applied = rng.unit() < s.p[1];
+    if !applied {
+        return Perspective { applied, startpoints, endpoints: startpoints };
+    }
+    let (hw, hh) = (wi / 2, hi / 2);
+    let bw = (s.distortion * hw as f64) as i64 + 1;
+    let bh = (s.distortion * hh as f64) as i64 + 1;
+    let tl = [rng.randint(0, bw), rng.randint(0, bh)];
+    let tr = [rng.randint(wi - bw, wi), rng.randint(0, bh)];
+    let br = [rng.randint(wi - bw, wi), rng.randint(hi - bh, hi)];
+    let bl = [rng.randint(0, bw), rng.randint(hi - bh, hi)];
+    Perspective { applied, startpoints, endpoints: [tl, tr, br, bl] }
+}
+
+fn sample_crop(rng: &mut PairRng, s: &AugSettings, w: u32, h: u32, size: [u32; 2]) -> Crop {
+    let (wi, hi) = (i64::from(w), i64::from(h));
+    let applied = rng.unit() < s.p[2];
+    if !applied {
+        return Crop { applied, top: 0, left: 0, height: hi, width: wi, size };
+    }
+    let area = (wi * hi) as f64;
+    let (lr0, lr1) = (s.crop_ratio[0].ln(), s.crop_ratio[1].ln());
+    for _ in 0..10 {
+        let target = area * rng.uniform(s.crop_scale[0], s.crop_scale[1]);
+        let ratio = rng.uniform(lr0, lr1).exp();
+        let cw = round_half_even((target * ratio).sqrt()) as i64;
+        let ch = round_half_even((target / ratio).sqrt()) as i64;
+        if 0 < cw && cw <= wi && 0 < ch && ch <= hi {
+            let top = rng.randint(0, hi - ch + 1);
+            let left = rng.randint(0, wi - cw + 1);
+            return Crop { applied, top, left, height: ch, width: cw, size };
+        }
+    }
+    // Fallback: the whole image with the ratio clamped, centred.
+    let in_ratio = wi as f64 / hi as f64;
+    let (cw, ch) = if in_ratio < s.crop_ratio[0] {
+        (wi, round_half_even(wi as f64 / s.crop_ratio[0]) as i64)
+    } else if in_ratio > s.crop_ratio[1] {
+        (round_half_even(hi as f64 * s.crop_ratio[1]) as i64, hi)
+    } else {
+        (wi, hi)
+    };
+    Crop { applied, top: (hi - ch) / 2, left: (wi - cw) / 2, height: ch, width: cw, size }
+}
+
+/// Sample the parameters of one view of a `w`×`h` image. Draw order:
+/// jitter (coin, permutation, b, c, s, h), affine (coin, angle, translate,
+/// scale, shear), perspective (coin, TL, TR, BR, BL), crop (coin, tries).
+pub fn sample_view(rng: &mut PairRng, s: &AugSettings, w: u32, h: u32) -> ViewParams {
+    let size = s.size.unwrap_or([h, w]);
+    let jitter = sample_jitter(rng, s);
+    let affine = sample_affine(rng, s, w, h);
+    let perspective = sample_perspective(rng, s, w, h);
+    let crop = sample_crop(rng, s, w, h, size);
+    ViewParams { jitter, affine, perspective, crop }
+}
+
+/// The identity view (for `both_views = false`), resized to the output size.
+#[must_use]
+pub fn identity_view(s: &AugSettings, w: u32, h: u32) -> ViewParams {
+    let size = s.size.unwrap_or([h, w]);
+    let (wi, hi) = (i64::from(w), i64::from(h));
+    let sp = [[0, 0], [wi - 1, 0], [wi - 1, hi - 1], [0, hi - 1]];
+    ViewParams {
+        jitter: Jitter {
+            applied: false,
+            order: [0, 1, 2, 3],
+            brightness: 1.0,
+            contrast: 1.0,
+            saturation: 1.0,
+            hue: 0.0,
+        },
+        affine: Affine { applied: false, angle: 0.0, translate: [0, 0], scale: 1.0, shear: [0.0, 0.0] },
+        perspective: Perspective { applied: false, startpoints: sp, endpoints: sp },
+        crop: Crop { applied: false, top: 0, left: 0, height: hi, width: wi, size },
+    }
+}
+
+/// The forward maps of one view, original → view, in cont.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewGeometry {
+    /// Input size (W, H).
+    pub input: [u32; 2],
+    /// Output size (W, H).
+    pub output: [u32; 2],
+    /// A (original → after affine).
+    pub affine: Mat3,
+    /// P (after affine → after perspective).
+    pub perspective: Mat3,
+    /// C (after perspective → view).
+    pub crop: Mat3,
+    /// `C·P·A`, cont.
+    pub view_from_orig: Mat3,
+    /// Its inverse, cont.
+    pub orig_from_view: Mat3,
+}
+
+/// torchvision's rotation-scale-shear block `s·[[a, b], [c, d]]`.
+fn rss(angle_deg: f64, scale: f64, shear_deg: [f64; 2]) -> [[f64; 2]; 2] {
+    let rot = angle_deg.to_radians();
+    let (sx, sy) = (shear_deg[0].to_radians(), shear_deg[1].to_radians());
+    let a = (rot - sy).cos() / sy.cos();
+    let b = -(rot - sy).cos() * sx.tan() / sy.cos() - rot.sin();
+    let c = (rot - sy).sin() / sy.cos();
+    let d = -(rot - sy).sin() * sx.tan() / sy.cos() + rot.cos();
+    [[scale * a, scale * b], [scale * c, scale * d]]
+}
+
+impl ViewGeometry {
+    /// The maps of `p` on a `w`×`h` input. `None` for a degenerate perspective.
+    #[must_use]
+    pub fn new(p: &ViewParams, w: u32, h: u32) -> Option<Self> {
+        let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
+        let affine = if p.affine.applied {
+            let r = rss(p.affine.angle, p.affine.scale, p.affine.shear);
+            let [tx, ty] = [p.affine.translate[0] as f64, p.affine.translate[1] as f64];
+            // A(p) = R (p − c) + c + t
+            [
+                [r[0][0], r[0][1], cx + tx - r[0][0] * cx - r[0][1] * cy],
+                [r[1][0], r[1][1], cy + ty - r[1][0] * cx - r[1][1] * cy],
+                [0.0, 0.0, 1.0],
+            ]
+        } else {
+            geom::IDENTITY
+        };
+        let perspective = if p.perspective.applied {
+            let f = |q: [i64; 2]| [q[0] as f64, q[1] as f64];
+            let start = p.perspective.startpoints.map(f);
+            let end = p.perspective.endpoints.map(f);
+            // Hm maps end → start (output → input), applied to cont coordinates.
+            let hm = geom::homography_from_points(&end, &start)?;
+            geom::inverse(&hm)?
+        } else {
+            geom::IDENTITY
+        };
+        let [oh, ow] = p.crop.size;
+        let c = &p.crop;
+        let (sx, sy) = (f64::from(ow) / c.width as f64, f64::from(oh) / c.height as f64);
+        let crop = [[sx, 0.0, -(c.left as f64) * sx], [0.0, sy, -(c.top as f64) * sy], [0.0, 0.0, 1.0]];
+        let view_from_orig = geom::normalized(&geom::mul(&crop, &geom::mul(&perspective, &affine)));
+        let orig_from_view = geom::inverse(&view_from_orig)?;
+        Some(Self { input: [w, h], output: [ow, oh], affine, perspective, crop, view_from_orig, orig_from_view })
+    }
+
+    /// `view_from_orig` in the idx convention (what `vfo.npy` stores).
+    #[must_use]
+    pub fn view_from_orig_idx(&self) -> Mat3 {
+        geom::cont_to_idx(&self.view_from_orig)
+    }
+
+    /// Forward through every stage with the validity of each (cont in, cont out):
+    /// `None` if the point leaves the frame at any stage (it is fill in the view).
+    #[inline]
+    #[must_use]
+    pub fn forward_valid(&self, p: [f64; 2]) -> Option<[f64; 2]> {
+        let [w, h] = [f64::from(self.input[0]), f64::from(self.input[1])];
+        let inside = |q: [f64; 2], w: f64, h: f64| q[0] >= 0.5 && q[0] <= w - 0.5 && q[1] >= 0.5 && q[1] <= h - 0.5;
+        if !inside(p, w, h) {
+            return None;
+        }
+        let a = geom::apply(&self.affine, p)?;
+        if !inside(a, w, h) {
+            return None;
+        }
+        let b = geom::apply(&self.perspective, a)?;
+        if !inside(b, w, h) {
+            return None;
+        }
+        let c = geom::apply(&self.crop, b)?;
+        let [ow, oh] = [f64::from(self.output[0]), f64::from(self.output[1])];
+        inside(c, ow, oh).then_some(c)
+    }
+
+    /// The original point (cont) seen at view point `q` (cont), if that view
+    /// pixel is valid (not fill).
+    #[inline]
+    #[must_use]
+    pub fn backward_valid(&self, q: [f64; 2]) -> Option<[f64; 2]> {
+        let p = geom::apply(&self.orig_from_view, q)?;
+        // Re-check every stage forward: validity is defined by the stages.
+        self.forward_valid(p).map(|_| p)
+    }
+}
+
+/// Correspondences of one pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairCorr {
+    /// `[u′, v′, u″, v″, u, v]` rows, idx.
+    pub rows: Vec<[f32; 6]>,
+    /// View tries that were needed (1 = the first views were good enough).
+    pub tries: u32,
+}
+
+/// One sampled pair: parameters, geometry and correspondences.
+#[derive(Debug, Clone)]
+pub struct Pair {
+    /// View 1 parameters.
+    pub view1: ViewParams,
+    /// View 2 parameters.
+    pub view2: ViewParams,
+    /// View 1 maps.
+    pub geom1: ViewGeometry,
+    /// View 2 maps.
+    pub geom2: ViewGeometry,
+    /// Correspondences.
+    pub corr: PairCorr,
+}
+
+/// Draw up to `n` distinct pixels of view 1 whose pre-image is valid in
+/// view 1 and whose image is valid in view 2, by rejection.
+fn sample_correspondences(rng: &mut PairRng, g1: &ViewGeometry, g2: &ViewGeometry, n: usize) -> Vec<[f32; 6]> {
+    let [w1, h1] = g1.output;
+    let total = u64::from(w1) * u64::from(h1);
+    let mut taken = std::collections::HashSet::with_capacity(n * 2);
+    let mut rows = Vec::with_capacity(n);
+    // Bounded: 40 candidates per wanted correspondence covers valid
+    // fractions down to a few per cent.
+    let budget = (n as u64 * 40).max(1000);
+    for _ in 0..budget {
+        if rows.len() == n {
+            break;
+        }
+        let k = rng.randint(0, total as i64) as u64;
+        if !taken.insert(k) {
+            continue;
+        }
+        let (u1, v1) = ((k % u64::from(w1)) as f64, (k / u64::from(w1)) as f64);
+        let Some(p) = g1.backward_valid([u1 + 0.5, v1 + 0.5]) else { continue };
+        let Some(q2) = g2.forward_valid(p) else { continue };
+        rows.push([
+            u1 as f32,
+            v1 as f32,
+            (q2[0] - 0.5) as f32,
+            (q2[1] - 0.5) as f32,
+            (p[0] - 0.5) as f32,
+            (p[1] - 0.5) as f32,
+        ]);
+    }
+    rows
+}
+
+/// Sample a pair of views and `n` correspondences; up to `max_tries` view
+/// draws when too few pixels are valid in both (the best attempt is kept).
+pub fn sample_pair(rng: &mut PairRng, s: &AugSettings, w: u32, h: u32, n: usize, max_tries: u32) -> Pair {
+    let mut best: Option<Pair> = None;
+    for t in 1..=max_tries.max(1) {
+        let view1 = if s.both_views { sample_view(rng, s, w, h) } else { identity_view(s, w, h) };
+        let view2 = sample_view(rng, s, w, h);
+        let (Some(geom1), Some(geom2)) = (ViewGeometry::new(&view1, w, h), ViewGeometry::new(&view2, w, h)) else {
+            continue;
+        };
+        let rows = sample_correspondences(rng, &geom1, &geom2, n);
+        let done = rows.len() == n;
+        if best.as_ref().is_none_or(|b| rows.len() > b.corr.rows.len()) {
+            best = Some(Pair { view1, view2, geom1, geom2, corr: PairCorr { rows, tries: t } });
+        }
+        if done {
+            break;
+        }
+    }
+    best.unwrap_or_else(|| {
+        let v = identity_view(s, w, h);
+        let g = ViewGeometry::new(&v, w, h).expect("the identity view is regular");
+        Pair {
+            view1: v.clone(),
+            view2: v,
+            geom1: g.clone(),
+            geom2: g,
+            corr: PairCorr { rows: Vec::new(), tries: max_tries },
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rng(k: u8) -> PairRng {
+        PairRng::from_key([k; 32])
+    }
+
+    #[test]
+    fn python_rounding() {
+        assert_eq!(round_half_even(2.5), 2.0);
+        assert_eq!(round_half_even(3.5), 4.0);
+        assert_eq!(round_half_even(-2.5), -2.0);
+        assert_eq!(round_half_even(2.4999), 2.0);
+        assert_eq!(round_half_even(2.6), 3.0);
+    }
+
+    #[test]
+    fn composed_matrix_equals_the_stages() {
+        let s = AugSettings {
+            translate: Some([0.1, 0.1]),
+            shear: Some([-10.0, 10.0, -5.0, 5.0]),
+            ..AugSettings::default()
+        };
+        for k in 0..20 {
+            let v = sample_view(&mut rng(k), &s, 640, 480);
+            let g = ViewGeometry::new(&v, 640, 480).unwrap();
+            let p = [123.4, 321.0];
+            let staged = geom::apply(&g.crop, geom::apply(&g.perspective, geom::apply(&g.affine, p).unwrap()).unwrap());
+            let once = geom::apply(&g.view_from_orig, p);
+            if let (Some(a), Some(b)) = (staged, once) {
+                assert!((a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6);
+            }
+        }
+    }
+
+    #[test]
+    fn perspective_maps_start_points_to_end_points() {
+        let s = AugSettings::default();
+        let v = sample_view(&mut rng(3), &s, 640, 480);
+        let g = ViewGeometry::new(&v, 640, 480).unwrap();
+        for i in 0..4 {
+            let sp = v.perspective.startpoints[i];
+            let ep = v.perspective.endpoints[i];
+            let q = geom::apply(&g.perspective, [sp[0] as f64, sp[1] as f64]).unwrap();
+            assert!((q[0] - ep[0] as f64).abs() < 1e-6 && (q[1] - ep[1] as f64).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn affine_rotates_clockwise_on_screen_about_the_centre() {
+        let mut v = identity_view(&AugSettings::default(), 100, 80);
+        v.affine = Affine { applied: true, angle: 90.0, translate: [0, 0], scale: 1.0, shear: [0.0, 0.0] };
+        let g = ViewGeometry::new(&v, 100, 80).unwrap();
+        // The centre is fixed; a point right of it goes below it (y down).
+        let c = geom::apply(&g.affine, [50.0, 40.0]).unwrap();
+        assert!((c[0] - 50.0).abs() < 1e-9 && (c[1] - 40.0).abs() < 1e-9);
+        let q = geom::apply(&g.affine, [60.0, 40.0]).unwrap();
+        assert!((q[0] - 50.0).abs() < 1e-9 && (q[1] - 50.0).abs() < 1e-9, "{q:?}");
+    }
+
+    #[test]
+    fn validity_is_per_stage() {
+        // A point pushed out by the affine is invalid even if a later stage
+        // would bring it back.
+        let mut v = identity_view(&AugSettings::default(), 100, 100);
+        v.affine = Affine { applied: true, angle: 0.0, translate: [60, 0], scale: 1.0, shear: [0.0, 0.0] };
+        v.crop = Crop { applied: true, top: 0, left: 0, height: 100, width: 100, size: [100, 100] };
+        let g = ViewGeometry::new(&v, 100, 100).unwrap();
+        assert!(g.forward_valid([10.5, 50.5]).is_some());
+        assert!(g.forward_valid([50.5, 50.5]).is_none(), "x = 110.5 after the affine");
+    }
+
+    #[test]
+    fn correspondences_agree_with_the_matrices_and_lie_in_valid_pixels() {
+        let s = AugSettings::default();
+        let pair = sample_pair(&mut rng(9), &s, 320, 240, 2048, 4);
+        assert_eq!(pair.corr.rows.len(), 2048);
+        let (m1, m2) = (pair.geom1.view_from_orig_idx(), pair.geom2.view_from_orig_idx());
+        let mut distinct = std::collections::HashSet::new();
+        for r in &pair.corr.rows {
+            assert_eq!(r[0].fract(), 0.0);
+            assert!(distinct.insert((r[0] as u32, r[1] as u32)), "distinct view-1 pixels");
+            let orig = [f64::from(r[4]), f64::from(r[5])];
+            let a = geom::apply(&m1, orig).unwrap();
+            let b = geom::apply(&m2, orig).unwrap();
+            assert!((a[0] - f64::from(r[0])).abs() < 2e-3 && (a[1] - f64::from(r[1])).abs() < 2e-3);
+            assert!((b[0] - f64::from(r[2])).abs() < 2e-3 && (b[1] - f64::from(r[3])).abs() < 2e-3);
+            assert!(r[2] >= 0.0 && r[2] <= 319.0 && r[3] >= 0.0 && r[3] <= 239.0);
+        }
+    }
+
+    #[test]
+    fn crop_fallback_and_ranges() {
+        let s = AugSettings::default();
+        for k in 0..200 {
+            let v = sample_view(&mut rng(k), &s, 640, 480);
+            let c = &v.crop;
+            assert!(c.width > 0 && c.width <= 640 && c.height > 0 && c.height <= 480);
+            assert!(c.top >= 0 && c.top + c.height <= 480 && c.left >= 0 && c.left + c.width <= 640);
+            let e = &v.perspective.endpoints;
+            assert!(e[0][0] < 129 && e[1][0] >= 640 - 129 && e[2][1] >= 480 - 97 && e[3][1] < 480);
+            assert!((0.0..359.0).contains(&v.affine.angle) && (0.5..1.0).contains(&v.affine.scale));
+        }
+    }
+}

@@ -1,0 +1,409 @@
+//! Streaming, indexed reading of MCAP files from disk: the summary is read
+//! from the end of the file, then chunks are read one at a time by offset,
+//! so memory is bounded by the largest chunk whatever the file size. Files
+//! without a summary are read linearly (still chunk by chunk).
+
+use crate::error::InputError;
+use mcap::records::{ChunkIndex, Record};
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+/// A channel of a file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// Topic.
+    pub topic: String,
+    /// Message encoding.
+    pub message_encoding: String,
+    /// Schema name (empty without schema).
+    pub schema: String,
+}
+
+/// A message read from a file.
+#[derive(Debug, Clone)]
+pub struct Msg {
+    /// Channel id.
+    pub channel_id: u16,
+    /// log_time, ns.
+    pub log_time: u64,
+    /// publish_time, ns.
+    pub publish_time: u64,
+    /// Payload.
+    pub data: Vec<u8>,
+    /// Where it is: the chunk's offset (or `u64::MAX` for unindexed files).
+    pub chunk_offset: u64,
+    /// Ordinal of the message within its chunk (or the file for unindexed files).
+    pub ordinal: u32,
+}
+
+/// An open recording.
+pub struct McapFile {
+    /// The path.
+    pub path: PathBuf,
+    file: File,
+    /// File length.
+    pub len: u64,
+    /// Channels by id.
+    pub channels: HashMap<u16, ChannelInfo>,
+    /// Chunks in file order (empty for unindexed files).
+    pub chunks: Vec<ChunkIndex>,
+    /// Metadata records by name (first wins).
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    /// True when the file has a summary with chunk indexes.
+    pub indexed: bool,
+}
+
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+fn read_at(file: &mut File, path: &Path, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
+    let io = |source| InputError::Io { path: path.to_owned(), source };
+    file.seek(SeekFrom::Start(offset)).map_err(io)?;
+    let mut buf = vec![
+        0u8;
+        usize::try_from(len).map_err(|_| InputError::Corrupt {
+            path: path.to_owned(),
+            offset,
+            reason: format!("record of {len} bytes is too large"),
+        })?
+    ];
+    file.read_exact(&mut buf).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            InputError::Corrupt {
+                path: path.to_owned(),
+                offset,
+                reason: format!("truncated: {len} bytes expected here"),
+            }
+        } else {
+            InputError::Io { path: path.to_owned(), source: e }
+        }
+    })?;
+    Ok(buf)
+}
+
+/// Parse the records of a byte range (opcode, u64 length, body)*.
+fn records_in(buf: &[u8], path: &Path, base: u64) -> Result<Vec<(u64, Record<'static>)>, InputError> {
+    let mut out = Vec::new();
+    let mut i = 0usize;
+    while i < buf.len() {
+        let corrupt = |reason: String| InputError::Corrupt { path: path.to_owned(), offset: base + i as u64, reason };
+        if i + 9 > buf.len() {
+            return Err(corrupt("truncated record header".into()));
+        }
+        let op = buf[i];
+        let len = u64::from_le_bytes(buf[i + 1..i + 9].try_into().expect("8 bytes")) as usize;
+        let body = buf
+            .get(i + 9..i + 9 + len)
+            .ok_or_else(|| corrupt(format!("record 0x{op:02x} of {len} bytes runs past the end")))?;
+        let rec = mcap::parse_record(op, body).map_err(|e| corrupt(format!("record 0x{op:02x}: {e}")))?;
+        out.push((base + i as u64, rec.into_owned()));
+        i += 9 + len;
+    }
+    Ok(out)
+}
+
+impl McapFile {
+    /// Open and read the summary (or scan the file for its channels and
+    /// metadata when it has none).
+    pub fn open(path: &Path) -> Result<Self, InputError> {
+        let io = |source| InputError::Io { path: path.to_owned(), source };
+        let mut file = File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        let corrupt =
+            |offset, reason: &str| InputError::Corrupt { path: path.to_owned(), offset, reason: reason.to_owned() };
+        if len < 8 {
+            return Err(corrupt(0, "too short to be an MCAP file"));
+        }
+        let head = read_at(&mut file, path, 0, 8)?;
+        if head != MAGIC {
+            return Err(corrupt(0, "no MCAP magic at the start"));
+        }
+        let mut f = Self {
+            path: path.to_owned(),
+            file,
+            len,
+            channels: HashMap::new(),
+            chunks: Vec::new(),
+            metadata: BTreeMap::new(),
+            indexed: false,
+        };
+        // Footer: [op 0x02][len 20][summary_start u64][summary_offset_start u64][crc u32], then magic.
+        let tail_ok = len >= 8 + 37 && {
+            let tail = read_at(&mut f.file, path, len - 8, 8)?;
+            tail == MAGIC
+        };
+        if !tail_ok {
+            return Err(corrupt(
+                len,
+                "no MCAP magic at the end: the file is truncated or unfinished (run `recorder recover` on it)",
+            ));
+        }
+        let footer = read_at(&mut f.file, path, len - 37, 29)?;
+        if footer[0] != 0x02 {
+            return Err(corrupt(len - 37, "no footer record before the end magic"));
+        }
+        let summary_start = u64::from_le_bytes(footer[9..17].try_into().expect("8 bytes"));
+        let mut schemas: HashMap<u16, String> = HashMap::new();
+        let mut raw_channels = Vec::new();
+        let mut meta_idx = Vec::new();
+        if summary_start > 0 && summary_start < len - 37 {
+            let buf = read_at(&mut f.file, path, summary_start, len - 37 - summary_start)?;
+            for (_, rec) in records_in(&buf, path, summary_start)? {
+                match rec {
+                    Record::Schema { header, .. } => {
+                        schemas.insert(header.id, header.name);
+                    }
+                    Record::Channel(c) => raw_channels.push(c),
+                    Record::ChunkIndex(ci) => f.chunks.push(ci),
+                    Record::MetadataIndex(mi) => meta_idx.push(mi),
+                    _ => {}
+                }
+            }
+            f.indexed = !f.chunks.is_empty();
+            f.chunks.sort_by_key(|c| c.chunk_start_offset);
+            for mi in meta_idx {
+                let buf = read_at(&mut f.file, path, mi.offset, mi.length)?;
+                for (_, rec) in records_in(&buf, path, mi.offset)? {
+                    if let Record::Metadata(m) = rec {
+                        f.metadata.entry(m.name).or_insert(m.metadata);
+                    }
+                }
+            }
+        }
+        if !f.indexed {
+            // No summary: one linear pass for schemas, channels and metadata.
+            let mut s = HashMap::new();
+            let mut md = BTreeMap::new();
+            f.for_each_linear(|rec| {
+                match rec {
+                    Record::Schema { header, .. } => {
+                        s.insert(header.id, header.name.clone());
+                    }
+                    Record::Channel(c) => raw_channels.push(c.clone()),
+                    Record::Metadata(m) => {
+                        md.entry(m.name.clone()).or_insert_with(|| m.metadata.clone());
+                    }
+                    _ => {}
+                }
+                Ok(())
+            })?;
+            schemas.extend(s);
+            f.metadata = md;
+        }
+        for c in raw_channels {
+            let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            f.channels.insert(c.id, ChannelInfo { topic: c.topic, message_encoding: c.message_encoding, schema });
+        }
+        Ok(f)
+    }
+
+    fn for_each_linear(
+        &mut self,
+        mut each: impl FnMut(&Record<'_>) -> Result<(), InputError>,
+    ) -> Result<(), InputError> {
+        let path = self.path.clone();
+        self.file.seek(SeekFrom::Start(0)).map_err(|source| InputError::Io { path: path.clone(), source })?;
+        let mut reader = LinearReader::new_with_options(LinearReaderOptions::default());
+        let mut pos = 0u64;
+        while let Some(ev) = reader.next_event() {
+            match ev.map_err(|e| InputError::Corrupt { path: path.clone(), offset: pos, reason: e.to_string() })? {
+                LinearReadEvent::ReadRequest(n) => {
+                    let buf = reader.insert(n.max(1 << 16));
+                    let got = self.file.read(buf).map_err(|source| InputError::Io { path: path.clone(), source })?;
+                    pos += got as u64;
+                    reader.notify_read(got);
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    let rec = mcap::parse_record(opcode, data).map_err(|e| InputError::Corrupt {
+                        path: path.clone(),
+                        offset: pos,
+                        reason: e.to_string(),
+                    })?;
+                    if matches!(rec, Record::DataEnd(_)) {
+                        break;
+                    }
+                    each(&rec)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Read the messages of one chunk (by its index), in file order.
+    pub fn chunk_messages(&mut self, ci: &ChunkIndex) -> Result<Vec<Msg>, InputError> {
+        let path = self.path.clone();
+        let buf = read_at(&mut self.file, &path, ci.chunk_start_offset, ci.chunk_length)?;
+        let corrupt =
+            |reason: String| InputError::Corrupt { path: path.clone(), offset: ci.chunk_start_offset, reason };
+        if buf.len() < 9 || buf[0] != 0x06 {
+            return Err(corrupt("the chunk index points at something that is not a chunk".into()));
+        }
+        let rec = mcap::parse_record(0x06, &buf[9..]).map_err(|e| corrupt(format!("chunk: {e}")))?;
+        let Record::Chunk { header, data } = rec else { return Err(corrupt("not a chunk".into())) };
+        let mut out = Vec::new();
+        let mut ordinal = 0u32;
+        for r in mcap::read::ChunkReader::new(header, &data).map_err(|e| corrupt(format!("chunk: {e}")))? {
+            match r.map_err(|e| corrupt(format!("inside chunk: {e}")))? {
+                Record::Message { header, data } => {
+                    out.push(Msg {
+                        channel_id: header.channel_id,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: data.into_owned(),
+                        chunk_offset: ci.chunk_start_offset,
+                        ordinal,
+                    });
+                    ordinal += 1;
+                }
+                Record::Channel(c) => {
+                    self.channels.entry(c.id).or_insert(ChannelInfo {
+                        topic: c.topic,
+                        message_encoding: c.message_encoding,
+                        schema: String::new(),
+                    });
+                }
+                _ => {}
+            }
+        }
+        Ok(out)
+    }
+
+    /// Visit every message in file order, one chunk in memory at a time.
+    pub fn for_each_message(
+        &mut self,
+        mut each: impl FnMut(&ChannelInfo, Msg) -> Result<(), InputError>,
+    ) -> Result<(), InputError> {
+        if self.indexed {
+            let chunks = self.chunks.clone();
+            for ci in &chunks {
+                for m in self.chunk_messages(ci)? {
+                    let ch = self.channel(m.channel_id, m.chunk_offset)?;
+                    each(&ch, m)?;
+                }
+            }
+            return Ok(());
+        }
+        let mut ordinal = 0u32;
+        let channels = &mut self.channels;
+        let path = self.path.clone();
+        // Unindexed: linear, buffering nothing but the current record.
+        let mut collected: Vec<(ChannelInfo, Msg)> = Vec::new();
+        let mut reader_file = File::open(&path).map_err(|source| InputError::Io { path: path.clone(), source })?;
+        let mut reader = LinearReader::new_with_options(LinearReaderOptions::default());
+        let mut pos = 0u64;
+        while let Some(ev) = reader.next_event() {
+            match ev.map_err(|e| InputError::Corrupt { path: path.clone(), offset: pos, reason: e.to_string() })? {
+                LinearReadEvent::ReadRequest(n) => {
+                    let buf = reader.insert(n.max(1 << 16));
+                    let got = reader_file.read(buf).map_err(|source| InputError::Io { path: path.clone(), source })?;
+                    pos += got as u64;
+                    reader.notify_read(got);
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    match mcap::parse_record(opcode, data).map_err(|e| InputError::Corrupt {
+                        path: path.clone(),
+                        offset: pos,
+                        reason: e.to_string(),
+                    })? {
+                        Record::Message { header, data } => {
+                            let ch = channels.get(&header.channel_id).cloned().ok_or_else(|| InputError::Corrupt {
+                                path: path.clone(),
+                                offset: pos,
+                                reason: format!("message on unknown channel {}", header.channel_id),
+                            })?;
+                            collected.push((
+                                ch,
+                                Msg {
+                                    channel_id: header.channel_id,
+                                    log_time: header.log_time,
+                                    publish_time: header.publish_time,
+                                    data: data.into_owned(),
+                                    chunk_offset: u64::MAX,
+                                    ordinal,
+                                },
+                            ));
+                            ordinal += 1;
+                        }
+                        Record::DataEnd(_) => break,
+                        _ => {}
+                    }
+                    for (ch, m) in collected.drain(..) {
+                        each(&ch, m)?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn channel(&self, id: u16, offset: u64) -> Result<ChannelInfo, InputError> {
+        self.channels.get(&id).cloned().ok_or_else(|| InputError::Corrupt {
+            path: self.path.clone(),
+            offset,
+            reason: format!("message on unknown channel {id}"),
+        })
+    }
+
+    /// Messages at the given (chunk offset, ordinal) locations, in the order asked.
+    pub fn fetch(&mut self, wanted: &[(u64, u32)]) -> Result<Vec<Msg>, InputError> {
+        let mut by_chunk: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
+        for &(c, o) in wanted {
+            by_chunk.entry(c).or_default().push(o);
+        }
+        let mut found: HashMap<(u64, u32), Msg> = HashMap::new();
+        if self.indexed {
+            let chunks: HashMap<u64, ChunkIndex> =
+                self.chunks.iter().map(|c| (c.chunk_start_offset, c.clone())).collect();
+            for (c, ords) in &by_chunk {
+                let ci = chunks.get(c).ok_or_else(|| InputError::Corrupt {
+                    path: self.path.clone(),
+                    offset: *c,
+                    reason: "no chunk at this offset".into(),
+                })?;
+                for m in self.chunk_messages(ci)? {
+                    if ords.contains(&m.ordinal) {
+                        found.insert((m.chunk_offset, m.ordinal), m);
+                    }
+                }
+            }
+        } else {
+            let want: std::collections::HashSet<(u64, u32)> = wanted.iter().copied().collect();
+            self.for_each_message(|_, m| {
+                if want.contains(&(m.chunk_offset, m.ordinal)) {
+                    found.insert((m.chunk_offset, m.ordinal), m);
+                }
+                Ok(())
+            })?;
+        }
+        wanted
+            .iter()
+            .map(|k| {
+                found.remove(k).ok_or_else(|| InputError::Corrupt {
+                    path: self.path.clone(),
+                    offset: k.0,
+                    reason: format!("message {} of the chunk is gone (file changed since the scan?)", k.1),
+                })
+            })
+            .collect()
+    }
+}
+
+/// blake3 and size of a file, streamed.
+pub fn hash_file(path: &Path) -> Result<(u64, String), InputError> {
+    let io = |source| InputError::Io { path: path.to_owned(), source };
+    let mut f = File::open(path).map_err(io)?;
+    let mut h = blake3::Hasher::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut n = 0u64;
+    loop {
+        let k = f.read(&mut buf).map_err(io)?;
+        if k == 0 {
+            break;
+        }
+        n += k as u64;
+        h.update(&buf[..k]);
+    }
+    Ok((n, h.finalize().to_hex().to_string()))
+}
