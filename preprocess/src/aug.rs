@@ -568,4 +568,65 @@ mod tests {
             assert!((0.0..359.0).contains(&v.affine.angle) && (0.5..1.0).contains(&v.affine.scale));
         }
     }
+
+    fn chi2_uniform(xs: &[f64], lo: f64, hi: f64, bins: usize) -> f64 {
+        let mut h = vec![0f64; bins];
+        for &x in xs {
+            assert!(x >= lo && x < hi, "{x} outside [{lo}, {hi})");
+            h[(((x - lo) / (hi - lo)) * bins as f64) as usize] += 1.0;
+        }
+        let e = xs.len() as f64 / bins as f64;
+        h.iter().map(|o| (o - e) * (o - e) / e).sum()
+    }
+
+    /// The parameter distributions follow the torchvision definitions
+    /// (chi-square against uniform at p ≈ 0.001 critical values, plus range
+    /// and moment checks for the integer draws).
+    #[test]
+    fn parameter_distributions() {
+        let s = AugSettings::default();
+        let n = 20_000;
+        let mut r = rng(42);
+        let views: Vec<ViewParams> = (0..n).map(|_| sample_view(&mut r, &s, 640, 480)).collect();
+        let col = |f: &dyn Fn(&ViewParams) -> f64| views.iter().map(f).collect::<Vec<f64>>();
+        // df = 9: 27.9 at p = 0.001.
+        assert!(chi2_uniform(&col(&|v| v.affine.angle), 0.0, 359.0, 10) < 27.9);
+        assert!(chi2_uniform(&col(&|v| v.affine.scale), 0.5, 1.0, 10) < 27.9);
+        assert!(chi2_uniform(&col(&|v| v.jitter.brightness), 0.8, 1.2, 10) < 27.9);
+        assert!(chi2_uniform(&col(&|v| v.jitter.contrast), 0.8, 1.2, 10) < 27.9);
+        assert!(chi2_uniform(&col(&|v| v.jitter.saturation), 0.8, 1.2, 10) < 27.9);
+        assert!(chi2_uniform(&col(&|v| v.jitter.hue), -0.2, 0.2, 10) < 27.9);
+        // Perspective corners: randint(0, int(0.4·320) + 1) = 0..=128 uniform.
+        let tlx = col(&|v| v.perspective.endpoints[0][0] as f64);
+        assert!(chi2_uniform(&tlx, 0.0, 129.0, 3) < 13.8);
+        assert_eq!(tlx.iter().copied().fold(f64::INFINITY, f64::min), 0.0);
+        assert_eq!(tlx.iter().copied().fold(0.0, f64::max), 128.0);
+        let brx = col(&|v| v.perspective.endpoints[2][0] as f64);
+        assert_eq!(brx.iter().copied().fold(f64::INFINITY, f64::min), 640.0 - 129.0);
+        assert_eq!(brx.iter().copied().fold(0.0, f64::max), 639.0);
+        let bly = col(&|v| v.perspective.endpoints[3][1] as f64);
+        assert_eq!(bly.iter().copied().fold(f64::INFINITY, f64::min), 480.0 - 97.0);
+        // Jitter order: a uniform permutation of 4 (24 outcomes; df 23: 49.7).
+        let mut perms: std::collections::HashMap<[u8; 4], f64> = std::collections::HashMap::new();
+        for v in &views {
+            *perms.entry(v.jitter.order).or_default() += 1.0;
+        }
+        assert_eq!(perms.len(), 24);
+        let e = n as f64 / 24.0;
+        assert!(perms.values().map(|o| (o - e) * (o - e) / e).sum::<f64>() < 49.7);
+        // Resized crop: area fraction within [0.7, 1] and aspect within [3/4, 4/3]
+        // up to the integer rounding; the first try succeeds most of the time on 4:3.
+        for v in &views {
+            let c = &v.crop;
+            let area = (c.width * c.height) as f64 / (640.0 * 480.0);
+            let ratio = c.width as f64 / c.height as f64;
+            assert!((0.69..=1.0).contains(&area), "{area}");
+            assert!((0.74..=1.34).contains(&ratio), "{ratio}");
+        }
+        // Positions: top uniform over 0..=H−h.
+        let tops: Vec<f64> = views.iter().filter(|v| v.crop.height == 400).map(|v| v.crop.top as f64).collect();
+        if tops.len() > 200 {
+            assert!(chi2_uniform(&tops, 0.0, 81.0, 3) < 13.8);
+        }
+    }
 }

@@ -1,0 +1,590 @@
+#!/usr/bin/env python3
+"""Golden data from torchvision itself, for the augmentation geometry and the
+colour jitter of `preprocess/src/aug.rs` and `preprocess/src/render.rs`
+(formulas: `shared/design/augmentations.md`).
+
+Run by hand, where torch and torchvision are installed; never in CI (they
+are deliberately not in `tests/python/requirements.txt`: several GB).
+Written against torch 2.15.0 / torchvision 0.29.2 (CPU is enough), e.g. in a
+throwaway venv outside the repository:
+
+    python3 -m venv /work/tv-venv
+    /work/tv-venv/bin/pip install torch torchvision
+    /work/tv-venv/bin/python tests/python/make_torchvision_golden.py geometry \
+        --params views.json --out tests/fixtures/torchvision_golden.json
+
+Modes
+-----
+geometry  --params VIEWS.json --out GOLDEN.json [--grid 16x12] [--random 200]
+          [--seed 0] [--dtype float32|float64] [--npz FULL.npz]
+
+    VIEWS.json is a list (or {"cases": [...]}) of
+    {"width": W, "height": H, "view": <ViewParams JSON as serialised by
+    aug.rs: jitter, affine, perspective, crop>}. For each case a float
+    coordinate image of the original W x H is built with three channels:
+    u_cont and v_cont of every pixel centre (x + 0.5, y + 0.5) and ones.
+    It goes through, each stage only if its "applied" is true,
+
+      F.affine(angle, translate, scale, shear, BILINEAR, fill=0)
+      F.perspective(startpoints, endpoints, BILINEAR, fill=0)
+      F.resized_crop(top, left, height, width, size, BILINEAR, antialias=False)
+
+    exactly with the stored parameters. One exception, to follow aug.rs: a
+    crop with "applied": false whose "size" differs from the input size is
+    still a resize to "size" (aug.rs scales to crop.size whether or not the
+    crop was applied), done as F.resize(size, BILINEAR, antialias=False);
+    the case records it as "crop_mode": "resize_only".
+
+    The ones channel is warped with the coordinates, so after the three
+    stages it is 1 where every bilinear tap of every stage was a real pixel
+    and < 1 where some tap touched fill. (torchvision's own fill blending,
+    img * mask + (1 - mask) * fill, also scales the coordinate channels by
+    its per-stage mask, so they are meaningful only where our mask is 1.)
+
+    GOLDEN.json gets, per case, for a deterministic subsample of output
+    pixels (a G x R grid, default 16 x 12, plus N distinct pseudo-random
+    pixels, default 200, drawn with a self-contained splitmix64 seeded from
+    (seed, case index), so the set does not depend on the numpy or torch
+    version), in columns:
+
+      u, v          the output pixel, idx (integers)
+      orig_u/orig_v the warped coordinate channels converted to idx
+                    (cont - 0.5): where that view pixel came from in the
+                    original; null unless status is "valid"
+      mask          the warped ones channel
+      status        "valid" (mask >= 0.999), "edge" (0 < mask < 0.999:
+                    touches fill, invalid) or "fill" (mask == 0 exactly)
+      clamped       true where the resize of the crop stage clamped the
+                    source position at the crop window's edge (torchvision
+                    crops first, then interpolates with edge clamping, so in
+                    the outermost output row/column of an enlarged crop the
+                    coordinate is the crop edge's, not the homography's)
+
+    --npz also writes the full warped channels of every case (u_K, v_K,
+    mask_K, idx convention for u/v) for debugging.
+
+jitter    --image IN.png --params P.json --out OUT.png [--npy OUT.npy]
+          [--quantize round|torchvision] [--case K]
+
+    Replays the colour jitter: IN.png (rgb8) -> float [0, 1] (x / 255, as
+    F.convert_image_dtype) -> F.adjust_brightness / adjust_contrast /
+    adjust_saturation / adjust_hue in the stored "order" (0 brightness,
+    1 contrast, 2 saturation, 3 hue), only if "applied". P.json may be a
+    Jitter object, a ViewParams object (its "jitter"), a case as above, or
+    a list of cases (--case picks one, default 0). Writes the float result
+    (H x W x 3, float32) to --npy and an rgb8 PNG to --out, quantised by
+    round(x * 255) (what render.rs does) or, with --quantize torchvision,
+    by F.convert_image_dtype(x, uint8) (trunc(x * 255.999)).
+
+selftest  [--trials 40] [--seed 0]
+
+    Checks the design document's formulas against torchvision directly:
+    draws parameters with torchvision's own RandomAffine / RandomPerspective
+    / RandomResizedCrop.get_params, warps coordinate images as in
+    "geometry", and compares with the composed homography written from
+    shared/design/augmentations.md (numpy, float64), and with its per-stage
+    validity rule; then compares ColorJitter's adjust_* with the document's
+    jitter formulas. Prints a summary; exits 1 if the geometry disagrees by
+    more than 1e-3 px on valid, unclamped pixels.
+"""
+import argparse
+import colorsys
+import json
+import math
+import sys
+
+import numpy as np
+import torch
+import torchvision
+import torchvision.transforms.functional as F
+from torchvision.transforms import InterpolationMode, RandomAffine, RandomPerspective, RandomResizedCrop
+
+BILINEAR = InterpolationMode.BILINEAR
+MASK_VALID = 0.999
+MASK64 = (1 << 64) - 1
+
+
+# --------------------------------------------------------------------------
+# deterministic sampling of output pixels
+
+
+class SplitMix64:
+    """A tiny portable generator (so the sample set is the same everywhere)."""
+
+    def __init__(self, seed):
+        self.state = seed & MASK64
+
+    def next(self):
+        self.state = (self.state + 0x9E3779B97F4A7C15) & MASK64
+        z = self.state
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & MASK64
+        return z ^ (z >> 31)
+
+    def below(self, n):
+        """Uniform in [0, n) (rejection, unbiased)."""
+        limit = (1 << 64) - ((1 << 64) % n)
+        while True:
+            x = self.next()
+            if x < limit:
+                return x % n
+
+
+def sample_pixels(w, h, grid, n_random, seed, case_index):
+    gx, gy = grid
+    pts = []
+    seen = set()
+    for j in range(gy):
+        for i in range(gx):
+            p = (min(w - 1, int((i + 0.5) * w / gx)), min(h - 1, int((j + 0.5) * h / gy)))
+            if p not in seen:
+                seen.add(p)
+                pts.append(p)
+    rng = SplitMix64((seed * 0x100000001B3) ^ (case_index + 1) * 0x9E3779B97F4A7C15)
+    want = min(n_random, w * h - len(pts))
+    added = 0
+    while added < want:
+        k = rng.below(w * h)
+        p = (k % w, k // w)
+        if p in seen:
+            continue
+        seen.add(p)
+        pts.append(p)
+        added += 1
+    return pts
+
+
+# --------------------------------------------------------------------------
+# the torchvision replay of one view
+
+
+def coordinate_image(w, h, dtype):
+    img = torch.empty(3, h, w, dtype=torch.float64)
+    img[0] = (torch.arange(w, dtype=torch.float64) + 0.5).view(1, w)
+    img[1] = (torch.arange(h, dtype=torch.float64) + 0.5).view(h, 1)
+    img[2] = 1.0
+    return img.to(dtype)
+
+
+def warp_view(img, view, w, h, antialias=False):
+    """affine -> perspective -> resized crop, each only if applied, exactly
+    with the stored parameters. Returns (image, stages, crop_mode)."""
+    c = img.shape[-3]
+    fill = [0.0] * c
+    stages = []
+    a = view["affine"]
+    if a["applied"]:
+        img = F.affine(
+            img,
+            angle=float(a["angle"]),
+            translate=[int(t) for t in a["translate"]],
+            scale=float(a["scale"]),
+            shear=[float(s) for s in a["shear"]],
+            interpolation=BILINEAR,
+            fill=fill,
+        )
+        stages.append("affine")
+    p = view["perspective"]
+    if p["applied"]:
+        img = F.perspective(
+            img,
+            [[int(x), int(y)] for x, y in p["startpoints"]],
+            [[int(x), int(y)] for x, y in p["endpoints"]],
+            interpolation=BILINEAR,
+            fill=fill,
+        )
+        stages.append("perspective")
+    cr = view["crop"]
+    size = [int(cr["size"][0]), int(cr["size"][1])]
+    if cr["applied"]:
+        img = F.resized_crop(
+            img, int(cr["top"]), int(cr["left"]), int(cr["height"]), int(cr["width"]), size,
+            interpolation=BILINEAR, antialias=antialias,
+        )
+        stages.append("crop")
+        crop_mode = "resized_crop"
+    elif size != [h, w]:
+        img = F.resize(img, size, interpolation=BILINEAR, antialias=antialias)
+        stages.append("resize")
+        crop_mode = "resize_only"
+    else:
+        crop_mode = "none"
+    return img, stages, crop_mode
+
+
+def crop_window(view, w, h):
+    """(top, left, height, width, size) of the crop stage as aug.rs sees it."""
+    cr = view["crop"]
+    if cr["applied"]:
+        return int(cr["top"]), int(cr["left"]), int(cr["height"]), int(cr["width"]), cr["size"]
+    return 0, 0, h, w, cr["size"]
+
+
+def clamped_mask(view, w, h):
+    """Output pixels whose resize source lies outside the crop window's pixel
+    centres (interpolate clamps there): [Hout, Wout] bool."""
+    top, left, ch, cw, size = crop_window(view, w, h)
+    oh, ow = int(size[0]), int(size[1])
+    eps = 1e-9
+    sx = (np.arange(ow) + 0.5) * (cw / ow)  # cont, relative to the window
+    sy = (np.arange(oh) + 0.5) * (ch / oh)
+    cx = (sx < 0.5 - eps) | (sx > cw - 0.5 + eps)
+    cy = (sy < 0.5 - eps) | (sy > ch - 0.5 + eps)
+    return cy[:, None] | cx[None, :]
+
+
+def status_of(m):
+    if m == 0.0:
+        return "fill"
+    if m < MASK_VALID:
+        return "edge"
+    return "valid"
+
+
+def parse_grid(s):
+    a, b = s.lower().split("x")
+    return int(a), int(b)
+
+
+def load_cases(path):
+    with open(path) as f:
+        data = json.load(f)
+    if isinstance(data, dict) and "cases" in data:
+        data = data["cases"]
+    if isinstance(data, dict):
+        data = [data]
+    return data
+
+
+def versions():
+    return {"torch": torch.__version__, "torchvision": torchvision.__version__, "numpy": np.__version__}
+
+
+def cmd_geometry(args):
+    dtype = {"float32": torch.float32, "float64": torch.float64}[args.dtype]
+    grid = parse_grid(args.grid)
+    cases = load_cases(args.params)
+    out_cases = []
+    full = {}
+    for k, case in enumerate(cases):
+        w, h, view = int(case["width"]), int(case["height"]), case["view"]
+        out, stages, crop_mode = warp_view(coordinate_image(w, h, dtype), view, w, h)
+        out = out.to(torch.float64).numpy()
+        oh, ow = out.shape[-2:]
+        clamp = clamped_mask(view, w, h)
+        cols = {key: [] for key in ("u", "v", "orig_u", "orig_v", "mask", "status", "clamped")}
+        for (x, y) in sample_pixels(ow, oh, grid, args.random, args.seed, k):
+            m = float(out[2, y, x])
+            st = status_of(m)
+            cols["u"].append(x)
+            cols["v"].append(y)
+            cols["mask"].append(m)
+            cols["status"].append(st)
+            cols["clamped"].append(bool(clamp[y, x]))
+            if st == "valid":
+                cols["orig_u"].append(float(out[0, y, x]) - 0.5)
+                cols["orig_v"].append(float(out[1, y, x]) - 0.5)
+            else:
+                cols["orig_u"].append(None)
+                cols["orig_v"].append(None)
+        mask = out[2]
+        out_cases.append({
+            "index": k,
+            "width": w,
+            "height": h,
+            "output_size": [int(oh), int(ow)],
+            "view": view,
+            "stages": stages,
+            "crop_mode": crop_mode,
+            "counts": {
+                "valid": int((mask >= MASK_VALID).sum()),
+                "edge": int(((mask > 0) & (mask < MASK_VALID)).sum()),
+                "fill": int((mask == 0).sum()),
+            },
+            "samples": cols,
+        })
+        if args.npz:
+            full[f"u_{k}"] = (out[0] - 0.5).astype(np.float32)
+            full[f"v_{k}"] = (out[1] - 0.5).astype(np.float32)
+            full[f"mask_{k}"] = out[2].astype(np.float32)
+    doc = {
+        "generator": "tests/python/make_torchvision_golden.py geometry",
+        "versions": versions(),
+        "dtype": args.dtype,
+        "convention": "u, v, orig_u, orig_v in idx (pixel centre at integers; cont = idx + 0.5)",
+        "calls": "F.affine(BILINEAR, fill=0) -> F.perspective(BILINEAR, fill=0) -> "
+                 "F.resized_crop(BILINEAR, antialias=False), each only if applied",
+        "mask_valid_threshold": MASK_VALID,
+        "sampling": {"grid": list(grid), "random": args.random, "seed": args.seed, "generator": "splitmix64"},
+        "cases": out_cases,
+    }
+    with open(args.out, "w") as f:
+        json.dump(doc, f, indent=1)
+        f.write("\n")
+    if args.npz:
+        np.savez_compressed(args.npz, **full)
+    print(f"{len(out_cases)} cases -> {args.out}", file=sys.stderr)
+    return 0
+
+
+# --------------------------------------------------------------------------
+# colour jitter replay
+
+
+def jitter_params(obj, case_index):
+    if isinstance(obj, dict) and "cases" in obj:
+        obj = obj["cases"]
+    if isinstance(obj, list):
+        obj = obj[case_index]
+    if "view" in obj:
+        obj = obj["view"]
+    if "jitter" in obj:
+        obj = obj["jitter"]
+    return obj
+
+
+def apply_jitter(img, j):
+    """img: float [3, H, W] in [0, 1]; torchvision's adjust_* in j's order."""
+    if not j["applied"]:
+        return img
+    for op in j["order"]:
+        op = int(op)
+        if op == 0:
+            img = F.adjust_brightness(img, float(j["brightness"]))
+        elif op == 1:
+            img = F.adjust_contrast(img, float(j["contrast"]))
+        elif op == 2:
+            img = F.adjust_saturation(img, float(j["saturation"]))
+        elif op == 3:
+            img = F.adjust_hue(img, float(j["hue"]))
+        else:
+            raise ValueError(f"unknown jitter op {op}")
+    return img
+
+
+def cmd_jitter(args):
+    from PIL import Image
+
+    with open(args.params) as f:
+        j = jitter_params(json.load(f), args.case)
+    rgb8 = F.pil_to_tensor(Image.open(args.image).convert("RGB"))  # uint8 [3, H, W]
+    img = F.convert_image_dtype(rgb8, torch.float32)  # x / 255
+    out = apply_jitter(img, j)
+    if args.npy:
+        np.save(args.npy, out.permute(1, 2, 0).contiguous().numpy())
+    if args.quantize == "torchvision":
+        q = F.convert_image_dtype(out, torch.uint8)
+    else:
+        q = (out.clamp(0, 1) * 255.0 + 0.5).floor().to(torch.uint8)
+    Image.fromarray(q.permute(1, 2, 0).contiguous().numpy(), "RGB").save(args.out)
+    print(json.dumps({"versions": versions(), "jitter": j, "out": args.out, "npy": args.npy}), file=sys.stderr)
+    return 0
+
+
+# --------------------------------------------------------------------------
+# self test: the design document's formulas against torchvision
+
+
+def doc_affine(a, w, h):
+    """A(p) = s R (p - c) + c + t in cont (with the shear block if any)."""
+    if not a["applied"]:
+        return np.eye(3)
+    rot = math.radians(a["angle"])
+    sx, sy = math.radians(a["shear"][0]), math.radians(a["shear"][1])
+    s = a["scale"]
+    m2 = s * np.array([
+        [math.cos(rot - sy) / math.cos(sy), -math.cos(rot - sy) * math.tan(sx) / math.cos(sy) - math.sin(rot)],
+        [math.sin(rot - sy) / math.cos(sy), -math.sin(rot - sy) * math.tan(sx) / math.cos(sy) + math.cos(rot)],
+    ])
+    c = np.array([w / 2.0, h / 2.0])
+    t = np.array(a["translate"], dtype=float)
+    m = np.eye(3)
+    m[:2, :2] = m2
+    m[:2, 2] = c + t - m2 @ c
+    return m
+
+
+def homography(src, dst):
+    rows, rhs = [], []
+    for (x, y), (u, v) in zip(src, dst):
+        rows.append([x, y, 1, 0, 0, 0, -u * x, -u * y])
+        rows.append([0, 0, 0, x, y, 1, -v * x, -v * y])
+        rhs += [u, v]
+    hh = np.linalg.solve(np.array(rows, float), np.array(rhs, float))
+    return np.append(hh, 1.0).reshape(3, 3)
+
+
+def doc_perspective(p):
+    """P = Hm^-1 with Hm the end -> start homography, on cont coordinates."""
+    if not p["applied"]:
+        return np.eye(3)
+    return np.linalg.inv(homography(p["endpoints"], p["startpoints"]))
+
+
+def doc_crop(view, w, h):
+    top, left, ch, cw, size = crop_window(view, w, h)
+    sx, sy = size[1] / cw, size[0] / ch
+    return np.array([[sx, 0, -left * sx], [0, sy, -top * sy], [0, 0, 1.0]])
+
+
+def apply_h(m, pts):
+    q = pts @ m.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def doc_valid(view, w, h, orig):
+    """The document's per-stage rule: inside [0.5, W-0.5] x [0.5, H-0.5] in
+    the original, after A, after P (and after C, always true for pixels)."""
+    def inside(q):
+        return (q[:, 0] >= 0.5) & (q[:, 0] <= w - 0.5) & (q[:, 1] >= 0.5) & (q[:, 1] <= h - 0.5)
+    ones = np.ones((orig.shape[0], 1))
+    p0 = orig
+    p1 = apply_h(doc_affine(view["affine"], w, h), np.hstack([p0, ones]))
+    p2 = apply_h(doc_perspective(view["perspective"]), np.hstack([p1, ones]))
+    return inside(p0) & inside(p1) & inside(p2)
+
+
+def random_view(w, h, rng_seed, size, shear, translate):
+    torch.manual_seed(rng_seed)
+    angle, tr, scale, sh = RandomAffine.get_params(
+        [0.0, 359.0], [0.1, 0.1] if translate else None, [0.5, 1.0],
+        [-10.0, 10.0, -5.0, 5.0] if shear else None, [w, h])
+    sp, ep = RandomPerspective.get_params(w, h, 0.4)
+    top, left, ch, cw = RandomResizedCrop.get_params(torch.empty(1, h, w), [0.7, 1.0], [3 / 4, 4 / 3])
+    return {
+        "jitter": {"applied": False, "order": [0, 1, 2, 3], "brightness": 1.0, "contrast": 1.0,
+                   "saturation": 1.0, "hue": 0.0},
+        "affine": {"applied": True, "angle": angle, "translate": list(tr), "scale": scale, "shear": list(sh)},
+        "perspective": {"applied": True, "startpoints": sp, "endpoints": ep},
+        "crop": {"applied": True, "top": int(top), "left": int(left), "height": int(ch), "width": int(cw),
+                 "size": size},
+    }
+
+
+def check_draw_ranges(view, w, h):
+    """The document's sampling ranges hold for torchvision's draws."""
+    bw, bh = int(0.4 * (w // 2)) + 1, int(0.4 * (h // 2)) + 1
+    e = view["perspective"]["endpoints"]
+    ok = (0 <= e[0][0] < bw and 0 <= e[0][1] < bh and w - bw <= e[1][0] < w and 0 <= e[1][1] < bh
+          and w - bw <= e[2][0] < w and h - bh <= e[2][1] < h and 0 <= e[3][0] < bw and h - bh <= e[3][1] < h)
+    ok &= view["perspective"]["startpoints"] == [[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]]
+    c = view["crop"]
+    ok &= 0 < c["width"] <= w and 0 < c["height"] <= h and c["top"] + c["height"] <= h and c["left"] + c["width"] <= w
+    a = view["affine"]
+    ok &= 0.0 <= a["angle"] <= 359.0 and 0.5 <= a["scale"] <= 1.0
+    return ok
+
+
+def doc_jitter(img, j):
+    """The document's jitter formulas, float64 numpy (img: H x W x 3)."""
+    x = img.astype(np.float64)
+    gray = lambda a: 0.2989 * a[..., 0] + 0.587 * a[..., 1] + 0.114 * a[..., 2]  # noqa: E731
+    for op in j["order"]:
+        if op == 0:
+            x = np.clip(x * j["brightness"], 0, 1)
+        elif op == 1:
+            f = j["contrast"]
+            x = np.clip(f * x + (1 - f) * gray(x).mean(), 0, 1)
+        elif op == 2:
+            f = j["saturation"]
+            x = np.clip(f * x + (1 - f) * gray(x)[..., None], 0, 1)
+        else:
+            flat = x.reshape(-1, 3)
+            for i, (r, g, b) in enumerate(flat):
+                hh, s, v = colorsys.rgb_to_hsv(r, g, b)
+                flat[i] = colorsys.hsv_to_rgb((hh + j["hue"]) % 1.0, s, v)
+            x = flat.reshape(x.shape)
+    return x
+
+
+def cmd_selftest(args):
+    sizes = [(64, 48), (97, 61), (160, 120), (50, 90)]
+    worst, n_cmp, n_clamped_bad, worst_clamped = 0.0, 0, 0, 0.0
+    doc_only, tv_only, n_valid = 0, 0, 0
+    ranges_ok = True
+    for t in range(args.trials):
+        w, h = sizes[t % len(sizes)]
+        size = [h, w] if t % 3 else [h // 2 + 7, w // 2 + 3]
+        view = random_view(w, h, args.seed * 1000 + t, size, shear=(t % 4 == 1), translate=(t % 2 == 1))
+        ranges_ok &= check_draw_ranges(view, w, h)
+        out, _, _ = warp_view(coordinate_image(w, h, torch.float32), view, w, h)
+        out = out.to(torch.float64).numpy()
+        oh, ow = out.shape[-2:]
+        m = doc_crop(view, w, h) @ doc_perspective(view["perspective"]) @ doc_affine(view["affine"], w, h)
+        ys, xs = np.mgrid[0:oh, 0:ow]
+        q = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5, np.ones(xs.size)], axis=1)
+        pred = apply_h(np.linalg.inv(m), q)  # original cont seen at each view pixel
+        got = np.stack([out[0].ravel(), out[1].ravel()], axis=1)
+        valid = out[2].ravel() >= MASK_VALID
+        clamp = clamped_mask(view, w, h).ravel()
+        err = np.abs(pred - got).max(axis=1)
+        sel = valid & ~clamp
+        if sel.any():
+            worst = max(worst, float(err[sel].max()))
+        n_cmp += int(sel.sum())
+        selc = valid & clamp
+        if selc.any():
+            worst_clamped = max(worst_clamped, float(err[selc].max()))
+            n_clamped_bad += int((err[selc] > 1e-3).sum())
+        dv = doc_valid(view, w, h, pred)
+        n_valid += int(valid.sum())
+        doc_only += int((dv & ~valid).sum())
+        tv_only += int((valid & ~dv).sum())
+    # colour jitter
+    gen = torch.Generator().manual_seed(args.seed)
+    jit_worst = 0.0
+    for t in range(12):
+        img = torch.rand(3, 12, 16, generator=gen)
+        perm = torch.randperm(4, generator=gen).tolist()
+        f = (torch.rand(4, generator=gen) * 0.4 - 0.2).tolist()
+        j = {"applied": True, "order": perm, "brightness": 1 + f[0], "contrast": 1 + f[1],
+             "saturation": 1 + f[2], "hue": f[3]}
+        tv = apply_jitter(img, j).permute(1, 2, 0).numpy()
+        ref = doc_jitter(img.permute(1, 2, 0).numpy(), j)
+        jit_worst = max(jit_worst, float(np.abs(tv - ref).max()))
+    summary = {
+        "versions": versions(),
+        "trials": args.trials,
+        "draw_ranges_as_documented": bool(ranges_ok),
+        "geometry_max_err_px_valid_unclamped": worst,
+        "pixels_compared": n_cmp,
+        "crop_edge_clamped_max_err_px": worst_clamped,
+        "crop_edge_clamped_pixels_over_1e-3": n_clamped_bad,
+        "valid_pixels_torchvision": n_valid,
+        "doc_rule_valid_but_torchvision_mask_lt_0.999": doc_only,
+        "torchvision_valid_but_doc_rule_invalid": tv_only,
+        "jitter_max_abs_diff": jit_worst,
+    }
+    print(json.dumps(summary, indent=1))
+    return 0 if worst <= 1e-3 and ranges_ok and jit_worst <= 1e-4 else 1
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="mode", required=True)
+    g = sub.add_parser("geometry", help="warp coordinate images, write the golden JSON")
+    g.add_argument("--params", required=True)
+    g.add_argument("--out", required=True)
+    g.add_argument("--grid", default="16x12")
+    g.add_argument("--random", type=int, default=200)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    g.add_argument("--npz")
+    j = sub.add_parser("jitter", help="replay colour jitter on an rgb8 PNG")
+    j.add_argument("--image", required=True)
+    j.add_argument("--params", required=True)
+    j.add_argument("--out", required=True)
+    j.add_argument("--npy")
+    j.add_argument("--case", type=int, default=0)
+    j.add_argument("--quantize", choices=["round", "torchvision"], default="round")
+    s = sub.add_parser("selftest", help="the design document's formulas against torchvision")
+    s.add_argument("--trials", type=int, default=40)
+    s.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    return {"geometry": cmd_geometry, "jitter": cmd_jitter, "selftest": cmd_selftest}[args.mode](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
