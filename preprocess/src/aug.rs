@@ -285,6 +285,8 @@ pub struct ViewGeometry {
     pub view_from_orig: Mat3,
     /// Its inverse, cont.
     pub orig_from_view: Mat3,
+    /// The crop window (left, top, width, height) in the perspective's output.
+    pub crop_window: [f64; 4],
 }
 
 /// torchvision's rotation-scale-shear block `s·[[a, b], [c, d]]`.
@@ -331,7 +333,17 @@ impl ViewGeometry {
         let crop = [[sx, 0.0, -(c.left as f64) * sx], [0.0, sy, -(c.top as f64) * sy], [0.0, 0.0, 1.0]];
         let view_from_orig = geom::normalized(&geom::mul(&crop, &geom::mul(&perspective, &affine)));
         let orig_from_view = geom::inverse(&view_from_orig)?;
-        Some(Self { input: [w, h], output: [ow, oh], affine, perspective, crop, view_from_orig, orig_from_view })
+        let crop_window = [c.left as f64, c.top as f64, c.width as f64, c.height as f64];
+        Some(Self {
+            input: [w, h],
+            output: [ow, oh],
+            affine,
+            perspective,
+            crop,
+            view_from_orig,
+            orig_from_view,
+            crop_window,
+        })
     }
 
     /// `view_from_orig` in the idx convention (what `vfo.npy` stores).
@@ -355,7 +367,11 @@ impl ViewGeometry {
             return None;
         }
         let b = geom::apply(&self.perspective, a)?;
-        if !inside(b, w, h) {
+        // The crop stage reads only its window: the taps must be real pixels
+        // of the window (torchvision crops, then interpolates with edge
+        // clamping: outside the window the coordinate would be the edge's).
+        let [l, t, cw, ch] = self.crop_window;
+        if !(b[0] >= l + 0.5 && b[0] <= l + cw - 0.5 && b[1] >= t + 0.5 && b[1] <= t + ch - 0.5) {
             return None;
         }
         let c = geom::apply(&self.crop, b)?;
@@ -403,7 +419,8 @@ pub struct Pair {
 fn sample_correspondences(rng: &mut PairRng, g1: &ViewGeometry, g2: &ViewGeometry, n: usize) -> Vec<[f32; 6]> {
     let [w1, h1] = g1.output;
     let total = u64::from(w1) * u64::from(h1);
-    let mut taken = std::collections::HashSet::with_capacity(n * 2);
+    // Drawn pixels, as a bitset: distinct samples without hashing.
+    let mut taken = vec![0u64; total.div_ceil(64) as usize];
     let mut rows = Vec::with_capacity(n);
     // Bounded: 40 candidates per wanted correspondence covers valid
     // fractions down to a few per cent.
@@ -413,9 +430,11 @@ fn sample_correspondences(rng: &mut PairRng, g1: &ViewGeometry, g2: &ViewGeometr
             break;
         }
         let k = rng.randint(0, total as i64) as u64;
-        if !taken.insert(k) {
+        let (word, bit) = ((k / 64) as usize, 1u64 << (k % 64));
+        if taken[word] & bit != 0 {
             continue;
         }
+        taken[word] |= bit;
         let (u1, v1) = ((k % u64::from(w1)) as f64, (k / u64::from(w1)) as f64);
         let Some(p) = g1.backward_valid([u1 + 0.5, v1 + 0.5]) else { continue };
         let Some(q2) = g2.forward_valid(p) else { continue };

@@ -262,6 +262,10 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
     let mut aug = Vec::with_capacity(p as usize);
     let mut shortfalls = 0;
     let mut rendered = Vec::new();
+    let pyramid = pixels
+        .as_ref()
+        .filter(|_| s.render_views)
+        .map(|px| crate::render::Pyramid::new(crate::render::RgbF::from_rgb8(rec.width, rec.height, px), 6));
     for i in 0..p {
         let mut rng = PairRng::new(s.seed, fi.scene, &rec.hash, i);
         let pair: Pair = sample_pair(&mut rng, &s.aug, rec.width, rec.height, n, s.view_tries);
@@ -280,9 +284,9 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
                 .expect("JSON"),
         );
         if s.render_views {
-            if let Some(px) = &pixels {
+            if let Some(pyr) = &pyramid {
                 for (tag, v, g) in [("a", &pair.view1, &pair.geom1), ("b", &pair.view2, &pair.geom2)] {
-                    let img = crate::render::render_view(rec.width, rec.height, px, &v.jitter, g);
+                    let img = crate::render::render_view_pyr(pyr, &v.jitter, g);
                     rendered.push((format!("{key}.v{i}{tag}.png"), png_rgb8(g.output[0], g.output[1], &img)));
                 }
             }

@@ -19,6 +19,24 @@ struct Cli {
 enum Cmd {
     /// Write shards with synthetic pairs, frame tables, the index and the manifest.
     Shard(Box<ShardArgs>),
+    /// Print sampled view parameters as JSON (for replays and golden fixtures).
+    AugSample {
+        /// Image width.
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Number of views.
+        #[arg(long, default_value_t = 20)]
+        n: u32,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output size HxW (default: the input size).
+        #[arg(long)]
+        size: Option<String>,
+    },
 }
 
 #[derive(clap::Args)]
@@ -117,6 +135,22 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::AugSample { width, height, n, seed, size } => {
+            let mut aug = donkit_preprocess::aug::AugSettings::default();
+            if let Some(sz) = size {
+                let (h, w) = sz.split_once('x').with_context(|| format!("--size `{sz}`: expected HxW"))?;
+                aug.size = Some([h.parse()?, w.parse()?]);
+            }
+            let cases: Vec<serde_json::Value> = (0..n)
+                .map(|i| {
+                    let mut rng = donkit_preprocess::rng::PairRng::new(seed, "aug-sample", &[0u8; 32], i);
+                    let view = donkit_preprocess::aug::sample_view(&mut rng, &aug, width, height);
+                    serde_json::json!({ "width": width, "height": height, "view": view })
+                })
+                .collect();
+            println!("{}", serde_json::to_string_pretty(&cases)?);
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::Shard(a) => {
             if let Some(t) = a.threads {
                 rayon::ThreadPoolBuilder::new().num_threads(t).build_global().context("thread pool")?;

@@ -159,7 +159,8 @@ pub fn jitter(img: &mut RgbF, j: &Jitter) {
 
 /// A box pyramid of an image (level 0 = the image).
 pub struct Pyramid {
-    levels: Vec<RgbF>,
+    /// Level 0 is the image; each next level is half the size.
+    pub levels: Vec<RgbF>,
 }
 
 impl Pyramid {
@@ -198,24 +199,122 @@ impl Pyramid {
     }
 }
 
-/// Render one view of `orig` (rgb8) as rgb8: jitter, one warp, fill 0.
+/// The per-pixel part of colour jitter, in the sampled order, given the
+/// contrast mean.
+#[inline]
+fn jitter_pixel(c: [f32; 3], j: &Jitter, mean: f32) -> [f32; 3] {
+    jitter_ops(c, &j.order, j, mean)
+}
+
+#[inline]
+fn jitter_ops(mut c: [f32; 3], ops: &[u8], j: &Jitter, mean: f32) -> [f32; 3] {
+    for &op in ops {
+        match op {
+            0 => {
+                let f = j.brightness as f32;
+                c = c.map(|x| (x * f).clamp(0.0, 1.0));
+            }
+            1 => {
+                let f = j.contrast as f32;
+                c = c.map(|x| (f * x + (1.0 - f) * mean).clamp(0.0, 1.0));
+            }
+            2 => {
+                let f = j.saturation as f32;
+                let g = gray(c[0], c[1], c[2]);
+                c = c.map(|x| (f * x + (1.0 - f) * g).clamp(0.0, 1.0));
+            }
+            3 => {
+                let (h, s, v) = rgb2hsv(c[0], c[1], c[2]);
+                let (r, g, b) = hsv2rgb((h + j.hue as f32).rem_euclid(1.0), s, v);
+                c = [r, g, b];
+            }
+            _ => {}
+        }
+    }
+    c
+}
+
+/// The grayscale mean that `adjust_contrast` blends with: the mean over the
+/// whole original after the operations that precede contrast in the order,
+/// evaluated on pyramid level 2 (box filtering keeps the mean; only clamping
+/// and hue make it differ, by far less than one grey level).
 #[must_use]
-pub fn render_view(width: u32, height: u32, orig_rgb8: &[u8], j: &Jitter, g: &ViewGeometry) -> Vec<u8> {
-    let mut img = RgbF::from_rgb8(width, height, orig_rgb8);
-    jitter(&mut img, j);
-    let pyr = Pyramid::new(img, 6);
+pub fn contrast_mean(pyr: &Pyramid, j: &Jitter) -> f32 {
+    let k = j.order.iter().position(|&o| o == 1).unwrap_or(4);
+    let before = &j.order[..k];
+    let lvl = &pyr.levels[2.min(pyr.levels.len() - 1)];
+    let mut sum = 0.0f64;
+    for p in lvl.data.chunks_exact(3) {
+        let c = jitter_ops([p[0], p[1], p[2]], before, j, 0.0);
+        sum += f64::from(gray(c[0], c[1], c[2]));
+    }
+    (sum / (lvl.data.len() / 3).max(1) as f64) as f32
+}
+
+/// One linear-fractional map evaluated incrementally along a row.
+struct RowMap {
+    m: crate::geom::Mat3,
+}
+
+impl RowMap {
+    #[inline]
+    fn at(&self, x: f64, y: f64) -> (f64, f64, f64) {
+        let m = &self.m;
+        (m[0][0] * x + m[0][1] * y + m[0][2], m[1][0] * x + m[1][1] * y + m[1][2], m[2][0] * x + m[2][1] * y + m[2][2])
+    }
+}
+
+/// Render one view as rgb8 from the frame's pyramid (shared by all pairs of
+/// the frame): one warp by the composed matrix, trilinear where the view
+/// shrinks the image, fill 0 wherever a stage leaves its frame, colour
+/// jitter per output pixel in the sampled order (contrast mean from the
+/// whole original).
+#[must_use]
+pub fn render_view_pyr(pyr: &Pyramid, j: &Jitter, g: &ViewGeometry) -> Vec<u8> {
     let [ow, oh] = g.output;
+    let [w, h] = [f64::from(g.input[0]), f64::from(g.input[1])];
+    let mean = if j.applied { contrast_mean(pyr, j) } else { 0.0 };
+    let crop_inv = crate::geom::inverse(&g.crop).expect("crop is invertible");
+    let persp_inv = crate::geom::inverse(&g.perspective).expect("perspective is invertible");
+    let to_b = RowMap { m: crop_inv };
+    let to_a = RowMap { m: crate::geom::mul(&persp_inv, &crop_inv) };
+    let to_p = RowMap { m: g.orig_from_view };
+    let inside = |x: f64, y: f64| x >= 0.5 && x <= w - 0.5 && y >= 0.5 && y <= h - 0.5;
+    let [cl, ct, cw, ch] = g.crop_window;
+    let in_window = |x: f64, y: f64| x >= cl + 0.5 && x <= cl + cw - 0.5 && y >= ct + 0.5 && y <= ct + ch - 0.5;
     let mut out = vec![0u8; (ow * oh * 3) as usize];
+    let m = &g.orig_from_view;
     for v in 0..oh {
+        let y = f64::from(v) + 0.5;
         for u in 0..ow {
-            let q = [f64::from(u) + 0.5, f64::from(v) + 0.5];
-            let Some(p) = g.backward_valid(q) else { continue };
-            // Footprint: the larger step of the pre-image for one output pixel.
-            let fx = crate::geom::apply(&g.orig_from_view, [q[0] + 1.0, q[1]]);
-            let fy = crate::geom::apply(&g.orig_from_view, [q[0], q[1] + 1.0]);
-            let step = |f: Option<[f64; 2]>| f.map_or(1.0, |f| ((f[0] - p[0]).powi(2) + (f[1] - p[1]).powi(2)).sqrt());
-            let scale = step(fx).max(step(fy));
-            let c = pyr.sample(p, scale);
+            let x = f64::from(u) + 0.5;
+            let (bx, by, bw) = to_b.at(x, y);
+            if bw <= 1e-12 || !in_window(bx / bw, by / bw) {
+                continue;
+            }
+            let (ax, ay, aw) = to_a.at(x, y);
+            if aw <= 1e-12 || !inside(ax / aw, ay / aw) {
+                continue;
+            }
+            let (px, py, pw) = to_p.at(x, y);
+            if pw <= 1e-12 {
+                continue;
+            }
+            let (p0, p1) = (px / pw, py / pw);
+            if !inside(p0, p1) {
+                continue;
+            }
+            // Footprint from the analytic Jacobian of the homography.
+            let inv = 1.0 / pw;
+            let dxu = (m[0][0] - p0 * m[2][0]) * inv;
+            let dyu = (m[1][0] - p1 * m[2][0]) * inv;
+            let dxv = (m[0][1] - p0 * m[2][1]) * inv;
+            let dyv = (m[1][1] - p1 * m[2][1]) * inv;
+            let scale = (dxu * dxu + dyu * dyu).max(dxv * dxv + dyv * dyv).sqrt();
+            let mut c = pyr.sample([p0, p1], scale);
+            if j.applied {
+                c = jitter_pixel(c, j, mean);
+            }
             let o = ((v * ow + u) * 3) as usize;
             for k in 0..3 {
                 out[o + k] = (c[k].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
@@ -223,6 +322,26 @@ pub fn render_view(width: u32, height: u32, orig_rgb8: &[u8], j: &Jitter, g: &Vi
         }
     }
     out
+}
+
+/// Render one view of `orig` (rgb8) as rgb8 (builds the pyramid; use
+/// [`render_view_pyr`] to share it between the views of a frame).
+#[must_use]
+pub fn render_view(width: u32, height: u32, orig_rgb8: &[u8], j: &Jitter, g: &ViewGeometry) -> Vec<u8> {
+    let pyr = Pyramid::new(RgbF::from_rgb8(width, height, orig_rgb8), 6);
+    render_view_pyr(&pyr, j, g)
+}
+
+/// Jitter applied to the whole original first, then the same warp: the
+/// literal order of the design note, kept as the reference that the fast
+/// path is tested against.
+#[must_use]
+pub fn render_view_reference(width: u32, height: u32, orig_rgb8: &[u8], j: &Jitter, g: &ViewGeometry) -> Vec<u8> {
+    let mut img = RgbF::from_rgb8(width, height, orig_rgb8);
+    jitter(&mut img, j);
+    let pyr = Pyramid::new(img, 6);
+    let none = Jitter { applied: false, ..j.clone() };
+    render_view_pyr(&pyr, &none, g)
 }
 
 #[cfg(test)]

@@ -104,6 +104,17 @@ impl ShardSettings {
         if !(a.scale[0] > 0.0 && a.scale[0] <= a.scale[1]) || !(0.0..=1.0).contains(&a.distortion) {
             return Err("augmentation ranges are inconsistent".into());
         }
+        if a.jitter.iter().any(|&x| x < 0.0) || a.jitter[3] > 0.5 {
+            return Err("jitter factors must be ≥ 0 and the hue range ≤ 0.5 (torchvision's limits)".into());
+        }
+        if !(a.crop_ratio[0] > 0.0 && a.crop_ratio[0] <= a.crop_ratio[1])
+            || !(a.crop_scale[0] > 0.0 && a.crop_scale[0] <= a.crop_scale[1] && a.crop_scale[1] <= 1.0)
+        {
+            return Err("crop ratio and scale ranges must be ordered and positive (scale ≤ 1)".into());
+        }
+        if a.p.iter().any(|p| !(0.0..=1.0).contains(p)) {
+            return Err("augmentation probabilities must lie in [0, 1]".into());
+        }
         if let Some([h, w]) = a.size {
             if h == 0 || w == 0 {
                 return Err("output size must be positive".into());

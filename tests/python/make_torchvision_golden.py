@@ -50,15 +50,31 @@ geometry  --params VIEWS.json --out GOLDEN.json [--grid 16x12] [--random 200]
       u, v          the output pixel, idx (integers)
       orig_u/orig_v the warped coordinate channels converted to idx
                     (cont - 0.5): where that view pixel came from in the
-                    original; null unless status is "valid"
+                    original; null where status is "edge" or "fill"
       mask          the warped ones channel
-      status        "valid" (mask >= 0.999), "edge" (0 < mask < 0.999:
-                    touches fill, invalid) or "fill" (mask == 0 exactly)
+      status        "valid"     mask >= 1 - 1e-6: every tap of every stage
+                                was a real pixel; orig_u/orig_v are exact
+                                (up to float32 and the resampling below)
+                    "near_edge" 0.999 <= mask < 1 - 1e-6: valid by the
+                                0.999 rule, but torchvision's fill blending
+                                has scaled the coordinates by its mask, so
+                                they are biased (about (1 - mask) * |u| px):
+                                do not use them for 1e-3 px comparisons
+                    "edge"      0 < mask < 0.999: touches fill, invalid
+                    "fill"      mask == 0 exactly: clearly fill
       clamped       true where the resize of the crop stage clamped the
                     source position at the crop window's edge (torchvision
                     crops first, then interpolates with edge clamping, so in
                     the outermost output row/column of an enlarged crop the
                     coordinate is the crop edge's, not the homography's)
+
+    torchvision resamples three times, so in the crop stage it linearly
+    interpolates the (projective, not linear) coordinate map left by the
+    perspective: even on "valid", unclamped pixels the golden values differ
+    from the composed homography by that interpolation error, which shrinks
+    with the image size (measured with torchvision 0.29.2, float32: up to
+    ~5e-3 px at 97 x 61, 1.4e-3 px at 320 x 240, 4.5e-4 px at 640 x 480).
+    Use 640 x 480 or larger for 1e-3 px comparisons.
 
     --npz also writes the full warped channels of every case (u_K, v_K,
     mask_K, idx convention for u/v) for debugging.
@@ -82,10 +98,13 @@ selftest  [--trials 40] [--seed 0]
     draws parameters with torchvision's own RandomAffine / RandomPerspective
     / RandomResizedCrop.get_params, warps coordinate images as in
     "geometry", and compares with the composed homography written from
-    shared/design/augmentations.md (numpy, float64), and with its per-stage
-    validity rule; then compares ColorJitter's adjust_* with the document's
-    jitter formulas. Prints a summary; exits 1 if the geometry disagrees by
-    more than 1e-3 px on valid, unclamped pixels.
+    shared/design/augmentations.md (numpy, float64); compares torchvision's
+    mask with the document's per-stage validity rule and with a stricter
+    rule that checks every bilinear tap of every stage (tap_valid below);
+    then compares ColorJitter's adjust_* with the document's jitter
+    formulas. Prints a summary per image size; exits 1 if, at 640 x 480,
+    the geometry disagrees by more than 1e-3 px on valid
+    (mask == 1), unclamped pixels, or the jitter by more than 1e-4.
 """
 import argparse
 import colorsys
@@ -100,7 +119,8 @@ import torchvision.transforms.functional as F
 from torchvision.transforms import InterpolationMode, RandomAffine, RandomPerspective, RandomResizedCrop
 
 BILINEAR = InterpolationMode.BILINEAR
-MASK_VALID = 0.999
+MASK_VALID = 0.999  # below: touches fill (invalid)
+MASK_EXACT = 1.0 - 1e-6  # at or above: no tap of any stage touched fill
 MASK64 = (1 << 64) - 1
 
 
@@ -238,6 +258,8 @@ def status_of(m):
         return "fill"
     if m < MASK_VALID:
         return "edge"
+    if m < MASK_EXACT:
+        return "near_edge"
     return "valid"
 
 
@@ -281,7 +303,7 @@ def cmd_geometry(args):
             cols["mask"].append(m)
             cols["status"].append(st)
             cols["clamped"].append(bool(clamp[y, x]))
-            if st == "valid":
+            if st in ("valid", "near_edge"):
                 cols["orig_u"].append(float(out[0, y, x]) - 0.5)
                 cols["orig_v"].append(float(out[1, y, x]) - 0.5)
             else:
@@ -297,7 +319,8 @@ def cmd_geometry(args):
             "stages": stages,
             "crop_mode": crop_mode,
             "counts": {
-                "valid": int((mask >= MASK_VALID).sum()),
+                "valid": int((mask >= MASK_EXACT).sum()),
+                "near_edge": int(((mask >= MASK_VALID) & (mask < MASK_EXACT)).sum()),
                 "edge": int(((mask > 0) & (mask < MASK_VALID)).sum()),
                 "fill": int((mask == 0).sum()),
             },
@@ -314,7 +337,7 @@ def cmd_geometry(args):
         "convention": "u, v, orig_u, orig_v in idx (pixel centre at integers; cont = idx + 0.5)",
         "calls": "F.affine(BILINEAR, fill=0) -> F.perspective(BILINEAR, fill=0) -> "
                  "F.resized_crop(BILINEAR, antialias=False), each only if applied",
-        "mask_valid_threshold": MASK_VALID,
+        "mask_thresholds": {"edge_below": MASK_VALID, "exact_from": MASK_EXACT},
         "sampling": {"grid": list(grid), "random": args.random, "seed": args.seed, "generator": "splitmix64"},
         "cases": out_cases,
     }
@@ -444,6 +467,50 @@ def doc_valid(view, w, h, orig):
     return inside(p0) & inside(p1) & inside(p2)
 
 
+def _bilinear_taps(x):
+    """The pixel centres (cont) that bilinear sampling at cont points x
+    (N x 2) reads with a nonzero weight: (N x 4 x 2 centres, N x 4 used)."""
+    i = x - 0.5
+    f = np.floor(i)
+    fr = i - f
+    cen, used = [], []
+    for dy in (0, 1):
+        for dx in (0, 1):
+            cen.append(np.stack([f[:, 0] + dx + 0.5, f[:, 1] + dy + 0.5], axis=1))
+            wx = fr[:, 0] if dx else 1 - fr[:, 0]
+            wy = fr[:, 1] if dy else 1 - fr[:, 1]
+            used.append(wx * wy > 1e-9)
+    return np.stack(cen, axis=1), np.stack(used, axis=1)
+
+
+def tap_valid(view, w, h, out_px):
+    """Validity exactly as torchvision's sequential warps produce it (mask
+    == 1): every bilinear tap of every stage is a real, non-fill pixel of the
+    previous stage. out_px: N x 2 view pixel centres (cont)."""
+    def inside(q):
+        return (q[:, 0] >= 0.5) & (q[:, 0] <= w - 0.5) & (q[:, 1] >= 0.5) & (q[:, 1] <= h - 0.5)
+    a_inv = np.linalg.inv(doc_affine(view["affine"], w, h))
+    p_inv = np.linalg.inv(doc_perspective(view["perspective"]))
+    c_inv = np.linalg.inv(doc_crop(view, w, h))
+    top, left, ch, cw, _ = crop_window(view, w, h)
+    ones = lambda n: np.ones((n, 1))  # noqa: E731
+    n = out_px.shape[0]
+    # crop stage: the resize reads the crop window only, clamped at its edge
+    s = apply_h(c_inv, np.hstack([out_px, ones(n)]))
+    s[:, 0] = np.clip(s[:, 0], left + 0.5, left + cw - 0.5)
+    s[:, 1] = np.clip(s[:, 1], top + 0.5, top + ch - 0.5)
+    t2, u2 = _bilinear_taps(s)
+    t2 = t2.reshape(-1, 2)
+    # perspective stage: its sample point must be in frame, and its taps
+    # must be affine-output pixels whose pre-image is in the original frame
+    x = apply_h(p_inv, np.hstack([t2, ones(t2.shape[0])]))
+    t1, u1 = _bilinear_taps(x)
+    pre = apply_h(a_inv, np.hstack([t1.reshape(-1, 2), ones(t1.shape[0] * 4)])).reshape(-1, 4, 2)
+    ok1 = (inside(pre.reshape(-1, 2)).reshape(-1, 4) | ~u1).all(axis=1)
+    ok2 = (inside(x) & ok1).reshape(-1, 4)
+    return (ok2 | ~u2).all(axis=1)
+
+
 def random_view(w, h, rng_seed, size, shear, translate):
     torch.manual_seed(rng_seed)
     angle, tr, scale, sh = RandomAffine.get_params(
@@ -498,9 +565,8 @@ def doc_jitter(img, j):
 
 
 def cmd_selftest(args):
-    sizes = [(64, 48), (97, 61), (160, 120), (50, 90)]
-    worst, n_cmp, n_clamped_bad, worst_clamped = 0.0, 0, 0, 0.0
-    doc_only, tv_only, n_valid = 0, 0, 0
+    sizes = [(640, 480), (97, 61), (320, 240), (50, 90)]
+    per_size = {}
     ranges_ok = True
     for t in range(args.trials):
         w, h = sizes[t % len(sizes)]
@@ -515,21 +581,30 @@ def cmd_selftest(args):
         q = np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5, np.ones(xs.size)], axis=1)
         pred = apply_h(np.linalg.inv(m), q)  # original cont seen at each view pixel
         got = np.stack([out[0].ravel(), out[1].ravel()], axis=1)
-        valid = out[2].ravel() >= MASK_VALID
+        mask = out[2].ravel()
+        exact = mask >= MASK_EXACT
         clamp = clamped_mask(view, w, h).ravel()
         err = np.abs(pred - got).max(axis=1)
-        sel = valid & ~clamp
+        r = per_size.setdefault(f"{w}x{h}", {
+            "geometry_max_err_px": 0.0, "pixels_compared": 0, "crop_edge_clamped_max_err_px": 0.0,
+            "near_edge_max_err_px": 0.0, "valid_pixels": 0, "doc_rule_valid_but_mask_lt_1": 0,
+            "doc_rule_valid_but_mask_lt_0.999": 0, "mask_1_but_doc_rule_invalid": 0,
+            "tap_rule_disagreements": 0})
+        sel = exact & ~clamp
         if sel.any():
-            worst = max(worst, float(err[sel].max()))
-        n_cmp += int(sel.sum())
-        selc = valid & clamp
-        if selc.any():
-            worst_clamped = max(worst_clamped, float(err[selc].max()))
-            n_clamped_bad += int((err[selc] > 1e-3).sum())
+            r["geometry_max_err_px"] = max(r["geometry_max_err_px"], float(err[sel].max()))
+        r["pixels_compared"] += int(sel.sum())
+        if (exact & clamp).any():
+            r["crop_edge_clamped_max_err_px"] = max(r["crop_edge_clamped_max_err_px"], float(err[exact & clamp].max()))
+        near = (mask >= MASK_VALID) & ~exact & ~clamp
+        if near.any():
+            r["near_edge_max_err_px"] = max(r["near_edge_max_err_px"], float(err[near].max()))
         dv = doc_valid(view, w, h, pred)
-        n_valid += int(valid.sum())
-        doc_only += int((dv & ~valid).sum())
-        tv_only += int((valid & ~dv).sum())
+        r["valid_pixels"] += int(exact.sum())
+        r["doc_rule_valid_but_mask_lt_1"] += int((dv & ~exact).sum())
+        r["doc_rule_valid_but_mask_lt_0.999"] += int((dv & (mask < MASK_VALID)).sum())
+        r["mask_1_but_doc_rule_invalid"] += int((exact & ~dv).sum())
+        r["tap_rule_disagreements"] += int((tap_valid(view, w, h, q[:, :2]) != exact).sum())
     # colour jitter
     gen = torch.Generator().manual_seed(args.seed)
     jit_worst = 0.0
@@ -546,17 +621,12 @@ def cmd_selftest(args):
         "versions": versions(),
         "trials": args.trials,
         "draw_ranges_as_documented": bool(ranges_ok),
-        "geometry_max_err_px_valid_unclamped": worst,
-        "pixels_compared": n_cmp,
-        "crop_edge_clamped_max_err_px": worst_clamped,
-        "crop_edge_clamped_pixels_over_1e-3": n_clamped_bad,
-        "valid_pixels_torchvision": n_valid,
-        "doc_rule_valid_but_torchvision_mask_lt_0.999": doc_only,
-        "torchvision_valid_but_doc_rule_invalid": tv_only,
+        "per_size": per_size,
         "jitter_max_abs_diff": jit_worst,
     }
     print(json.dumps(summary, indent=1))
-    return 0 if worst <= 1e-3 and ranges_ok and jit_worst <= 1e-4 else 1
+    big_ok = all(r["geometry_max_err_px"] <= 1e-3 for k, r in per_size.items() if int(k.split("x")[0]) >= 640)
+    return 0 if big_ok and ranges_ok and jit_worst <= 1e-4 else 1
 
 
 def main():
