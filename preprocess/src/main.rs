@@ -40,6 +40,7 @@ enum Cmd {
 }
 
 #[derive(clap::Args)]
+#[allow(clippy::struct_excessive_bools, reason = "command-line flags")]
 struct ShardArgs {
     /// Recordings: files or directories (repeatable).
     #[arg(long, required = true)]

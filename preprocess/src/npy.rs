@@ -290,7 +290,7 @@ mod tests {
     fn npy_golden_header() {
         let a = Array::f32(&[2, 3], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         let b = a.to_npy();
-        assert_eq!(b.len() % 64, 24 % 64, "header padded to 64: data follows at 64");
+        assert_eq!(b.len() % 64, 24, "header padded to 64: data follows at 64");
         assert_eq!(&b[..10], b"\x93NUMPY\x01\x00\x76\x00");
         let header = std::str::from_utf8(&b[10..128]).unwrap();
         assert!(header.starts_with("{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }"));

@@ -266,7 +266,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
         })?;
     }
     // Frame order: (publish time, log time, hash); exact duplicates removed.
-    frames.sort_by(|a, b| (a.stamp_ns, a.log_time_ns, a.hash).cmp(&(b.stamp_ns, b.log_time_ns, b.hash)));
+    frames.sort_by_key(|a| (a.stamp_ns, a.log_time_ns, a.hash));
     let mut seen = std::collections::HashSet::new();
     let before = frames.len();
     frames.retain(|f| seen.insert(f.hash));

@@ -103,27 +103,24 @@ pub fn discover(inputs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Warning>), Prepro
     for (path, rel) in files {
         let f = McapFile::open(&path)?;
         let (size, blake3) = hash_file(&path)?;
-        let (record, has_record) = match f.metadata.get(SCENE_RECORD) {
-            Some(m) => (
+        let (record, has_record) = if let Some(m) = f.metadata.get(SCENE_RECORD) {
+            (
                 SceneRecord::from_map(m)
                     .map_err(|e| InputError::Scene { path: path.clone(), reason: e.to_string() })?,
                 true,
-            ),
-            None => {
-                let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-                let id = SceneId::sanitize(&stem)
-                    .map_err(|e| InputError::Scene { path: path.clone(), reason: e.to_string() })?;
-                let has_depth = f
-                    .channels
-                    .values()
-                    .any(|c| matches!(StreamRole::of_topic(&c.topic), StreamRole::DepthImage { .. }));
-                let kind = if has_depth { SceneKind::Sequence } else { SceneKind::Stills };
-                warnings.push(Warning {
-                    file: rel.clone(),
-                    message: format!("no scene record: scene `{id}` ({})", kind.as_str()),
-                });
-                (SceneRecord::new(id, kind), false)
-            }
+            )
+        } else {
+            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let id = SceneId::sanitize(&stem)
+                .map_err(|e| InputError::Scene { path: path.clone(), reason: e.to_string() })?;
+            let has_depth =
+                f.channels.values().any(|c| matches!(StreamRole::of_topic(&c.topic), StreamRole::DepthImage { .. }));
+            let kind = if has_depth { SceneKind::Sequence } else { SceneKind::Stills };
+            warnings.push(Warning {
+                file: rel.clone(),
+                message: format!("no scene record: scene `{id}` ({})", kind.as_str()),
+            });
+            (SceneRecord::new(id, kind), false)
         };
         by_scene.entry(record.id.clone()).or_default().push(InputFile { path, rel, size, blake3, record, has_record });
     }

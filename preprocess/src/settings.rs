@@ -101,15 +101,15 @@ impl ShardSettings {
             }
         }
         let a = &self.aug;
-        if !(a.scale[0] > 0.0 && a.scale[0] <= a.scale[1]) || !(0.0..=1.0).contains(&a.distortion) {
+        if !(a.scale[0] > 0.0 && a.scale[0] <= a.scale[1] && (0.0..=1.0).contains(&a.distortion)) {
             return Err("augmentation ranges are inconsistent".into());
         }
         if a.jitter.iter().any(|&x| x < 0.0) || a.jitter[3] > 0.5 {
             return Err("jitter factors must be ≥ 0 and the hue range ≤ 0.5 (torchvision's limits)".into());
         }
-        if !(a.crop_ratio[0] > 0.0 && a.crop_ratio[0] <= a.crop_ratio[1])
-            || !(a.crop_scale[0] > 0.0 && a.crop_scale[0] <= a.crop_scale[1] && a.crop_scale[1] <= 1.0)
-        {
+        let ratio_ok = a.crop_ratio[0] > 0.0 && a.crop_ratio[0] <= a.crop_ratio[1];
+        let scale_ok = a.crop_scale[0] > 0.0 && a.crop_scale[0] <= a.crop_scale[1] && a.crop_scale[1] <= 1.0;
+        if !(ratio_ok && scale_ok) {
             return Err("crop ratio and scale ranges must be ordered and positive (scale ≤ 1)".into());
         }
         if a.p.iter().any(|p| !(0.0..=1.0).contains(p)) {

@@ -78,7 +78,7 @@ mod tests {
         assert_eq!(&h[100..108], b"0000644\0");
         assert_eq!(&h[124..136], b"00000000052\0");
         assert_eq!(&h[136..148], b"07033241600\0");
-        assert_eq!(&h[257..265], b"ustar\000");
+        assert_eq!(&h[257..265], b"ustar\x0000");
         assert_eq!(&h[148..156], b"010574\0 ", "checksum as Python tarfile computes it");
         assert!(header(&"x".repeat(101), 1).is_err());
     }

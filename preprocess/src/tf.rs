@@ -86,7 +86,7 @@ impl TransformBuffer {
         let mut p = Pose::from_frame_transform(t);
         let q = p.rotation;
         let n = (q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z).sqrt();
-        if !(n > 1e-6) || !p.translation.iter().all(|x| x.is_finite()) {
+        if n.is_nan() || n <= 1e-6 || !p.translation.iter().all(|x| x.is_finite()) {
             return Err(format!(
                 "transform {} → {}: invalid rotation or translation",
                 t.parent_frame_id, t.child_frame_id
@@ -168,7 +168,7 @@ impl TransformBuffer {
                 _ => interpolate(&e.samples, &e.parent, &cur, stamp_ns, max_gap_ns)?,
             };
             pose = parent_from_child * pose;
-            cur = e.parent.clone();
+            cur.clone_from(&e.parent);
             hops += 1;
             if hops > 64 {
                 return Err(PoseError::NotConnected {

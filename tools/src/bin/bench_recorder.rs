@@ -23,7 +23,7 @@ struct Cli {
     /// Seconds per load level.
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
-    /// Load levels: CAMERASxWIDTH[@FPS] (640 → 640x480, 1280 → 1280x720;
+    /// Load levels: `CAMERASxWIDTH[@FPS]` (640 → 640x480, 1280 → 1280x720;
     /// 30 Hz unless given), comma-separated.
     #[arg(long, default_value = "1x640,4x640,1x1280,2x1280,2x1280@36,3x1280")]
     levels: String,
@@ -55,8 +55,7 @@ fn parse_levels(s: &str) -> anyhow::Result<Vec<Level>> {
             let (c, w) = l.split_once('x').with_context(|| format!("level `{l}`: expected CAMERASxWIDTH[@FPS]"))?;
             let width: u32 = w.parse()?;
             let height = match width {
-                640 => 480,
-                848 => 480,
+                640 | 848 => 480,
                 1280 => 720,
                 1920 => 1080,
                 _ => anyhow::bail!("level `{l}`: width must be 640, 848, 1280 or 1920"),

@@ -113,7 +113,7 @@ fn run() -> anyhow::Result<ExitCode> {
         t0.elapsed().as_secs_f64()
     );
     for f in &status.files {
-        let len = std::fs::metadata(f).map(|m| m.len()).unwrap_or(0);
+        let len = std::fs::metadata(f).map_or(0, |m| m.len());
         println!("  {f} ({:.1} MB)", len as f64 / 1e6);
     }
     println!("open any of them in Foxglove (File > Open local file): no plugin needed");
