@@ -56,6 +56,8 @@ pub struct RecorderConfig {
     pub zenoh_config: Option<PathBuf>,
     /// Chunk compression.
     pub compression: Compression,
+    /// Threads that compress chunks (in parallel with the writer).
+    pub compression_threads: usize,
     /// LZ4 fast acceleration (1 = LZ4's default; higher trades ratio for speed).
     pub lz4_acceleration: u32,
     /// Close and write out the open chunk at least this often (bounds the
@@ -101,9 +103,10 @@ impl Default for RecorderConfig {
             zenoh_config: None,
             compression: Compression::Lz4,
             lz4_acceleration: 1,
+            compression_threads: 2,
             flush_interval_ms: 1000,
             fsync_interval_ms: 10_000,
-            chunk_size_bytes: 16 << 20,
+            chunk_size_bytes: 8 << 20,
             split_size_bytes: 4 << 30,
             split_duration_s: 3600,
             queue_bytes: 128 << 20,

@@ -394,15 +394,12 @@ fn library() -> String {
 }
 
 fn file_options(cfg: &RecorderConfig) -> FileOptions {
-    FileOptions {
-        compression: cfg.compression.to_mcap(),
-        chunk_size_bytes: cfg.chunk_size_bytes,
-        compression_level: if cfg.compression == crate::config::Compression::Lz4 {
-            crate::writer::lz4_acceleration_level(cfg.lz4_acceleration)
-        } else {
-            0
-        },
-    }
+    let codec = match cfg.compression {
+        crate::config::Compression::Lz4 => crate::mcapw::Codec::Lz4 { acceleration: cfg.lz4_acceleration },
+        crate::config::Compression::Zstd => crate::mcapw::Codec::Zstd { level: 1 },
+        crate::config::Compression::None => crate::mcapw::Codec::None,
+    };
+    FileOptions { codec, chunk_size_bytes: cfg.chunk_size_bytes, threads: cfg.compression_threads }
 }
 
 fn writer_loop(sh: &Shared) {

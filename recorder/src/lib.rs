@@ -27,6 +27,7 @@
 pub mod config;
 pub mod daemon;
 pub mod ingest;
+pub mod mcapw;
 pub mod queue;
 pub mod recover;
 pub mod status;

@@ -4,6 +4,7 @@
 //! `.part` while being written and renamed when finished.
 
 use crate::ingest::{Encoding, Incoming};
+use crate::mcapw::{Codec, ParallelWriter};
 use donkit_schemas::meta::{SceneRecord, MCAP_EXTENSION, PARTIAL_SUFFIX, RECORDER_RECORD, SCENE_RECORD};
 use donkit_schemas::msg::{MCAP_JSON, MCAP_PROTOBUF};
 use std::collections::{BTreeMap, HashMap};
@@ -52,11 +53,11 @@ impl WriteError {
 #[derive(Debug, Clone, Copy)]
 pub struct FileOptions {
     /// Chunk compression.
-    pub compression: Option<mcap::Compression>,
+    pub codec: Codec,
     /// Largest uncompressed chunk.
     pub chunk_size_bytes: u64,
-    /// Compression level as the mcap crate takes it (0 = the codec's default).
-    pub compression_level: u32,
+    /// Compressor threads.
+    pub threads: usize,
 }
 
 /// The mcap crate's compression level for LZ4 fast acceleration `a` (1 =
@@ -138,11 +139,12 @@ pub struct SceneFile {
     /// Final path.
     pub path: PathBuf,
     part_path: PathBuf,
-    writer: mcap::Writer<BufWriter<File>>,
+    writer: ParallelWriter<BufWriter<File>>,
     sync_handle: File,
     syncer: Syncer,
     schemas: HashMap<String, u16>,
     channels: HashMap<(String, Encoding), (u16, u32)>,
+    next_id: u16,
     /// When the file was opened.
     pub opened: Instant,
     /// Bytes of message payload written.
@@ -167,18 +169,15 @@ impl SceneFile {
         let file = File::options().write(true).create_new(true).open(&part_path).map_err(io)?;
         let sync_handle = file.try_clone().map_err(io)?;
         let syncer = Syncer::new(file.try_clone().map_err(io)?);
-        let mc = |source| WriteError::Mcap { path: part_path.clone(), source };
-        let mut writer = mcap::WriteOptions::new()
-            .compression(opts.compression)
-            .chunk_size(Some(opts.chunk_size_bytes))
-            .compression_level(opts.compression_level)
-            .profile("")
-            .library(library)
-            .create(BufWriter::with_capacity(1 << 20, file))
-            .map_err(mc)?;
-        writer
-            .write_metadata(&mcap::records::Metadata { name: SCENE_RECORD.into(), metadata: record.to_map() })
-            .map_err(mc)?;
+        let mut writer = ParallelWriter::new(
+            BufWriter::with_capacity(1 << 20, file),
+            opts.codec,
+            usize::try_from(opts.chunk_size_bytes).unwrap_or(usize::MAX),
+            opts.threads,
+            library,
+        )
+        .map_err(io)?;
+        writer.write_metadata(SCENE_RECORD, &record.to_map()).map_err(io)?;
         let mut f = Self {
             path,
             part_path,
@@ -187,6 +186,7 @@ impl SceneFile {
             syncer,
             schemas: HashMap::new(),
             channels: HashMap::new(),
+            next_id: 1,
             opened: Instant::now(),
             payload_bytes: 0,
             messages: 0,
@@ -210,14 +210,15 @@ impl SceneFile {
             return Ok(*id);
         }
         let part = self.part_path.clone();
-        let mc = move |source| WriteError::Mcap { path: part.clone(), source };
+        let io = move |source| WriteError::Io { path: part.clone(), source };
         let (schema_id, msg_enc) = match enc {
             Encoding::Foxglove(kind) => {
                 let s = kind.schema();
                 let id = if let Some(id) = self.schemas.get(s.name) {
                     *id
                 } else {
-                    let id = self.writer.add_schema(s.name, s.encoding, &s.data).map_err(&mc)?;
+                    let id = self.schemas.len() as u16 + 1;
+                    self.writer.add_schema(id, s.name, s.encoding, &s.data).map_err(&io)?;
                     self.schemas.insert(s.name.to_owned(), id);
                     id
                 };
@@ -226,7 +227,9 @@ impl SceneFile {
             Encoding::Json => (0, MCAP_JSON.to_owned()),
             Encoding::Raw(e) => (0, e.clone()),
         };
-        let id = self.writer.add_channel(schema_id, topic, &msg_enc, &BTreeMap::new()).map_err(&mc)?;
+        let id = self.next_id;
+        self.next_id = self.next_id.wrapping_add(1);
+        self.writer.add_channel(id, schema_id, topic, &msg_enc).map_err(&io)?;
         self.channels.insert((topic.to_owned(), enc.clone()), (id, 0));
         Ok(id)
     }
@@ -237,16 +240,10 @@ impl SceneFile {
         let entry = self.channels.get_mut(&(m.topic.clone(), m.encoding.clone())).expect("just registered");
         let sequence = entry.1;
         entry.1 = entry.1.wrapping_add(1);
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence,
-            log_time: log_time_ns,
-            publish_time: m.publish_time_ns,
-        };
         let part = self.part_path.clone();
         self.writer
-            .write_to_known_channel(&header, &m.payload)
-            .map_err(|source| WriteError::Mcap { path: part, source })?;
+            .write_message(channel_id, sequence, log_time_ns, m.publish_time_ns, &m.payload)
+            .map_err(|source| WriteError::Io { path: part, source })?;
         self.messages += 1;
         self.payload_bytes += m.payload.len() as u64;
         *self.per_topic.entry(m.topic.clone()).or_default() += 1;
@@ -257,12 +254,8 @@ impl SceneFile {
     /// crash of the process.
     pub fn flush(&mut self) -> Result<(), WriteError> {
         let part = self.part_path.clone();
-        self.writer.flush().map_err(|source| WriteError::Mcap { path: part, source })?;
-        self.flushed_len = self
-            .sync_handle
-            .metadata()
-            .map_err(|source| WriteError::Io { path: self.part_path.clone(), source })?
-            .len();
+        self.writer.flush().map_err(|source| WriteError::Io { path: part, source })?;
+        self.flushed_len = self.writer.position();
         Ok(())
     }
 
@@ -280,12 +273,10 @@ impl SceneFile {
         if let Some(source) = self.syncer.stop() {
             return Err(WriteError::Io { path: part, source });
         }
-        let mc = |source| WriteError::Mcap { path: part.clone(), source };
         self.writer
-            .write_metadata(&mcap::records::Metadata { name: RECORDER_RECORD.into(), metadata: info.clone() })
-            .map_err(mc)?;
-        self.writer.finish().map_err(mc)?;
-        let buf = self.writer.into_inner();
+            .write_metadata(RECORDER_RECORD, info)
+            .map_err(|source| WriteError::Io { path: part.clone(), source })?;
+        let buf = self.writer.finish().map_err(|source| WriteError::Io { path: part.clone(), source })?;
         let file = buf.into_inner().map_err(|e| WriteError::Io { path: part.clone(), source: e.into_error() })?;
         file.sync_all().map_err(|source| WriteError::Io { path: part.clone(), source })?;
         drop(file);
@@ -308,8 +299,8 @@ impl SceneFile {
         let len = self.flushed_len;
         let part = self.part_path.clone();
         let handle = self.sync_handle.try_clone();
-        // Dropping the mcap writer tries to finish it; on a full disk that
-        // fails partway, which the truncation below undoes.
+        // Dropping the writer stops its compressors without writing a summary;
+        // the truncation below removes anything past the last complete flush.
         drop(self.writer);
         if let Ok(h) = handle {
             let _ = h.set_len(len);

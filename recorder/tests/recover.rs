@@ -3,6 +3,7 @@
 
 use bytes::Bytes;
 use donkit_recorder::ingest::{Encoding, Incoming};
+use donkit_recorder::mcapw::Codec;
 use donkit_recorder::recover::recover;
 use donkit_recorder::writer::{FileOptions, SceneFile};
 use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord};
@@ -26,13 +27,13 @@ fn msg(i: u64) -> Incoming {
 
 #[test]
 fn cut_anywhere_keeps_exactly_the_complete_chunks() {
-    for compression in [Some(mcap::Compression::Lz4), Some(mcap::Compression::Zstd), None] {
+    for compression in [Codec::Lz4 { acceleration: 1 }, Codec::Zstd { level: 1 }, Codec::None] {
         let dir = tempfile::tempdir().unwrap();
         let rec = SceneRecord::new(SceneId::parse("cut").unwrap(), SceneKind::Sequence);
         let mut f = SceneFile::create(
             dir.path(),
             &rec,
-            FileOptions { compression, chunk_size_bytes: 1 << 20, compression_level: 0 },
+            FileOptions { codec: compression, chunk_size_bytes: 1 << 20, threads: 2 },
             "test",
         )
         .unwrap();
