@@ -606,6 +606,22 @@ pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
     std::fs::create_dir_all(out).map_err(|source| PreprocessError::Output { path: out.clone(), source })?;
     let (scanned, warnings) = scan_all(&opts.inputs, s, opts.progress)?;
     let total_frames: u64 = scanned.iter().map(|x| x.scan.frames.len() as u64).sum();
+    // Folds are checked before anything is written.
+    let fold_ids: Vec<String> = scanned
+        .iter()
+        .filter(|x| x.scene.record.role == donkit_schemas::meta::SceneRole::Fold)
+        .map(|x| x.scene.id.to_string())
+        .collect();
+    let folds = match s.folds {
+        Some(k) => Some(crate::folds::make_folds(&fold_ids, k).map_err(|e| PreprocessError::Settings {
+            reason: if fold_ids.len() == 1 && scanned.iter().any(|x| x.scene.kind == SceneKind::Stills) {
+                format!("{e}; splitting a single stills scene by bin configuration is not implemented yet")
+            } else {
+                e.to_string()
+            },
+        })?),
+        None => None,
+    };
     let p = s.pairs_per_frame(total_frames);
     let previous = read_manifest(out);
     let total = scanned.iter().map(|x| x.scan.frames.len() as u64).sum();
@@ -646,6 +662,25 @@ pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
     let index = serde_json::json!({ "__kind__": "wids-shard-index-v1", "wids_version": 1, "shardlist": shardlist });
     let mut outputs: Vec<OutputFile> = entries.iter().flat_map(|e| e.outputs.clone()).collect();
     outputs.push(write_atomic(out, "shards/index.json", &serde_json::to_vec_pretty(&index).expect("JSON"))?);
+    if let (Some(folds), Some(k)) = (&folds, s.folds) {
+        let shards_of = |ids: &[String]| -> Vec<String> {
+            entries.iter().filter(|e| ids.contains(&e.id)).flat_map(|e| e.shards.clone()).collect()
+        };
+        let list: Vec<serde_json::Value> = folds
+            .iter()
+            .map(|f| {
+                serde_json::json!({
+                    "fold": f.fold,
+                    "train": f.train,
+                    "val": f.val,
+                    "test": f.test,
+                    "shards": { "train": shards_of(&f.train), "val": shards_of(&f.val), "test": shards_of(&f.test) },
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({ "k": k, "folds": list });
+        outputs.push(write_atomic(out, "folds.json", &serde_json::to_vec_pretty(&doc).expect("JSON"))?);
+    }
     let scan_refs: Vec<(String, &ScanResult)> = scanned.iter().map(|x| (x.scene.id.to_string(), &x.scan)).collect();
     let cross = crate::scan::cross_scene_duplicates(&scan_refs);
     let mut counts = BTreeMap::new();

@@ -26,6 +26,7 @@
 pub mod aug;
 pub mod dataset;
 pub mod error;
+pub mod folds;
 pub mod geom;
 pub mod mcapread;
 pub mod npy;

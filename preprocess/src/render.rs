@@ -59,7 +59,8 @@ impl RgbF {
     pub fn bilinear(&self, p: [f64; 2]) -> [f32; 3] {
         let x = (p[0] - 0.5).clamp(0.0, f64::from(self.width - 1));
         let y = (p[1] - 0.5).clamp(0.0, f64::from(self.height - 1));
-        let (x0, y0) = (x.floor() as u32, y.floor() as u32);
+        // Non-negative after the clamp: truncation is floor.
+        let (x0, y0) = (x as u32, y as u32);
         let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
         let (fx, fy) = ((x - f64::from(x0)) as f32, (y - f64::from(y0)) as f32);
         let w = self.width as usize;
@@ -91,7 +92,8 @@ fn rgb2hsv(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     let hr = if maxc == r { bc - gc } else { 0.0 };
     let hg = if maxc == g && maxc != r { 2.0 + rc - bc } else { 0.0 };
     let hb = if maxc != g && maxc != r { 4.0 + gc - rc } else { 0.0 };
-    let h = ((hr + hg + hb) / 6.0 + 1.0) % 1.0;
+    let h = (hr + hg + hb) / 6.0 + 1.0;
+    let h = h - h.floor();
     (h, s, maxc)
 }
 
@@ -186,7 +188,7 @@ impl Pyramid {
         if scale <= 1.0 || self.levels.len() == 1 {
             return self.levels[0].bilinear(p);
         }
-        let lv = scale.log2().min((self.levels.len() - 1) as f64);
+        let lv = (scale as f32).log2().min((self.levels.len() - 1) as f32) as f64;
         let l0 = lv.floor() as usize;
         let l1 = (l0 + 1).min(self.levels.len() - 1);
         let t = (lv - l0 as f64) as f32;
@@ -225,7 +227,8 @@ fn jitter_ops(mut c: [f32; 3], ops: &[u8], j: &Jitter, mean: f32) -> [f32; 3] {
             }
             3 => {
                 let (h, s, v) = rgb2hsv(c[0], c[1], c[2]);
-                let (r, g, b) = hsv2rgb((h + j.hue as f32).rem_euclid(1.0), s, v);
+                let h = h + j.hue as f32;
+                let (r, g, b) = hsv2rgb(h - h.floor(), s, v);
                 c = [r, g, b];
             }
             _ => {}

@@ -149,6 +149,25 @@ impl Shared {
     }
 }
 
+/// A Zenoh payload that is one contiguous buffer, shared without a copy.
+struct ZOwner(zenoh::bytes::ZBytes);
+
+impl AsRef<[u8]> for ZOwner {
+    fn as_ref(&self) -> &[u8] {
+        self.0.slices().next().unwrap_or(&[])
+    }
+}
+
+/// The payload as `Bytes`: zero-copy when Zenoh delivered one contiguous
+/// buffer (the usual case for a sample from one peer), copied otherwise.
+fn payload_bytes(z: zenoh::bytes::ZBytes) -> Bytes {
+    if z.slices().count() == 1 {
+        Bytes::from_owner(ZOwner(z))
+    } else {
+        Bytes::from(z.to_bytes().into_owned())
+    }
+}
+
 /// Nanoseconds since the Unix epoch, now.
 #[must_use]
 pub fn now_ns() -> u64 {
@@ -202,9 +221,10 @@ impl Recorder {
             let sub = session
                 .declare_subscriber(&ke)
                 .callback(move |sample: zenoh::sample::Sample| {
-                    let payload = Bytes::from(sample.payload().to_bytes().into_owned());
-                    let att = sample.attachment().map(|a| a.to_bytes().into_owned());
-                    sh.on_sample(sample.key_expr().as_str(), &sample.encoding().to_string(), payload, att.as_deref());
+                    let f = zenoh::sample::SampleFields::from(sample);
+                    let att = f.attachment.as_ref().map(|a| a.to_bytes().into_owned());
+                    let encoding = f.encoding.to_string();
+                    sh.on_sample(f.key_expr.as_str(), &encoding, payload_bytes(f.payload), att.as_deref());
                 })
                 .wait()
                 .map_err(|e| zerr(&format!("subscribe {ke}"), e))?;

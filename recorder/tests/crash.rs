@@ -197,3 +197,66 @@ fn disk_full_stops_the_scene_with_a_clear_error_and_a_readable_file() {
     assert!(r.tail.is_none(), "no torn chunk after truncation: {:?}", r.tail);
     assert!(r.messages > 0 && r.messages <= t.recorded, "{r:?} vs {t:?}");
 }
+
+#[test]
+fn files_split_by_size_with_part_numbers_and_latched_statics() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let cfg = RecorderConfig {
+        output_dir: dir.path().to_owned(),
+        status_interval_ms: 0,
+        split_size_bytes: 200_000,
+        ..RecorderConfig::default()
+    };
+    let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
+    let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
+    let stat =
+        s.declare_publisher("cell/tf_static").encoding(MessageKind::FrameTransforms.zenoh_encoding()).wait().unwrap();
+    let p =
+        s.declare_publisher("cell/cam/color/image").encoding(MessageKind::RawImage.zenoh_encoding()).wait().unwrap();
+    let t0 = Instant::now();
+    while !(p.matching_status().wait().unwrap().matching() && stat.matching_status().wait().unwrap().matching()) {
+        assert!(t0.elapsed() < Duration::from_secs(10));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let static_tf = msg::FrameTransforms {
+        transforms: vec![donkit_schemas::geom::Pose::IDENTITY.to_frame_transform("world", "cam", 0)],
+    };
+    stat.put(msg::encode(&static_tf)).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    rec.start_scene(&SceneRequest::new("split", SceneKind::Sequence)).unwrap();
+    for i in 0..20 {
+        p.put(image(i, now_ns(), 64, 48)).wait().unwrap(); // 9 KB each: ~22 per 200 KB
+    }
+    let t0 = Instant::now();
+    while rec.status().total(|t| t.recorded) < 20 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", rec.status());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for i in 20..60 {
+        p.put(image(i, now_ns(), 64, 48)).wait().unwrap();
+    }
+    let t0 = Instant::now();
+    while rec.status().topics.get("/cam/color/image").map_or(0, |t| t.recorded) < 60 {
+        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", rec.status());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    rec.stop_scene().unwrap();
+    rec.flush().unwrap();
+    let st = rec.shutdown();
+    s.close().wait().unwrap();
+    assert!(st.files.len() >= 2, "{:?}", st.files);
+    let mut images = 0;
+    for (k, f) in st.files.iter().enumerate() {
+        assert!(f.ends_with(&format!("split_{k:03}.mcap")), "{f}");
+        let buf = std::fs::read(f).unwrap();
+        let summary = mcap::Summary::read(&buf).unwrap().unwrap();
+        let scene = summary.metadata_indexes.iter().find(|m| m.name == "scene").unwrap();
+        let meta = mcap::read::metadata(&buf, scene).unwrap();
+        assert_eq!(meta.metadata["part"], k.to_string());
+        let msgs: Vec<_> = mcap::MessageStream::new(&buf).unwrap().map(Result::unwrap).collect();
+        assert_eq!(msgs[0].channel.topic, "/tf_static", "latched static transforms open every part");
+        images += msgs.iter().filter(|m| m.channel.topic == "/cam/color/image").count();
+    }
+    assert_eq!(images, 60, "every image in exactly one part");
+}

@@ -30,6 +30,9 @@ struct Cli {
     /// Chunk compression of the recorder: lz4, zstd or none.
     #[arg(long, default_value = "lz4")]
     compression: String,
+    /// LZ4 fast acceleration of the recorder (1 = LZ4's default).
+    #[arg(long, default_value_t = 1)]
+    lz4_acceleration: u32,
     /// Overflow policy of the recorder: drop (counts drops) or block.
     #[arg(long, default_value = "drop")]
     overflow: String,
@@ -139,8 +142,8 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
     std::fs::write(
         &cfg_path,
         format!(
-            "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nflush_interval_ms = 1000\nfsync_interval_ms = 10000\nstatus_interval_ms = 0\n",
-            cli.compression, cli.overflow
+            "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nlz4_acceleration = {}\nflush_interval_ms = 1000\nfsync_interval_ms = 10000\nstatus_interval_ms = 0\n",
+            cli.compression, cli.overflow, cli.lz4_acceleration
         ),
     )?;
     let mut child = Command::new(recorder)

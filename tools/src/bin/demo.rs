@@ -37,6 +37,12 @@ struct Cli {
     /// Playback speed of the cell (0 = as fast as possible).
     #[arg(long, default_value_t = 0.0)]
     speed: f64,
+    /// Pairs per frame of the dataset.
+    #[arg(long, default_value_t = 8)]
+    pairs: u32,
+    /// k-fold splits over the wrist scenes.
+    #[arg(long, default_value_t = 8)]
+    folds: u32,
 }
 
 fn control(session: &zenoh::Session, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
@@ -117,6 +123,38 @@ fn run() -> anyhow::Result<ExitCode> {
         println!("  {f} ({:.1} MB)", len as f64 / 1e6);
     }
     println!("open any of them in Foxglove (File > Open local file): no plugin needed");
+
+    // preprocess shard --folds K on what was recorded.
+    let ds_dir = cli.out.join("dataset");
+    let t1 = Instant::now();
+    let settings = donkit_preprocess::settings::ShardSettings {
+        seed: 7,
+        pairs: donkit_preprocess::settings::Pairs::Fixed(cli.pairs),
+        folds: Some(cli.folds),
+        samples_per_shard: 64,
+        ..Default::default()
+    };
+    let m = donkit_preprocess::dataset::run(&donkit_preprocess::dataset::RunOptions {
+        inputs: vec![rec_dir],
+        output: ds_dir.clone(),
+        settings,
+        progress: false,
+    })?;
+    println!(
+        "preprocess shard --folds {} -> {}: {} scenes, {} frames, {} pairs ({} per frame), {} shards, {} frames without pose, in {:.1} s",
+        cli.folds,
+        ds_dir.display(),
+        m.counts["scenes"],
+        m.counts["frames"],
+        m.counts["pairs"],
+        m.pairs_per_frame,
+        m.counts["shards"],
+        m.counts["frames_without_pose"],
+        t1.elapsed().as_secs_f64()
+    );
+    println!("  folds: {}", ds_dir.join("folds.json").display());
+    println!("  manifest: {}", ds_dir.join("manifest.json").display());
+    println!("total {:.1} s", t0.elapsed().as_secs_f64());
     Ok(ExitCode::SUCCESS)
 }
 
