@@ -8,7 +8,7 @@
 //! ```
 //! use donkit_tools::simcli::scenes_from_counts;
 //! let scenes = scenes_from_counts(8, 30, 10);
-//! assert_eq!(scenes.iter().filter(|s| s.role == donkit_schemas::meta::SceneRole::Fold).count(), 9);
+//! assert_eq!(scenes.iter().filter(|s| s.role == donkit_schemas::meta::SceneRole::Fold).count(), 8);
 //! ```
 
 pub mod cell;

@@ -503,6 +503,9 @@ pub fn default_scenes(sequences: u32, frames: u32, stills: u32) -> Vec<SceneSpec
     }
     let mut st = SceneSpec::stills("bin-stills", stills, 900);
     st.repeat_every = 5;
+    // The stills are their own dataset (split by bin configuration), not a
+    // fold of the wrist-camera cross-validation.
+    st.role = SceneRole::Holdout;
     st.offset_ns = u64::from(sequences) * gap;
     v.push(st);
     for (i, (path, axis)) in [
