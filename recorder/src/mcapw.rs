@@ -112,7 +112,9 @@ struct ChunkIndex {
     uncompressed: u64,
 }
 
-type Job = (Vec<u8>, Codec, mpsc::Sender<io::Result<(Vec<u8>, u32)>>);
+/// A compressed chunk and the CRC of its uncompressed records.
+type Compressed = io::Result<(Vec<u8>, u32)>;
+type Job = (Vec<u8>, Codec, mpsc::Sender<Compressed>);
 
 /// The writer. `W` receives the bytes in file order.
 pub struct ParallelWriter<W: Write> {
@@ -122,7 +124,7 @@ pub struct ParallelWriter<W: Write> {
     codec: Codec,
     chunk_size: usize,
     open: Option<OpenChunk>,
-    pending: VecDeque<(mpsc::Receiver<io::Result<(Vec<u8>, u32)>>, OpenChunkMeta)>,
+    pending: VecDeque<(mpsc::Receiver<Compressed>, OpenChunkMeta)>,
     max_in_flight: usize,
     jobs: Option<mpsc::Sender<Job>>,
     workers: Vec<std::thread::JoinHandle<()>>,
@@ -313,7 +315,7 @@ impl<W: Write> ParallelWriter<W> {
             };
             let (_, meta) = self.pending.pop_front().expect("front exists");
             let (compressed, crc) = got?;
-            self.write_chunk(Done {
+            self.write_chunk(&Done {
                 compressed,
                 uncompressed_len: meta.uncompressed_len,
                 crc,
@@ -325,7 +327,7 @@ impl<W: Write> ParallelWriter<W> {
         Ok(())
     }
 
-    fn write_chunk(&mut self, d: Done) -> io::Result<()> {
+    fn write_chunk(&mut self, d: &Done) -> io::Result<()> {
         let mut b = Vec::with_capacity(64);
         b.extend_from_slice(&d.start.to_le_bytes());
         b.extend_from_slice(&d.end.to_le_bytes());
