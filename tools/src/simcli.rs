@@ -85,3 +85,31 @@ pub fn save_png(img: &Rgb8, path: &Path) -> anyhow::Result<()> {
     let png = donkit_sim::cell::encode_png_rgb8(img.width, img.height, &img.data);
     std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))
 }
+
+/// Send a control request to recorder `name` under `prefix` and return its
+/// reply; retries for up to 20 s while the recorder is not reachable.
+pub fn control(
+    session: &zenoh::Session,
+    prefix: &str,
+    name: &str,
+    body: &serde_json::Value,
+) -> anyhow::Result<serde_json::Value> {
+    use zenoh::Wait;
+    let key = donkit_schemas::topics::recorder_control_key(prefix, name);
+    let t0 = std::time::Instant::now();
+    loop {
+        let replies = session
+            .get(&key)
+            .payload(body.to_string())
+            .timeout(std::time::Duration::from_secs(2))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh get {key}: {e}"))?;
+        if let Ok(r) = replies.recv() {
+            let s = r.result().map_err(|e| anyhow::anyhow!("error reply from {key}: {e:?}"))?;
+            let v: serde_json::Value = serde_json::from_slice(&s.payload().to_bytes())?;
+            anyhow::ensure!(v["ok"] == true, "recorder refused {body}: {v}");
+            return Ok(v);
+        }
+        anyhow::ensure!(t0.elapsed() < std::time::Duration::from_secs(20), "no recorder answers on {key}");
+    }
+}

@@ -33,6 +33,9 @@ struct Cli {
     /// LZ4 fast acceleration of the recorder (1 = LZ4's default).
     #[arg(long, default_value_t = 1)]
     lz4_acceleration: u32,
+    /// Extra recorder settings (TOML lines), e.g. `queue_bytes = 100663296`.
+    #[arg(long)]
+    extra: Vec<String>,
     /// Overflow policy of the recorder: drop (counts drops) or block.
     #[arg(long, default_value = "drop")]
     overflow: String,
@@ -142,9 +145,9 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
     std::fs::write(
         &cfg_path,
         format!(
-            "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nlz4_acceleration = {}\nflush_interval_ms = 1000\nfsync_interval_ms = 10000\nstatus_interval_ms = 0\n",
+            "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nlz4_acceleration = {}\nstatus_interval_ms = 0\n",
             cli.compression, cli.overflow, cli.lz4_acceleration
-        ),
+        ) + &cli.extra.iter().map(|l| format!("{l}\n")).collect::<String>(),
     )?;
     let mut child = Command::new(recorder)
         .args(["run", "--scene", "bench", "--config"])

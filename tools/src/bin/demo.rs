@@ -14,7 +14,6 @@ use donkit_tools::simcli;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use zenoh::Wait;
 
 #[derive(Parser)]
 #[command(version, about = "Run the pipeline end to end on the simulated cell")]
@@ -46,22 +45,7 @@ struct Cli {
 }
 
 fn control(session: &zenoh::Session, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
-    let t0 = Instant::now();
-    loop {
-        let replies = session
-            .get("cell/@recorder/demo/control")
-            .payload(body.to_string())
-            .timeout(Duration::from_secs(2))
-            .wait()
-            .map_err(|e| anyhow::anyhow!("zenoh get: {e}"))?;
-        if let Ok(r) = replies.recv() {
-            let s = r.result().map_err(|e| anyhow::anyhow!("error reply: {e:?}"))?;
-            let v: serde_json::Value = serde_json::from_slice(&s.payload().to_bytes())?;
-            anyhow::ensure!(v["ok"] == true, "recorder refused {body}: {v}");
-            return Ok(v);
-        }
-        anyhow::ensure!(t0.elapsed() < Duration::from_secs(20), "the recorder does not answer on its control key");
-    }
+    simcli::control(session, "cell", "demo", body)
 }
 
 fn run() -> anyhow::Result<ExitCode> {

@@ -50,6 +50,34 @@ enum Cmd {
         #[command(flatten)]
         scenes: SceneArgs,
     },
+    /// Publish every scene over Zenoh (the cell as the recorder sees it),
+    /// starting and stopping a recorder's scenes over its control key if
+    /// `--recorder` is given.
+    Publish {
+        /// A standard zenoh json5 config file.
+        #[arg(long)]
+        zenoh_config: Option<PathBuf>,
+        /// Endpoint to connect to (default: listen on tcp/127.0.0.1:7447 as a peer).
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Endpoint to listen on.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Key-expression prefix.
+        #[arg(long, default_value = "cell")]
+        prefix: String,
+        /// Playback speed (1 = real time, 0 = as fast as possible).
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Stamp messages with the wall clock instead of the simulator's clock.
+        #[arg(long)]
+        live_clock: bool,
+        /// Name of a recorder to drive (start/stop one scene per simulated scene).
+        #[arg(long)]
+        recorder: Option<String>,
+        #[command(flatten)]
+        scenes: SceneArgs,
+    },
     /// Draw a PNG contact sheet of wrist frames, depth and bin stills.
     Sheet {
         /// Output PNG.
@@ -81,6 +109,40 @@ fn run() -> anyhow::Result<ExitCode> {
             for (id, n, bytes) in simcli::write_all(&settings(&scenes), &specs, &out, opts)? {
                 println!("{id}: {n} messages, {bytes} bytes");
             }
+        }
+        Cmd::Publish { zenoh_config, connect, listen, prefix, speed, live_clock, recorder, scenes } => {
+            use donkit_recorder::zconf::SessionSpec;
+            let listen = if listen.is_empty() && connect.is_empty() && zenoh_config.is_none() {
+                vec!["tcp/127.0.0.1:7447".to_owned()]
+            } else {
+                listen
+            };
+            let spec = SessionSpec { mode: Some("peer".into()), listen, connect, no_multicast: zenoh_config.is_none() };
+            let mut cell = donkit_tools::cell::CellPublisher::open(spec.build(zenoh_config.as_deref())?, &prefix)?;
+            let opts = donkit_tools::cell::PublishOptions { speed, live_clock, ..Default::default() };
+            let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
+            let settings = settings(&scenes);
+            for spec in &specs {
+                if let Some(name) = &recorder {
+                    simcli::control(
+                        cell.session(),
+                        &prefix,
+                        name,
+                        &serde_json::json!({
+                            "cmd": "start", "id": spec.id.as_str(), "kind": spec.kind, "role": spec.role.as_str()
+                        }),
+                    )?;
+                }
+                let sim = donkit_sim::cell::SimScene::new(&settings, spec);
+                let p = cell.publish_scene(&sim, opts)?;
+                println!("{}: {} messages, {:.1} MB", spec.id, p.messages.len(), p.bytes as f64 / 1e6);
+                if let Some(name) = &recorder {
+                    // Give the recorder a moment to drain before the scene ends.
+                    std::thread::sleep(std::time::Duration::from_millis(500));
+                    simcli::control(cell.session(), &prefix, name, &serde_json::json!({"cmd": "stop"}))?;
+                }
+            }
+            cell.close();
         }
         Cmd::Sheet { out, per_scene, scenes } => {
             let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
