@@ -147,7 +147,7 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         format!(
             "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nlz4_acceleration = {}\nstatus_interval_ms = 0\n",
             cli.compression, cli.overflow, cli.lz4_acceleration
-        ) + &cli.extra.iter().map(|l| format!("{l}\n")).collect::<String>(),
+        ) + &cli.extra.join("\n") + "\n",
     )?;
     let mut child = Command::new(recorder)
         .args(["run", "--scene", "bench", "--config"])
