@@ -137,6 +137,14 @@ pub struct ViewParams {
     pub crop: Crop,
 }
 
+impl ViewParams {
+    /// These parameters with another colour jitter.
+    #[must_use]
+    pub fn clone_with_jitter(&self, j: &Jitter) -> Self {
+        Self { jitter: j.clone(), ..self.clone() }
+    }
+}
+
 /// Python's `round()` (half to even), as torchvision's `int(round(x))`.
 #[must_use]
 pub fn round_half_even(x: f64) -> f64 {

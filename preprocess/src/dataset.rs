@@ -284,9 +284,14 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
                 .expect("JSON"),
         );
         if s.render_views {
-            if let Some(pyr) = &pyramid {
+            if let Some(px) = &pixels {
                 for (tag, v, g) in [("a", &pair.view1, &pair.geom1), ("b", &pair.view2, &pair.geom2)] {
-                    let img = crate::render::render_view_pyr(pyr, &v.jitter, g);
+                    // Jitter first, on the original (the design note's order), then one warp.
+                    let img = if v.jitter.applied {
+                        crate::render::render_view_reference(rec.width, rec.height, px, &v.jitter, g)
+                    } else {
+                        crate::render::render_view_pyr(pyramid.as_ref().expect("built with the pixels"), &v.jitter, g)
+                    };
                     rendered.push((format!("{key}.v{i}{tag}.png"), png_rgb8(g.output[0], g.output[1], &img)));
                 }
             }

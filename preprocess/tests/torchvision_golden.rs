@@ -64,3 +64,68 @@ fn view_from_orig_and_validity_match_torchvision() {
     // rule: the point's own taps only) is a small share of the edge pixels.
     assert!(edge_valid * 2 <= edges.max(1), "{edge_valid} of {edges} edge pixels valid for us");
 }
+
+/// Colour jitter against torchvision's `adjust_*` on float images: the
+/// fixtures `tests/fixtures/jitter_tv_K.png` were made by
+/// `make_torchvision_golden.py jitter --case K` (round quantisation) from
+/// `jitter_input.png` and the jitter of case K of `torchvision_views.json`.
+#[test]
+fn jitter_matches_torchvision() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures");
+    let input = image::open(format!("{dir}/jitter_input.png")).unwrap().to_rgb8();
+    let views: Value =
+        serde_json::from_slice(&std::fs::read(format!("{dir}/torchvision_views.json")).unwrap()).unwrap();
+    for k in 0..6 {
+        let view: ViewParams = serde_json::from_value(views[k]["view"].clone()).unwrap();
+        assert!(view.jitter.applied);
+        let mut img = donkit_preprocess::render::RgbF::from_rgb8(input.width(), input.height(), input.as_raw());
+        donkit_preprocess::render::jitter(&mut img, &view.jitter);
+        let ours = img.to_rgb8();
+        let theirs = image::open(format!("{dir}/jitter_tv_{k}.png")).unwrap().to_rgb8().into_raw();
+        let diffs: Vec<u8> = ours.iter().zip(&theirs).map(|(a, b)| a.abs_diff(*b)).collect();
+        let worst = diffs.iter().copied().max().unwrap();
+        let exact = diffs.iter().filter(|&&d| d == 0).count() as f64 / diffs.len() as f64;
+        assert!(
+            worst <= 1 && exact > 0.99,
+            "case {k} (order {:?}): worst {worst}, exact {exact:.4}",
+            view.jitter.order
+        );
+    }
+}
+
+/// The fast renderer (jitter per output pixel, contrast mean from the whole
+/// original) against the literal order (jitter the original, then warp):
+/// PSNR over the valid pixels.
+#[test]
+fn per_pixel_jitter_agrees_with_jitter_first() {
+    use donkit_preprocess::render::{render_view, render_view_reference};
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures");
+    let input = image::open(format!("{dir}/jitter_input.png")).unwrap().to_rgb8();
+    let (w, h) = (input.width(), input.height());
+    let views: Value =
+        serde_json::from_slice(&std::fs::read(format!("{dir}/torchvision_views.json")).unwrap()).unwrap();
+    for k in 0..6 {
+        let mut view: ViewParams = serde_json::from_value(views[k]["view"].clone()).unwrap();
+        // Re-target the sampled geometry to this image's size.
+        view = donkit_preprocess::aug::sample_view(
+            &mut donkit_preprocess::rng::PairRng::from_key([k as u8; 32]),
+            &donkit_preprocess::aug::AugSettings::default(),
+            w,
+            h,
+        )
+        .clone_with_jitter(&view.jitter);
+        let g = ViewGeometry::new(&view, w, h).unwrap();
+        let fast = render_view(w, h, input.as_raw(), &view.jitter, &g);
+        let lit = render_view_reference(w, h, input.as_raw(), &view.jitter, &g);
+        let (mut se, mut n) = (0.0f64, 0usize);
+        for (a, b) in fast.chunks(3).zip(lit.chunks(3)) {
+            if b != [0, 0, 0] || a != [0, 0, 0] {
+                se += a.iter().zip(b).map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2)).sum::<f64>();
+                n += 3;
+            }
+        }
+        let psnr = 10.0 * (255.0f64 * 255.0 / (se / n.max(1) as f64).max(1e-12)).log10();
+        eprintln!("case {k}: fast vs literal jitter order {psnr:.1} dB");
+        assert!(psnr > 30.0, "case {k}: {psnr:.1} dB");
+    }
+}

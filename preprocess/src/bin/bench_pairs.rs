@@ -36,14 +36,10 @@ fn rate(threads: usize, pairs: usize, render: bool, img: &[u8]) -> f64 {
                 let mut rng = PairRng::new(1, "bench", &[0u8; 32], i as u32);
                 let p = sample_pair(&mut rng, &s, 640, 480, 2048, 3);
                 if render {
-                    // The pipeline builds the frame's pyramid once for all its pairs;
-                    // here each pair pays for it (the worst case: P = 1).
-                    let pyr = donkit_preprocess::render::Pyramid::new(
-                        donkit_preprocess::render::RgbF::from_rgb8(640, 480, img),
-                        6,
-                    );
-                    let a = donkit_preprocess::render::render_view_pyr(&pyr, &p.view1.jitter, &p.geom1);
-                    let b = donkit_preprocess::render::render_view_pyr(&pyr, &p.view2.jitter, &p.geom2);
+                    // As the pipeline renders a jittered view: jitter the original,
+                    // build its pyramid, one warp.
+                    let a = donkit_preprocess::render::render_view_reference(640, 480, img, &p.view1.jitter, &p.geom1);
+                    let b = donkit_preprocess::render::render_view_reference(640, 480, img, &p.view2.jitter, &p.geom2);
                     std::hint::black_box((a, b));
                 }
                 p.corr.rows.len()
@@ -57,7 +53,7 @@ fn rate(threads: usize, pairs: usize, render: bool, img: &[u8]) -> f64 {
 fn main() -> ExitCode {
     let img = frame();
     let mut rows = Vec::new();
-    for (render, n) in [(false, 4000usize), (true, 200)] {
+    for (render, n) in [(false, 30_000usize), (true, 300)] {
         let r1 = rate(1, n, render, &img);
         let r2 = rate(2, n, render, &img);
         rows.push((render, r1, r2));
