@@ -82,9 +82,9 @@ fn jitter_matches_torchvision() {
         donkit_preprocess::render::jitter(&mut img, &view.jitter);
         let ours = img.to_rgb8();
         let theirs = image::open(format!("{dir}/jitter_tv_{k}.png")).unwrap().to_rgb8().into_raw();
-        let diffs: Vec<u8> = ours.iter().zip(&theirs).map(|(a, b)| a.abs_diff(*b)).collect();
-        let worst = diffs.iter().copied().max().unwrap();
-        let exact = diffs.iter().filter(|&&d| d == 0).count() as f64 / diffs.len() as f64;
+        let worst = ours.iter().zip(&theirs).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+        let same = ours.iter().zip(&theirs).filter(|(a, b)| a == b).count();
+        let exact = same as f64 / ours.len() as f64;
         assert!(
             worst <= 1 && exact > 0.99,
             "case {k} (order {:?}): worst {worst}, exact {exact:.4}",
