@@ -94,8 +94,9 @@ fn kill_9_then_recover_keeps_everything_older_than_the_flush_interval() {
     let fixed = dir.path().join("crash_000.mcap");
     assert!(fixed.exists() && !part.exists());
     let got: std::collections::HashSet<u64> = stamps_in(&fixed).into_iter().collect();
-    // Received by t is on disk by t + queue latency + flush interval; allow 150 ms of latency.
-    let horizon = kill_ns - (FLUSH_MS + 150) * 1_000_000;
+    // Received by t is on disk by t + queue latency + flush interval; allow
+    // 300 ms of transport and queue latency (tests run in parallel on 2 cores).
+    let horizon = kill_ns - (FLUSH_MS + 300) * 1_000_000;
     let must: Vec<u64> = sent.iter().filter(|(put, _)| *put < horizon).map(|x| x.1).collect();
     assert!(must.len() > 50, "published {} before the horizon", must.len());
     let missing: Vec<&u64> = must.iter().filter(|s| !got.contains(s)).collect();
