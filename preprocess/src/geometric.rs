@@ -1,0 +1,282 @@
+//! Geometric correspondences between registered RGB-D frames
+//! (geometry.md): back-project with depth and K, move through the world
+//! frame, reject points behind B or outside its image, test occlusion
+//! against B's measured depth at the four bilinear taps with a
+//! depth-dependent tolerance, and reject mixed pixels on depth
+//! discontinuities in A with a local plane fit.
+
+use donkit_schemas::calib::Intrinsics;
+use donkit_schemas::geom::Pose;
+
+/// Depth in metres, row-major, NaN (or ≤ 0) = no return.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Depth {
+    /// Width.
+    pub width: u32,
+    /// Height.
+    pub height: u32,
+    /// Metres.
+    pub z_m: Vec<f32>,
+}
+
+impl Depth {
+    /// Depth at integer pixel (u, v), if it is a return.
+    #[inline]
+    #[must_use]
+    pub fn at(&self, u: u32, v: u32) -> Option<f64> {
+        let z = self.z_m[(v * self.width + u) as usize];
+        (z.is_finite() && z > 0.0).then_some(f64::from(z))
+    }
+}
+
+/// One frame: intrinsics, pose and depth.
+#[derive(Debug, Clone)]
+pub struct View<'a> {
+    /// Intrinsics (undistorted, idx convention).
+    pub k: &'a Intrinsics,
+    /// Pose of the optical frame.
+    pub world_from_camera: Pose,
+    /// Registered depth.
+    pub depth: &'a Depth,
+}
+
+/// The depth tolerance `tol(Z) = t0 + k·Z²` (structured-light error grows with Z²).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Tolerance {
+    /// Constant part, metres.
+    pub t0_m: f64,
+    /// Quadratic coefficient, 1/metres.
+    pub k_per_m: f64,
+}
+
+impl Default for Tolerance {
+    fn default() -> Self {
+        // Exact simulated depth quantised to millimetres needs a few mm; a
+        // RealSense at 1 m is off by ~1 cm (set k accordingly).
+        Self { t0_m: 0.004, k_per_m: 0.002 }
+    }
+}
+
+impl Tolerance {
+    /// The tolerance at depth `z_m`.
+    #[inline]
+    #[must_use]
+    pub fn at(&self, z_m: f64) -> f64 {
+        self.t0_m + self.k_per_m * z_m * z_m
+    }
+}
+
+/// The outcome of projecting one pixel of A into B.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Projection {
+    /// Visible in B at (u, v) (idx) with predicted depth `z_b_m`.
+    Visible {
+        /// Column in B.
+        u: f64,
+        /// Row in B.
+        v: f64,
+        /// Depth in A.
+        z_a_m: f64,
+        /// Predicted depth in B.
+        z_b_m: f64,
+    },
+    /// No depth in A at this pixel.
+    NoDepth,
+    /// On a depth discontinuity in A (mixed pixel).
+    Discontinuity,
+    /// Behind camera B.
+    Behind,
+    /// Outside B's image.
+    OutOfView,
+    /// Fewer than two valid depth taps in B.
+    Unknown,
+    /// Some valid tap in B disagrees: hidden by something else.
+    Occluded,
+}
+
+/// Does the 3×3 neighbourhood of (u, v) in `d` fit a plane within `tol`?
+/// A slanted surface passes; a depth edge does not (a range test would
+/// wrongly reject slanted surfaces).
+#[must_use]
+pub fn fits_plane(d: &Depth, u: u32, v: u32, tol: &Tolerance) -> bool {
+    let Some(z0) = d.at(u, v) else { return false };
+    // Least squares z = a·du + b·dv + c over the valid neighbours.
+    let (mut s_uu, mut s_vv, mut s_uv, mut s_u, mut s_v, mut s_z, mut s_uz, mut s_vz, mut n) =
+        (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut pts = [(0.0f64, 0.0f64, 0.0f64); 9];
+    let mut m = 0;
+    for dv in -1i64..=1 {
+        for du in -1i64..=1 {
+            let (x, y) = (i64::from(u) + du, i64::from(v) + dv);
+            if x < 0 || y < 0 || x >= i64::from(d.width) || y >= i64::from(d.height) {
+                continue;
+            }
+            if let Some(z) = d.at(x as u32, y as u32) {
+                let (fu, fv) = (du as f64, dv as f64);
+                s_uu += fu * fu;
+                s_vv += fv * fv;
+                s_uv += fu * fv;
+                s_u += fu;
+                s_v += fv;
+                s_z += z;
+                s_uz += fu * z;
+                s_vz += fv * z;
+                n += 1.0;
+                pts[m] = (fu, fv, z);
+                m += 1;
+            }
+        }
+    }
+    if m < 6 {
+        return false;
+    }
+    // Solve the 3×3 normal equations.
+    let a = [[s_uu, s_uv, s_u], [s_uv, s_vv, s_v], [s_u, s_v, n]];
+    let b = [s_uz, s_vz, s_z];
+    let det = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d0 = det(&a);
+    if d0.abs() < 1e-12 {
+        return false;
+    }
+    let col = |i: usize| {
+        let mut m = a;
+        for r in 0..3 {
+            m[r][i] = b[r];
+        }
+        det(&m) / d0
+    };
+    let (pa, pb, pc) = (col(0), col(1), col(2));
+    let t = tol.at(z0);
+    pts[..m].iter().all(|&(fu, fv, z)| (pa * fu + pb * fv + pc - z).abs() <= t)
+}
+
+/// Project pixel (u, v) of A into B with every check of geometry.md.
+#[must_use]
+pub fn project(a: &View<'_>, b: &View<'_>, b_from_a: &Pose, u: u32, v: u32, tol: &Tolerance) -> Projection {
+    let Some(z) = a.depth.at(u, v) else { return Projection::NoDepth };
+    if !fits_plane(a.depth, u, v, tol) {
+        return Projection::Discontinuity;
+    }
+    let xa = a.k.back_project(f64::from(u), f64::from(v), z);
+    let xb = b_from_a.transform_point(xa);
+    if xb[2] <= 0.0 {
+        return Projection::Behind;
+    }
+    let Some([ub, vb]) = b.k.project(xb) else { return Projection::Behind };
+    let (w, h) = (f64::from(b.k.width), f64::from(b.k.height));
+    if !(ub >= 0.0 && ub <= w - 1.0 && vb >= 0.0 && vb <= h - 1.0) {
+        return Projection::OutOfView;
+    }
+    let (x0, y0) = (ub.floor() as u32, vb.floor() as u32);
+    let (x1, y1) = ((x0 + 1).min(b.k.width - 1), (y0 + 1).min(b.k.height - 1));
+    let t = tol.at(xb[2]);
+    let mut valid = 0;
+    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+        if let Some(zt) = b.depth.at(x, y) {
+            valid += 1;
+            if (zt - xb[2]).abs() > t {
+                return Projection::Occluded;
+            }
+        }
+    }
+    if valid < 2 {
+        return Projection::Unknown;
+    }
+    Projection::Visible { u: ub, v: vb, z_a_m: z, z_b_m: xb[2] }
+}
+
+/// `b_from_a` of two camera poses in the world.
+#[must_use]
+pub fn b_from_a(a: &View<'_>, b: &View<'_>) -> Pose {
+    b.world_from_camera.inverse() * a.world_from_camera
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use donkit_schemas::geom::Quat;
+
+    fn plane_depth(w: u32, h: u32, k: &Intrinsics, cam: &Pose, plane_z: f64) -> Depth {
+        // Depth of the world plane z = plane_z seen by `cam`.
+        let mut z_m = Vec::new();
+        for v in 0..h {
+            for u in 0..w {
+                let d = cam.transform_vector(k.back_project(f64::from(u), f64::from(v), 1.0));
+                let t = (plane_z - cam.translation[2]) / d[2];
+                z_m.push(if t > 0.0 { t as f32 } else { f32::NAN });
+            }
+        }
+        Depth { width: w, height: h, z_m }
+    }
+
+    #[test]
+    fn a_plane_seen_from_two_cameras_matches_exactly() {
+        let k = Intrinsics::new(64, 48, 60.0, 60.0, 31.7, 23.4);
+        let ca = Pose::look_at([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let cb = Pose::look_at([0.2, 0.1, 0.9], [0.02, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let (da, db) = (plane_depth(64, 48, &k, &ca, 0.0), plane_depth(64, 48, &k, &cb, 0.0));
+        let (a, b) =
+            (View { k: &k, world_from_camera: ca, depth: &da }, View { k: &k, world_from_camera: cb, depth: &db });
+        let rel = b_from_a(&a, &b);
+        let tol = Tolerance::default();
+        let mut vis = 0;
+        for v in 1..47 {
+            for u in 1..63 {
+                if let Projection::Visible { u: ub, v: vb, .. } = project(&a, &b, &rel, u, v, &tol) {
+                    // Ground truth: intersect B's ray with the plane and compare the world points.
+                    let pa = ca.transform_point(k.back_project(f64::from(u), f64::from(v), da.at(u, v).unwrap()));
+                    let pb_dir = cb.transform_vector(k.back_project(ub, vb, 1.0));
+                    let t = -cb.translation[2] / pb_dir[2];
+                    let pb = [cb.translation[0] + t * pb_dir[0], cb.translation[1] + t * pb_dir[1], 0.0];
+                    assert!((pa[0] - pb[0]).abs() < 1e-5 && (pa[1] - pb[1]).abs() < 1e-5);
+                    vis += 1;
+                }
+            }
+        }
+        assert!(vis > 1500, "{vis}");
+    }
+
+    #[test]
+    fn occlusion_behind_and_discontinuity() {
+        let k = Intrinsics::new(32, 24, 30.0, 30.0, 15.5, 11.5);
+        let ca = Pose::look_at([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let da = plane_depth(32, 24, &k, &ca, 0.0);
+        // B sees the same plane, but a box 30 cm in front covers its centre.
+        let mut db = da.clone();
+        for v in 8..16 {
+            for u in 10..22 {
+                db.z_m[(v * 32 + u) as usize] = 0.7;
+            }
+        }
+        let (a, b) =
+            (View { k: &k, world_from_camera: ca, depth: &da }, View { k: &k, world_from_camera: ca, depth: &db });
+        let rel = b_from_a(&a, &b);
+        let tol = Tolerance::default();
+        assert_eq!(project(&a, &b, &rel, 16, 12, &tol), Projection::Occluded);
+        assert!(matches!(project(&a, &b, &rel, 3, 3, &tol), Projection::Visible { .. }));
+        // A camera above the plane looking up (optical axis = world +z): the plane is behind it.
+        let away = View { k: &k, world_from_camera: Pose::new(Quat::IDENTITY, [0.0, 0.0, 1.5]), depth: &db };
+        let rel2 = b_from_a(&a, &away);
+        assert_eq!(project(&a, &away, &rel2, 16, 12, &tol), Projection::Behind);
+        // A depth edge in A is a discontinuity; a slanted plane is not.
+        let mut de = da.clone();
+        for v in 0..24 {
+            for u in 16..32 {
+                de.z_m[(v * 32 + u) as usize] -= 0.2;
+            }
+        }
+        let e = View { k: &k, world_from_camera: ca, depth: &de };
+        assert_eq!(project(&e, &b, &b_from_a(&e, &b), 16, 12, &tol), Projection::Discontinuity);
+        let cs = Pose::look_at([0.5, 0.0, 0.6], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let ds = plane_depth(32, 24, &k, &cs, 0.0);
+        assert!(fits_plane(&ds, 16, 12, &tol), "slanted plane is smooth");
+        // Holes: fewer than two valid taps is unknown.
+        let mut dh = da.clone();
+        dh.z_m.iter_mut().for_each(|z| *z = f32::NAN);
+        let h = View { k: &k, world_from_camera: ca, depth: &dh };
+        assert_eq!(project(&a, &h, &b_from_a(&a, &h), 16, 12, &tol), Projection::Unknown);
+    }
+}
