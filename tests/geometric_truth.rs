@@ -42,7 +42,7 @@ fn matches_agree_with_exact_ground_truth_and_occlusion_does_not_leak() {
             // really sees that point there (B's exact surface at the nearest pixel).
             let pb = b_from_world.transform_point(p);
             let Some([ub, vb]) = tb.intrinsics.project(pb) else { continue };
-            if !(ub >= 0.0 && ub <= 319.0 && vb >= 0.0 && vb <= 239.0) {
+            if !((0.0..=319.0).contains(&ub) && (0.0..=239.0).contains(&vb)) {
                 continue;
             }
             let j = (vb.round() as usize) * 320 + ub.round() as usize;
