@@ -1,17 +1,14 @@
-//! Profile aid: render 40 views at 640x480.
+//! Profile aid: render 40 jittered views at 640x480 as the pipeline does.
 use donkit_preprocess::aug::{sample_pair, AugSettings};
-use donkit_preprocess::render::{render_view_pyr, Pyramid, RgbF};
+use donkit_preprocess::render::render_view_reference;
 use donkit_preprocess::rng::PairRng;
 fn main() {
     let img: Vec<u8> = (0..640u64 * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect();
     let t = std::time::Instant::now();
-    let pyr = Pyramid::new(RgbF::from_rgb8(640, 480, &img), 6);
-    println!("pyramid {:.2} ms", t.elapsed().as_secs_f64() * 1e3);
-    let t = std::time::Instant::now();
     for i in 0..40 {
         let mut r = PairRng::new(1, "x", &[0; 32], i);
         let p = sample_pair(&mut r, &AugSettings::default(), 640, 480, 2048, 3);
-        std::hint::black_box(render_view_pyr(&pyr, &p.view1.jitter, &p.geom1));
+        std::hint::black_box(render_view_reference(640, 480, &img, &p.view1.jitter, &p.geom1));
     }
     println!("{:.2} ms per view", t.elapsed().as_secs_f64() * 1e3 / 40.0);
 }

@@ -148,7 +148,8 @@ pub fn jitter(img: &mut RgbF, j: &Jitter) {
                 let f = j.hue as f32;
                 for p in img.data.chunks_exact_mut(3) {
                     let (h, s, v) = rgb2hsv(p[0], p[1], p[2]);
-                    let h = (h + f).rem_euclid(1.0);
+                    let h = h + f;
+                    let h = h - h.floor();
                     let (r, g, b) = hsv2rgb(h, s, v);
                     p[0] = r;
                     p[1] = g;
@@ -188,7 +189,13 @@ impl Pyramid {
         if scale <= 1.0 || self.levels.len() == 1 {
             return self.levels[0].bilinear(p);
         }
-        let lv = (scale as f32).log2().min((self.levels.len() - 1) as f32) as f64;
+        // log2 by exponent and a linear mantissa: exact at powers of two,
+        // monotonic in between (all a level-of-detail blend needs).
+        let sf = scale as f32;
+        let bits = sf.to_bits();
+        let exp = ((bits >> 23) & 0xff) as i32 - 127;
+        let mant = f32::from_bits((bits & 0x007f_ffff) | 0x3f80_0000) - 1.0;
+        let lv = f64::from((exp as f32 + mant).min((self.levels.len() - 1) as f32));
         let l0 = lv.floor() as usize;
         let l1 = (l0 + 1).min(self.levels.len() - 1);
         let t = (lv - l0 as f64) as f32;
