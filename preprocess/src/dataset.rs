@@ -262,10 +262,8 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
     let mut aug = Vec::with_capacity(p as usize);
     let mut shortfalls = 0;
     let mut rendered = Vec::new();
-    let pyramid = pixels
-        .as_ref()
-        .filter(|_| s.render_views)
-        .map(|px| crate::render::Pyramid::new(crate::render::RgbF::from_rgb8(rec.width, rec.height, px), 6));
+    // The original's pyramid, shared by the views without jitter (built on first use).
+    let mut pyramid = None;
     for i in 0..p {
         let mut rng = PairRng::new(s.seed, fi.scene, &rec.hash, i);
         let pair: Pair = sample_pair(&mut rng, &s.aug, rec.width, rec.height, n, s.view_tries);
@@ -290,7 +288,10 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
                     let img = if v.jitter.applied {
                         crate::render::render_view_reference(rec.width, rec.height, px, &v.jitter, g)
                     } else {
-                        crate::render::render_view_pyr(pyramid.as_ref().expect("built with the pixels"), &v.jitter, g)
+                        let pyr = pyramid.get_or_insert_with(|| {
+                            crate::render::Pyramid::new(crate::render::RgbF::from_rgb8(rec.width, rec.height, px), 6)
+                        });
+                        crate::render::render_view_pyr(pyr, &v.jitter, g)
                     };
                     rendered.push((format!("{key}.v{i}{tag}.png"), png_rgb8(g.output[0], g.output[1], &img)));
                 }
@@ -629,8 +630,7 @@ pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
     };
     let p = s.pairs_per_frame(total_frames);
     let previous = read_manifest(out);
-    let total = scanned.iter().map(|x| x.scan.frames.len() as u64).sum();
-    let pb = progress(opts.progress, total, "writing");
+    let pb = progress(opts.progress, total_frames, "writing");
     let mut entries = Vec::new();
     for sc in &scanned {
         let fp = fingerprint(&sc.scene, s, p);

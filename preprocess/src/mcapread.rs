@@ -285,57 +285,41 @@ impl McapFile {
             }
             return Ok(());
         }
+        // Unindexed: one linear pass; channels are known from the summary-less
+        // scan in `open`, or appear in the stream before their messages.
         let mut ordinal = 0u32;
-        let channels = &mut self.channels;
+        let mut channels = self.channels.clone();
         let path = self.path.clone();
-        // Unindexed: linear, buffering nothing but the current record.
-        let mut collected: Vec<(ChannelInfo, Msg)> = Vec::new();
-        let mut reader_file = File::open(&path).map_err(|source| InputError::Io { path: path.clone(), source })?;
-        let mut reader = LinearReader::new_with_options(LinearReaderOptions::default());
-        let mut pos = 0u64;
-        while let Some(ev) = reader.next_event() {
-            match ev.map_err(|e| InputError::Corrupt { path: path.clone(), offset: pos, reason: e.to_string() })? {
-                LinearReadEvent::ReadRequest(n) => {
-                    let buf = reader.insert(n.max(1 << 16));
-                    let got = reader_file.read(buf).map_err(|source| InputError::Io { path: path.clone(), source })?;
-                    pos += got as u64;
-                    reader.notify_read(got);
+        self.for_each_linear(|rec| {
+            match rec {
+                Record::Channel(c) => {
+                    channels.entry(c.id).or_insert_with(|| ChannelInfo {
+                        topic: c.topic.clone(),
+                        message_encoding: c.message_encoding.clone(),
+                        schema: String::new(),
+                    });
                 }
-                LinearReadEvent::Record { opcode, data } => {
-                    match mcap::parse_record(opcode, data).map_err(|e| InputError::Corrupt {
+                Record::Message { header, data } => {
+                    let ch = channels.get(&header.channel_id).cloned().ok_or_else(|| InputError::Corrupt {
                         path: path.clone(),
-                        offset: pos,
-                        reason: e.to_string(),
-                    })? {
-                        Record::Message { header, data } => {
-                            let ch = channels.get(&header.channel_id).cloned().ok_or_else(|| InputError::Corrupt {
-                                path: path.clone(),
-                                offset: pos,
-                                reason: format!("message on unknown channel {}", header.channel_id),
-                            })?;
-                            collected.push((
-                                ch,
-                                Msg {
-                                    channel_id: header.channel_id,
-                                    log_time: header.log_time,
-                                    publish_time: header.publish_time,
-                                    data: data.into_owned(),
-                                    chunk_offset: u64::MAX,
-                                    ordinal,
-                                },
-                            ));
-                            ordinal += 1;
-                        }
-                        Record::DataEnd(_) => break,
-                        _ => {}
-                    }
-                    for (ch, m) in collected.drain(..) {
-                        each(&ch, m)?;
-                    }
+                        offset: 0,
+                        reason: format!("message on unknown channel {}", header.channel_id),
+                    })?;
+                    let m = Msg {
+                        channel_id: header.channel_id,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: data.to_vec(),
+                        chunk_offset: u64::MAX,
+                        ordinal,
+                    };
+                    ordinal += 1;
+                    each(&ch, m)?;
                 }
+                _ => {}
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 
     fn channel(&self, id: u16, offset: u64) -> Result<ChannelInfo, InputError> {
@@ -406,4 +390,56 @@ pub fn hash_file(path: &Path) -> Result<(u64, String), InputError> {
         h.update(&buf[..k]);
     }
     Ok((n, h.finalize().to_hex().to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(path: &Path, chunked: bool) {
+        let f = std::io::BufWriter::new(File::create(path).unwrap());
+        let mut w = mcap::WriteOptions::new().use_chunks(chunked).create(f).unwrap();
+        let mut meta = BTreeMap::new();
+        meta.insert("id".to_owned(), "s".to_owned());
+        w.write_metadata(&mcap::records::Metadata { name: "scene".into(), metadata: meta }).unwrap();
+        let a = w.add_channel(0, "/a", "json", &BTreeMap::new()).unwrap();
+        let b = w.add_channel(0, "/b", "json", &BTreeMap::new()).unwrap();
+        for i in 0..5u32 {
+            let ch = if i % 2 == 0 { a } else { b };
+            let h = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: i,
+                log_time: u64::from(i),
+                publish_time: u64::from(i),
+            };
+            w.write_to_known_channel(&h, format!("{{\"i\": {i}}}").as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    #[test]
+    fn indexed_and_unindexed_files_give_the_same_messages() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut seen = Vec::new();
+        for chunked in [true, false] {
+            let p = dir.path().join(format!("f{chunked}.mcap"));
+            write(&p, chunked);
+            let mut f = McapFile::open(&p).unwrap();
+            assert_eq!(f.indexed, chunked);
+            assert_eq!(f.metadata["scene"]["id"], "s");
+            let mut got = Vec::new();
+            let mut locs = Vec::new();
+            f.for_each_message(|ch, m| {
+                got.push((ch.topic.clone(), m.publish_time, m.data.clone()));
+                locs.push((m.chunk_offset, m.ordinal));
+                Ok(())
+            })
+            .unwrap();
+            assert_eq!(got.len(), 5);
+            let again = f.fetch(&[locs[3], locs[1]]).unwrap();
+            assert_eq!((again[0].publish_time, again[1].publish_time), (3, 1));
+            seen.push(got);
+        }
+        assert_eq!(seen[0], seen[1]);
+    }
 }

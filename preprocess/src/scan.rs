@@ -121,17 +121,6 @@ pub struct ScanResult {
     pub unpaired: u64,
 }
 
-fn camera_of(role: &StreamRole) -> Option<&str> {
-    match role {
-        StreamRole::ColorImage { camera }
-        | StreamRole::DepthImage { camera }
-        | StreamRole::ColorInfo { camera }
-        | StreamRole::DepthInfo { camera }
-        | StreamRole::Trigger { camera } => Some(camera),
-        _ => None,
-    }
-}
-
 fn image_dims(data: &[u8], fmt: CompressedFormat) -> Result<(u32, u32), String> {
     let f = match fmt {
         CompressedFormat::Png => image::ImageFormat::Png,
@@ -261,7 +250,6 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                 }
                 StreamRole::DepthInfo { .. } | StreamRole::Other => {}
             }
-            let _ = camera_of(&role);
             Ok(())
         })?;
     }

@@ -225,9 +225,8 @@ pub fn ingest(
                         ts_ns(&topic, m.timestamp.as_ref(), is_static)?
                     }
                     MessageKind::ImageAnnotations => {
-                        let m: msg::ImageAnnotations =
+                        let _: msg::ImageAnnotations =
                             prost::Message::decode(payload.clone()).map_err(|e| undecodable(name, &e))?;
-                        let _ = m;
                         0
                     }
                 };

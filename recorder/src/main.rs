@@ -163,6 +163,14 @@ fn signals() -> anyhow::Result<Arc<AtomicBool>> {
     Ok(flag)
 }
 
+/// Settings, zenoh config, signal handlers, and a started recorder.
+fn start(common: &CommonArgs) -> anyhow::Result<(Recorder, Arc<AtomicBool>)> {
+    let cfg = common.load()?;
+    let zc = common.zenoh.build(cfg.zenoh_config.as_deref())?;
+    let stop = signals()?;
+    Ok((Recorder::start(cfg, zc)?, stop))
+}
+
 fn wait(stop: &AtomicBool, duration: Option<Duration>) {
     let t0 = Instant::now();
     while !stop.load(Ordering::SeqCst) && duration.is_none_or(|d| t0.elapsed() < d) {
@@ -185,10 +193,7 @@ fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::Run { common, scene, kind, role } => {
-            let cfg = common.load()?;
-            let zc = common.zenoh.build(cfg.zenoh_config.as_deref())?;
-            let stop = signals()?;
-            let rec = Recorder::start(cfg, zc)?;
+            let (rec, stop) = start(&common)?;
             if let Some(id) = scene {
                 rec.start_scene(&SceneRequest { role, ..SceneRequest::new(&id, parse_kind(&kind)?) })?;
             }
@@ -196,10 +201,7 @@ fn run() -> anyhow::Result<ExitCode> {
             Ok(finish(rec))
         }
         Cmd::Record { common, scene, kind, role, duration } => {
-            let cfg = common.load()?;
-            let zc = common.zenoh.build(cfg.zenoh_config.as_deref())?;
-            let stop = signals()?;
-            let rec = Recorder::start(cfg, zc)?;
+            let (rec, stop) = start(&common)?;
             rec.start_scene(&SceneRequest { role, ..SceneRequest::new(&scene, parse_kind(&kind)?) })?;
             wait(&stop, (duration > 0.0).then(|| Duration::from_secs_f64(duration)));
             rec.stop_scene()?;

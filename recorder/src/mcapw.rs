@@ -49,7 +49,7 @@ impl Codec {
             Self::None => Ok(data.to_vec()),
             Self::Zstd { level } => zstd::bulk::compress(data, level),
             Self::Lz4 { acceleration } => {
-                let level = crate::writer::lz4_acceleration_level(acceleration);
+                let level = lz4_acceleration_level(acceleration);
                 let mut enc = lz4::EncoderBuilder::new()
                     .level(level)
                     .block_size(lz4::BlockSize::Max4MB)
@@ -59,6 +59,19 @@ impl Codec {
                 r.map(|()| out)
             }
         }
+    }
+}
+
+/// The `lz4` crate's compression level for LZ4 fast acceleration `a` (1 =
+/// LZ4's default speed; higher is faster and compresses less). LZ4F reads
+/// a negative level −k as acceleration k + 1; the crate passes its `u32`
+/// through to that C `int`, so −k is written as its two's complement.
+#[must_use]
+pub fn lz4_acceleration_level(a: u32) -> u32 {
+    if a <= 1 {
+        0
+    } else {
+        (1 - i64::from(a)) as i32 as u32
     }
 }
 

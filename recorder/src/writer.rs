@@ -25,27 +25,14 @@ pub enum WriteError {
         /// The error.
         source: std::io::Error,
     },
-    /// The MCAP writer failed (usually an I/O error underneath).
-    #[error("{path}: {source}")]
-    Mcap {
-        /// The file.
-        path: PathBuf,
-        /// The error.
-        source: mcap::McapError,
-    },
 }
 
 impl WriteError {
     /// True when the underlying error is "no space left on device".
     #[must_use]
     pub fn is_disk_full(&self) -> bool {
-        let io = match self {
-            Self::Io { source, .. } => Some(source),
-            Self::Mcap { source: mcap::McapError::Io(e), .. } => Some(e),
-            Self::Mcap { .. } => None,
-        };
-        io.and_then(std::io::Error::raw_os_error) == Some(libc::ENOSPC)
-            || io.is_some_and(|e| e.kind() == std::io::ErrorKind::StorageFull)
+        let Self::Io { source, .. } = self;
+        source.raw_os_error() == Some(libc::ENOSPC) || source.kind() == std::io::ErrorKind::StorageFull
     }
 }
 
@@ -58,19 +45,6 @@ pub struct FileOptions {
     pub chunk_size_bytes: u64,
     /// Compressor threads.
     pub threads: usize,
-}
-
-/// The mcap crate's compression level for LZ4 fast acceleration `a` (1 =
-/// LZ4's default speed; higher is faster and compresses less). LZ4F reads
-/// a negative level −k as acceleration k + 1; the crate passes its `u32`
-/// through to that C `int`, so −k is written as its two's complement.
-#[must_use]
-pub fn lz4_acceleration_level(a: u32) -> u32 {
-    if a <= 1 {
-        0
-    } else {
-        (1 - i64::from(a)) as i32 as u32
-    }
 }
 
 /// File name of part `part` of scene `id`: `<id>_<part:03>.mcap`.
@@ -143,7 +117,8 @@ pub struct SceneFile {
     sync_handle: File,
     syncer: Syncer,
     schemas: HashMap<String, u16>,
-    channels: HashMap<(String, Encoding), (u16, u32)>,
+    /// Channels by topic: (encoding, channel id, next sequence number).
+    channels: HashMap<String, Vec<(Encoding, u16, u32)>>,
     next_id: u16,
     /// When the file was opened.
     pub opened: Instant,
@@ -205,9 +180,10 @@ impl SceneFile {
         &self.part_path
     }
 
-    fn channel(&mut self, topic: &str, enc: &Encoding) -> Result<u16, WriteError> {
-        if let Some((id, _)) = self.channels.get(&(topic.to_owned(), enc.clone())) {
-            return Ok(*id);
+    /// The channel of (topic, encoding), registered on first use: its index in the topic's list.
+    fn channel(&mut self, topic: &str, enc: &Encoding) -> Result<usize, WriteError> {
+        if let Some(i) = self.channels.get(topic).and_then(|v| v.iter().position(|c| c.0 == *enc)) {
+            return Ok(i);
         }
         let part = self.part_path.clone();
         let io = move |source| WriteError::Io { path: part.clone(), source };
@@ -230,16 +206,17 @@ impl SceneFile {
         let id = self.next_id;
         self.next_id = self.next_id.wrapping_add(1);
         self.writer.add_channel(id, schema_id, topic, &msg_enc).map_err(&io)?;
-        self.channels.insert((topic.to_owned(), enc.clone()), (id, 0));
-        Ok(id)
+        let list = self.channels.entry(topic.to_owned()).or_default();
+        list.push((enc.clone(), id, 0));
+        Ok(list.len() - 1)
     }
 
     /// Write one message (log_time overridable for latched messages).
     pub fn write(&mut self, m: &Incoming, log_time_ns: u64) -> Result<(), WriteError> {
-        let channel_id = self.channel(&m.topic, &m.encoding)?;
-        let entry = self.channels.get_mut(&(m.topic.clone(), m.encoding.clone())).expect("just registered");
-        let sequence = entry.1;
-        entry.1 = entry.1.wrapping_add(1);
+        let i = self.channel(&m.topic, &m.encoding)?;
+        let entry = &mut self.channels.get_mut(m.topic.as_str()).expect("just registered")[i];
+        let (channel_id, sequence) = (entry.1, entry.2);
+        entry.2 = entry.2.wrapping_add(1);
         let part = self.part_path.clone();
         self.writer
             .write_message(channel_id, sequence, log_time_ns, m.publish_time_ns, &m.payload)
