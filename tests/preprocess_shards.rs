@@ -114,7 +114,11 @@ fn identical_bytes_for_one_and_two_threads_and_incremental_reruns() {
     // A rerun reuses every scene and leaves the bytes as they were.
     let m = run_with(rec.path(), a.path(), settings(), 2);
     assert!(m.scenes.iter().all(|e| e.reused));
-    assert_eq!(all_bytes(a.path()), ba);
+    let again = all_bytes(a.path());
+    assert_eq!(again.keys().collect::<Vec<_>>(), ba.keys().collect::<Vec<_>>());
+    for (k, v) in &ba {
+        assert!(v == &again[k], "{} changed on a rerun", k.display());
+    }
     // A changed input rebuilds only its scene; a changed setting rebuilds all.
     let s = cell();
     write_scene(

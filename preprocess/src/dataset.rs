@@ -5,8 +5,10 @@
 
 use crate::aug::{sample_pair, Pair};
 use crate::error::{InputError, PreprocessError};
+use crate::geometric::Depth;
 use crate::mcapread::McapFile;
 use crate::npy::{Array, Dtype};
+use crate::plan::{Plan, ScenePlan, UnitKind};
 use crate::rng::PairRng;
 use crate::scan::{scan, ColorStore, FrameRec, ScanResult};
 use crate::scene::{discover, Scene, Warning};
@@ -84,13 +86,46 @@ pub struct SceneEntry {
     pub no_pose: BTreeMap<String, u64>,
     /// Colour frames without registered depth.
     pub no_depth: u64,
+    /// Frames usable by the geometric tables (depth, pose, calibration).
+    #[serde(default)]
+    pub table_frames: u64,
+    /// Frames left out of the tables, by reason (sequences).
+    #[serde(default)]
+    pub left_out: BTreeMap<String, u64>,
     /// Shards of the scene (relative paths).
     pub shards: Vec<String>,
     /// Every output of the scene.
     pub outputs: Vec<OutputFile>,
+    /// The units of work of the scene and what each produced.
+    #[serde(default)]
+    pub units: Vec<UnitRecord>,
     /// Reused from the previous run.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub reused: bool,
+}
+
+/// What one unit of work produced (kept for reuse and for merging partitions).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitRecord {
+    /// `shard-NNNNNN`, `frames`, `geometric` or `matches`.
+    pub unit: String,
+    /// Its files.
+    pub outputs: Vec<OutputFile>,
+    /// Synthetic pairs written (shards).
+    #[serde(default)]
+    pub pairs: u64,
+    /// Pairs with fewer correspondences than asked (shards).
+    #[serde(default)]
+    pub shortfalls: u64,
+    /// What the geometric pairs run did (tables).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometric: Option<crate::tables::TableCounts>,
+    /// What the match table run did (tables).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matches: Option<crate::tables::TableCounts>,
+    /// The support model found for the match table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub support: Option<crate::support::Support>,
 }
 
 /// The manifest (`manifest.json`).
@@ -484,62 +519,129 @@ pub fn scan_all(
     Ok((scanned, warnings))
 }
 
-fn write_scene(
+/// A share of the work for a batch scheduler: partition `index` of `count`
+/// (unit `i` of the plan belongs to partition `i mod count`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Partition {
+    /// This partition, 0-based.
+    pub index: u32,
+    /// Number of partitions.
+    pub count: u32,
+}
+
+impl std::str::FromStr for Partition {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (i, n) = s.split_once('/').ok_or_else(|| format!("`{s}`: expected I/N, e.g. 0/4"))?;
+        let index: u32 = i.trim().parse().map_err(|e| format!("`{s}`: partition index: {e}"))?;
+        let count: u32 = n.trim().parse().map_err(|e| format!("`{s}`: partition count: {e}"))?;
+        if count == 0 || index >= count {
+            return Err(format!("`{s}`: need 0 <= I < N"));
+        }
+        Ok(Self { index, count })
+    }
+}
+
+/// The file a partition leaves for `merge`.
+#[must_use]
+pub fn partition_file(p: Partition) -> String {
+    format!("partitions/part-{:04}-of-{:04}.json", p.index, p.count)
+}
+
+/// Everything of a run except the units' results: the same on every partition.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Draft {
+    settings: ShardSettings,
+    pairs_per_frame: u32,
+    inputs: Vec<InputEntry>,
+    /// Scene entries without their units' results.
+    scenes: Vec<SceneEntry>,
+    /// Unit names per scene, in order.
+    units: Vec<Vec<String>>,
+    /// Samples per shard, per scene.
+    nsamples: Vec<Vec<usize>>,
+    cross_scene_duplicates: BTreeMap<String, Vec<String>>,
+    warnings: Vec<Warning>,
+    folds: Option<serde_json::Value>,
+}
+
+/// What a partition wrote (`partitions/part-IIII-of-NNNN.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct PartitionDoc {
+    format: String,
+    partition: Partition,
+    draft: Draft,
+    /// The units this partition owns, per scene: (scene index, record).
+    done: Vec<(usize, UnitRecord)>,
+}
+
+/// The result of `run`: the manifest, or for a partition what it did.
+#[derive(Debug, Clone)]
+pub struct PartitionReport {
+    /// Units of the plan.
+    pub units_total: usize,
+    /// Units this partition owned.
+    pub units_owned: usize,
+    /// Of those, reused from the previous run.
+    pub units_reused: usize,
+    /// Frames written by this partition.
+    pub frames: u64,
+}
+
+fn fetch_messages(files: &mut [McapFile], locs: &[crate::scan::Loc]) -> Result<Vec<Vec<u8>>, PreprocessError> {
+    let mut out: Vec<Option<Vec<u8>>> = vec![None; locs.len()];
+    for (fi, file) in files.iter_mut().enumerate() {
+        let (wanted, slots): (Vec<(u64, u32)>, Vec<usize>) =
+            locs.iter().enumerate().filter(|(_, l)| l.file == fi).map(|(k, l)| ((l.chunk, l.ordinal), k)).unzip();
+        if wanted.is_empty() {
+            continue;
+        }
+        for (m, k) in file.fetch(&wanted)?.into_iter().zip(slots) {
+            out[k] = Some(m.data);
+        }
+    }
+    Ok(out.into_iter().map(|m| m.expect("fetched")).collect())
+}
+
+fn write_shard(
     out: &Path,
     sc: &ScannedScene,
+    frames_of_shard: &[usize],
+    n: usize,
+    files: &mut [McapFile],
     s: &ShardSettings,
     p: u32,
     pb: &indicatif::ProgressBar,
-) -> Result<SceneEntry, PreprocessError> {
+) -> Result<UnitRecord, PreprocessError> {
     let scene = &sc.scene;
     let id = scene.id.as_str();
     let frames = &sc.scan.frames;
-    let mut files: Vec<McapFile> = scene.files.iter().map(|f| McapFile::open(&f.path)).collect::<Result<_, _>>()?;
-    let mut outputs = Vec::new();
-    let mut shards = Vec::new();
-    let (mut pairs, mut shortfalls) = (0u64, 0u64);
-    let mut frame_rows = Vec::with_capacity(frames.len());
     let batch = (rayon::current_num_threads() * 4).max(8);
-    let mut writer: Option<ShardWriter> = None;
-    for (b0, chunk) in frames.chunks(batch).enumerate().map(|(i, c)| (i * batch, c)) {
-        // Fetch this batch's messages, file by file (each chunk read once).
-        let mut color: Vec<Option<Vec<u8>>> = vec![None; chunk.len()];
-        let mut depth: Vec<Option<Vec<u8>>> = vec![None; chunk.len()];
-        for (fi, file) in files.iter_mut().enumerate() {
-            let mut wanted = Vec::new();
-            let mut slots = Vec::new();
-            for (k, f) in chunk.iter().enumerate() {
-                if f.loc.file == fi {
-                    wanted.push((f.loc.chunk, f.loc.ordinal));
-                    slots.push((k, false));
-                }
-                if let Some(d) = f.depth.filter(|d| d.loc.file == fi) {
-                    wanted.push((d.loc.chunk, d.loc.ordinal));
-                    slots.push((k, true));
-                }
-            }
-            if wanted.is_empty() {
-                continue;
-            }
-            for (m, (k, is_depth)) in file.fetch(&wanted)?.into_iter().zip(slots) {
-                if is_depth {
-                    depth[k] = Some(m.data);
-                } else {
-                    color[k] = Some(m.data);
-                }
+    let mut writer = ShardWriter::create(out, shard_name(id, n))?;
+    let (mut pairs, mut shortfalls) = (0u64, 0u64);
+    for chunk in frames_of_shard.chunks(batch) {
+        // Colour and depth of this batch, each chunk of each file read once.
+        let mut locs = Vec::new();
+        for &i in chunk {
+            locs.push(frames[i].loc);
+            if let Some(d) = frames[i].depth {
+                locs.push(d.loc);
             }
         }
+        let mut msgs = fetch_messages(files, &locs)?.into_iter();
         let inputs: Vec<FrameInput<'_>> = chunk
             .iter()
-            .enumerate()
-            .map(|(k, rec)| FrameInput {
-                scene: id,
-                index: b0 + k,
-                rec,
-                color: color[k].take().expect("fetched"),
-                depth: depth[k].take(),
-                calib: rec.calib.and_then(|c| sc.scan.calibs.get(&rec.camera).map(|l| &l[c])),
-                source_file: &scene.files[rec.loc.file].rel,
+            .map(|&i| {
+                let rec = &frames[i];
+                FrameInput {
+                    scene: id,
+                    index: i,
+                    rec,
+                    color: msgs.next().expect("colour"),
+                    depth: rec.depth.map(|_| msgs.next().expect("depth")),
+                    calib: rec.calib.and_then(|c| sc.scan.calibs.get(&rec.camera).map(|l| &l[c])),
+                    source_file: &scene.files[rec.loc.file].rel,
+                }
             })
             .collect();
         let built: Vec<Result<BuiltSample, String>> = inputs.par_iter().map(|fi| build_sample(fi, s, p)).collect();
@@ -548,54 +650,201 @@ fn write_scene(
                 path: scene.files[fi.rec.loc.file].path.clone(),
                 topic: fi.rec.topic.clone(),
                 log_time_ns: fi.rec.log_time_ns,
-                reason,
+                reason: format!("frame {}: {reason}", fi.index),
             })?;
-            let shard_no = fi.index / s.samples_per_shard;
-            if fi.index % s.samples_per_shard == 0 {
-                if let Some(w) = writer.take() {
-                    let (o, _) = w.finish()?;
-                    outputs.push(o);
-                }
-                let rel = shard_name(id, shard_no);
-                shards.push(rel.clone());
-                writer = Some(ShardWriter::create(out, rel)?);
-            }
-            writer.as_mut().expect("open shard").append(&b.members)?;
+            writer.append(&b.members)?;
             pairs += b.pairs;
             shortfalls += b.shortfalls;
-            frame_rows.push(serde_json::json!({
-                "frame_index": fi.index,
-                "key": sample_key(id, fi.index),
-                "shard": shard_name(id, shard_no),
-                "hash": hex(&fi.rec.hash),
-                "stamp_ns": fi.rec.stamp_ns,
-                "source_file": fi.source_file,
-                "log_time_ns": fi.rec.log_time_ns,
-            }));
             pb.inc(1);
         }
     }
-    if let Some(w) = writer.take() {
-        let (o, _) = w.finish()?;
-        outputs.push(o);
-    }
-    let table = serde_json::json!({ "scene": id, "frames": frame_rows });
-    outputs.push(write_atomic(out, &format!("frames/{id}.json"), &serde_json::to_vec_pretty(&table).expect("JSON"))?);
-    Ok(SceneEntry {
-        id: id.to_owned(),
-        kind: scene.kind.as_str().to_owned(),
-        role: scene.record.role.as_str().to_owned(),
-        files: scene.files.iter().map(|f| f.rel.clone()).collect(),
-        fingerprint: fingerprint(scene, s, p),
-        frames: frames.len() as u64,
-        duplicates: sc.scan.duplicates,
+    let (o, _) = writer.finish()?;
+    Ok(UnitRecord {
+        unit: UnitKind::Shard(n).name(),
+        outputs: vec![o],
         pairs,
         shortfalls,
-        no_pose: sc.no_pose.clone(),
-        no_depth: if scene.kind == SceneKind::Sequence { sc.scan.unpaired } else { 0 },
-        shards,
+        geometric: None,
+        matches: None,
+        support: None,
+    })
+}
+
+fn write_frames(out: &Path, sc: &ScannedScene, plan: &ScenePlan) -> Result<UnitRecord, PreprocessError> {
+    let id = sc.scene.id.as_str();
+    let rows: Vec<serde_json::Value> = sc
+        .scan
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(i, f)| {
+            serde_json::json!({
+                "frame_index": i,
+                "key": sample_key(id, i),
+                "shard": shard_name(id, plan.shard_of[i]),
+                "hash": hex(&f.hash),
+                "stamp_ns": f.stamp_ns,
+                "source_file": sc.scene.files[f.loc.file].rel,
+                "log_time_ns": f.log_time_ns,
+            })
+        })
+        .collect();
+    let table = serde_json::json!({ "scene": id, "frames": rows });
+    let o = write_atomic(out, &format!("frames/{id}.json"), &serde_json::to_vec_pretty(&table).expect("JSON"))?;
+    Ok(UnitRecord {
+        unit: UnitKind::Frames.name(),
+        outputs: vec![o],
+        pairs: 0,
+        shortfalls: 0,
+        geometric: None,
+        matches: None,
+        support: None,
+    })
+}
+
+/// The registered depth of a scene's usable frames, copied once in one
+/// sequential pass into an uncompressed scratch file next to the outputs,
+/// so that the tables' random access costs one read per image instead of
+/// a chunk decompression (bounded memory for any scene length). Removed
+/// when dropped.
+struct DepthSpill {
+    path: PathBuf,
+    file: std::fs::File,
+    /// Per usable frame: offset, byte length, unit, width, height.
+    slots: Vec<(u64, usize, donkit_schemas::image::DepthUnit, u32, u32)>,
+}
+
+impl Drop for DepthSpill {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+impl DepthSpill {
+    fn build(out: &Path, sc: &ScannedScene, plan: &ScenePlan) -> Result<Self, PreprocessError> {
+        use std::io::Write as _;
+        let id = sc.scene.id.as_str();
+        let path = out.join(format!(".spill-{id}-{}.depth.tmp", std::process::id()));
+        let err = |source| PreprocessError::Output { path: path.clone(), source };
+        let file =
+            std::fs::OpenOptions::new().create(true).truncate(true).read(true).write(true).open(&path).map_err(err)?;
+        let mut spill = Self { path: path.clone(), file, slots: Vec::with_capacity(plan.geo.len()) };
+        let mut want: std::collections::HashMap<(usize, u64, u32), usize> = std::collections::HashMap::new();
+        for (g, f) in plan.geo.iter().enumerate() {
+            let d = sc.scan.frames[f.frame_index].depth.expect("usable frames have depth");
+            want.insert((d.loc.file, d.loc.chunk, d.loc.ordinal), g);
+        }
+        let mut placed: Vec<Option<(u64, usize, donkit_schemas::image::DepthUnit, u32, u32)>> =
+            vec![None; plan.geo.len()];
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, &spill.file);
+        let mut offset = 0u64;
+        for (fi, input) in sc.scene.files.iter().enumerate() {
+            let mut f = McapFile::open(&input.path)?;
+            f.for_each_message(|ch, m| {
+                let Some(&g) = want.get(&(fi, m.chunk_offset, m.ordinal)) else { return Ok(()) };
+                let bad = |reason: String| InputError::BadMessage {
+                    path: input.path.clone(),
+                    topic: ch.topic.clone(),
+                    log_time_ns: m.log_time,
+                    reason: format!("depth of frame {}: {reason}", plan.geo[g].frame_index),
+                };
+                let img: msg::RawImage = msg::decode(MessageKind::RawImage, &m.data).map_err(|e| bad(e.to_string()))?;
+                let v =
+                    RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad(e.to_string()))?;
+                let bytes = v.packed_native();
+                w.write_all(&bytes).map_err(|e| bad(format!("writing the depth scratch file: {e}")))?;
+                placed[g] = Some((offset, bytes.len(), v.unit, v.width(), v.height()));
+                offset += bytes.len() as u64;
+                Ok(())
+            })?;
+        }
+        w.flush().map_err(err)?;
+        drop(w);
+        for (g, p) in placed.into_iter().enumerate() {
+            let f = &sc.scan.frames[plan.geo[g].frame_index];
+            spill.slots.push(p.ok_or_else(|| {
+                PreprocessError::Input(InputError::BadMessage {
+                    path: sc.scene.files[f.loc.file].path.clone(),
+                    topic: f.topic.clone(),
+                    log_time_ns: f.log_time_ns,
+                    reason: format!(
+                        "frame {}: its registered depth message is gone on the second read",
+                        plan.geo[g].frame_index
+                    ),
+                })
+            })?);
+        }
+        Ok(spill)
+    }
+
+    fn load(&self, geo_pos: &[usize]) -> Result<Vec<Depth>, PreprocessError> {
+        use std::os::unix::fs::FileExt as _;
+        geo_pos
+            .par_iter()
+            .map(|&g| {
+                let (off, len, unit, w, h) = self.slots[g];
+                let mut b = vec![0u8; len];
+                self.file
+                    .read_exact_at(&mut b, off)
+                    .map_err(|source| PreprocessError::Output { path: self.path.clone(), source })?;
+                let z_m = match unit {
+                    donkit_schemas::image::DepthUnit::Millimetres => b
+                        .chunks_exact(2)
+                        .map(|c| match u16::from_le_bytes([c[0], c[1]]) {
+                            0 => f32::NAN,
+                            mm => f32::from(mm) / 1000.0,
+                        })
+                        .collect(),
+                    donkit_schemas::image::DepthUnit::Metres => {
+                        b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+                    }
+                };
+                Ok(Depth { width: w, height: h, z_m })
+            })
+            .collect()
+    }
+}
+
+fn write_tables(
+    out: &Path,
+    sc: &ScannedScene,
+    plan: &ScenePlan,
+    s: &ShardSettings,
+) -> Result<UnitRecord, PreprocessError> {
+    let id = sc.scene.id.as_str();
+    let spill = DepthSpill::build(out, sc, plan)?;
+    let mut load = |geo_pos: &[usize]| spill.load(geo_pos);
+    let t = &s.tables;
+    let mut outputs = Vec::new();
+    let mut geometric = None;
+    if t.geometric_pairs > 0 {
+        let g = crate::tables::geometric_pairs(s.seed, id, &plan.geo, &mut load, t)?;
+        outputs.push(write_atomic(out, &format!("geometric/{id}.npz"), &g.to_npz())?);
+        geometric = Some(g.counts);
+    }
+    let support = crate::tables::scene_support(s.seed, id, &plan.geo, &mut load, &t.support)?;
+    let table = match &support {
+        Some(sup) if plan.fixed_base => crate::tables::fixed_base_table(s.seed, id, &plan.geo, sup, &mut load, t)?,
+        Some(sup) => crate::tables::match_table(s.seed, id, &plan.geo, sup, &mut load, t)?,
+        None => crate::tables::MatchTable {
+            k: if plan.fixed_base { t.fixed_base_keypoints } else { t.match_keypoints },
+            fixed_base: plan.fixed_base,
+            counts: crate::tables::TableCounts {
+                shortfall: t.match_pairs as u64,
+                ..crate::tables::TableCounts::default()
+            },
+            ..crate::tables::MatchTable::default()
+        },
+    };
+    outputs.push(write_atomic(out, &format!("matches/{id}.npz"), &table.to_npz())?);
+    Ok(UnitRecord {
+        unit: UnitKind::Tables.name(),
         outputs,
-        reused: false,
+        pairs: 0,
+        shortfalls: 0,
+        geometric,
+        matches: Some(table.counts),
+        support,
     })
 }
 
@@ -604,62 +853,159 @@ fn read_manifest(out: &Path) -> Option<Manifest> {
     serde_json::from_slice(&b).ok()
 }
 
-/// Run `preprocess shard`.
-pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
-    let s = &opts.settings;
-    s.validate().map_err(|reason| PreprocessError::Settings { reason })?;
-    let out = &opts.output;
-    std::fs::create_dir_all(out).map_err(|source| PreprocessError::Output { path: out.clone(), source })?;
-    let (scanned, warnings) = scan_all(&opts.inputs, s, opts.progress)?;
-    let total_frames: u64 = scanned.iter().map(|x| x.scan.frames.len() as u64).sum();
-    // Folds are checked before anything is written.
-    let fold_ids: Vec<String> = scanned
+/// The scene entry before its units ran.
+fn scene_header(sc: &ScannedScene, plan: &ScenePlan, s: &ShardSettings, p: u32) -> SceneEntry {
+    let scene = &sc.scene;
+    SceneEntry {
+        id: scene.id.to_string(),
+        kind: scene.kind.as_str().to_owned(),
+        role: scene.record.role.as_str().to_owned(),
+        files: scene.files.iter().map(|f| f.rel.clone()).collect(),
+        fingerprint: fingerprint(scene, s, p),
+        frames: sc.scan.frames.len() as u64,
+        duplicates: sc.scan.duplicates,
+        pairs: 0,
+        shortfalls: 0,
+        no_pose: sc.no_pose.clone(),
+        no_depth: if scene.kind == SceneKind::Sequence { sc.scan.unpaired } else { 0 },
+        table_frames: plan.geo.len() as u64,
+        left_out: plan.left_out.clone(),
+        shards: (0..plan.shards.len()).map(|n| shard_name(scene.id.as_str(), n)).collect(),
+        outputs: Vec::new(),
+        units: Vec::new(),
+        reused: false,
+    }
+}
+
+fn make_draft(scanned: &[ScannedScene], plan: &Plan, s: &ShardSettings, p: u32, warnings: Vec<Warning>) -> Draft {
+    let scan_refs: Vec<(String, &ScanResult)> = scanned.iter().map(|x| (x.scene.id.to_string(), &x.scan)).collect();
+    Draft {
+        settings: s.clone(),
+        pairs_per_frame: p,
+        inputs: scanned
+            .iter()
+            .flat_map(|x| {
+                x.scene.files.iter().map(|f| InputEntry {
+                    file: f.rel.clone(),
+                    size: f.size,
+                    blake3: f.blake3.clone(),
+                    scene: x.scene.id.to_string(),
+                })
+            })
+            .collect(),
+        scenes: scanned.iter().zip(&plan.scenes).map(|(sc, sp)| scene_header(sc, sp, s, p)).collect(),
+        units: plan.scenes.iter().map(|sp| sp.units.iter().map(|u| u.name()).collect()).collect(),
+        nsamples: plan.scenes.iter().map(|sp| sp.shards.iter().map(Vec::len).collect()).collect(),
+        cross_scene_duplicates: crate::scan::cross_scene_duplicates(&scan_refs),
+        warnings,
+        folds: s.folds.and_then(|k| crate::plan::folds_doc(plan, scanned, k)),
+    }
+}
+
+/// Run the units of the plan that `owned` selects; reuse what the previous
+/// manifest has for an unchanged scene when its files still verify.
+#[allow(clippy::too_many_arguments, reason = "the run's context, passed once")]
+fn execute(
+    out: &Path,
+    scanned: &[ScannedScene],
+    plan: &Plan,
+    draft: &Draft,
+    s: &ShardSettings,
+    previous: Option<&Manifest>,
+    owned: &dyn Fn(usize) -> bool,
+    progress_on: bool,
+) -> Result<(Vec<(usize, UnitRecord)>, usize), PreprocessError> {
+    let units = plan.units();
+    let total_frames: u64 = units
         .iter()
-        .filter(|x| x.scene.record.role == donkit_schemas::meta::SceneRole::Fold)
-        .map(|x| x.scene.id.to_string())
-        .collect();
-    let folds = match s.folds {
-        Some(k) => Some(crate::folds::make_folds(&fold_ids, k).map_err(|e| PreprocessError::Settings {
-            reason: if fold_ids.len() == 1 && scanned.iter().any(|x| x.scene.kind == SceneKind::Stills) {
-                format!("{e}; splitting a single stills scene by bin configuration is not implemented yet")
-            } else {
-                e.to_string()
-            },
-        })?),
-        None => None,
-    };
-    let p = s.pairs_per_frame(total_frames);
-    let previous = read_manifest(out);
-    let pb = progress(opts.progress, total_frames, "writing");
-    let mut entries = Vec::new();
-    for sc in &scanned {
-        let fp = fingerprint(&sc.scene, s, p);
-        let reuse = previous
-            .as_ref()
-            .and_then(|m| m.scenes.iter().find(|e| e.id == sc.scene.id.as_str() && e.fingerprint == fp))
-            .filter(|e| verify_outputs(out, &e.outputs))
-            .cloned();
-        match reuse {
-            Some(mut e) => {
-                e.reused = true;
-                pb.inc(e.frames);
-                entries.push(e);
-            }
-            None => entries.push(write_scene(out, sc, s, p, &pb)?),
+        .enumerate()
+        .filter(|(i, _)| owned(*i))
+        .map(|(_, (sc, u))| match u {
+            UnitKind::Shard(n) => plan.scenes[*sc].shards[*n].len() as u64,
+            _ => 0,
+        })
+        .sum();
+    let pb = progress(progress_on, total_frames, "writing");
+    let mut done = Vec::new();
+    let mut reused = 0;
+    let mut open: Option<(usize, Vec<McapFile>)> = None;
+    for (i, &(si, unit)) in units.iter().enumerate() {
+        if !owned(i) {
+            continue;
         }
+        let sc = &scanned[si];
+        let header = &draft.scenes[si];
+        let name = unit.name();
+        let prev = previous
+            .and_then(|m| m.scenes.iter().find(|e| e.id == header.id && e.fingerprint == header.fingerprint))
+            .and_then(|e| e.units.iter().find(|r| r.unit == name))
+            .filter(|r| verify_outputs(out, &r.outputs));
+        if let Some(r) = prev {
+            if let UnitKind::Shard(n) = unit {
+                pb.inc(plan.scenes[si].shards[n].len() as u64);
+            }
+            reused += 1;
+            done.push((si, r.clone()));
+            continue;
+        }
+        if open.as_ref().is_none_or(|(k, _)| *k != si) {
+            let files = sc.scene.files.iter().map(|f| McapFile::open(&f.path)).collect::<Result<_, _>>()?;
+            open = Some((si, files));
+        }
+        let files = &mut open.as_mut().expect("opened").1;
+        let sp = &plan.scenes[si];
+        let rec = match unit {
+            UnitKind::Shard(n) => write_shard(out, sc, &sp.shards[n], n, files, s, draft.pairs_per_frame, &pb)?,
+            UnitKind::Frames => write_frames(out, sc, sp)?,
+            UnitKind::Tables => {
+                pb.set_message(format!("{} tables", sc.scene.id));
+                let r = write_tables(out, sc, sp, s)?;
+                pb.set_message("writing");
+                r
+            }
+        };
+        done.push((si, rec));
     }
     pb.finish_and_clear();
+    Ok((done, reused))
+}
+
+/// Index, folds and manifest from the draft and every unit's record.
+fn finalize(
+    out: &Path,
+    draft: &Draft,
+    done: Vec<(usize, UnitRecord)>,
+    reused: &[bool],
+    previous: Option<&Manifest>,
+) -> Result<Manifest, PreprocessError> {
+    let s = &draft.settings;
+    let mut by_scene: Vec<BTreeMap<String, UnitRecord>> = vec![BTreeMap::new(); draft.scenes.len()];
+    for (si, r) in done {
+        by_scene[si].insert(r.unit.clone(), r);
+    }
+    let mut entries = Vec::with_capacity(draft.scenes.len());
+    for (si, header) in draft.scenes.iter().enumerate() {
+        let mut e = header.clone();
+        for name in &draft.units[si] {
+            let r = by_scene[si].remove(name).ok_or_else(|| PreprocessError::Settings {
+                reason: format!("scene `{}`: unit `{name}` was not produced by any partition", e.id),
+            })?;
+            e.pairs += r.pairs;
+            e.shortfalls += r.shortfalls;
+            e.outputs.extend(r.outputs.iter().cloned());
+            e.units.push(r);
+        }
+        e.reused = reused.get(si).copied().unwrap_or(false);
+        entries.push(e);
+    }
     // wids-style index over every shard.
     let mut shardlist = Vec::new();
-    for e in &entries {
-        for o in e.outputs.iter().filter(|o| o.path.starts_with("shards/")) {
-            let n = e.shards.iter().position(|x| *x == o.path).map_or(0, |i| {
-                let full = e.frames as usize;
-                (full - i * s.samples_per_shard).min(s.samples_per_shard)
-            });
+    for (si, e) in entries.iter().enumerate() {
+        for (n, rel) in e.shards.iter().enumerate() {
+            let o = e.outputs.iter().find(|o| o.path == *rel).expect("shard unit output");
             shardlist.push(serde_json::json!({
-                "url": o.path.trim_start_matches("shards/"),
-                "nsamples": n,
+                "url": rel.trim_start_matches("shards/"),
+                "nsamples": draft.nsamples[si][n],
                 "filesize": o.size,
             }));
         }
@@ -667,47 +1013,31 @@ pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
     let index = serde_json::json!({ "__kind__": "wids-shard-index-v1", "wids_version": 1, "shardlist": shardlist });
     let mut outputs: Vec<OutputFile> = entries.iter().flat_map(|e| e.outputs.clone()).collect();
     outputs.push(write_atomic(out, "shards/index.json", &serde_json::to_vec_pretty(&index).expect("JSON"))?);
-    if let (Some(folds), Some(k)) = (&folds, s.folds) {
-        let shards_of = |ids: &[String]| -> Vec<String> {
-            entries.iter().filter(|e| ids.contains(&e.id)).flat_map(|e| e.shards.clone()).collect()
-        };
-        let list: Vec<serde_json::Value> = folds
-            .iter()
-            .map(|f| {
-                serde_json::json!({
-                    "fold": f.fold,
-                    "train": f.train,
-                    "val": f.val,
-                    "test": f.test,
-                    "shards": { "train": shards_of(&f.train), "val": shards_of(&f.val), "test": shards_of(&f.test) },
-                })
-            })
-            .collect();
-        let doc = serde_json::json!({ "k": k, "folds": list });
-        outputs.push(write_atomic(out, "folds.json", &serde_json::to_vec_pretty(&doc).expect("JSON"))?);
+    if let Some(doc) = &draft.folds {
+        outputs.push(write_atomic(out, "folds.json", &serde_json::to_vec_pretty(doc).expect("JSON"))?);
     }
-    let scan_refs: Vec<(String, &ScanResult)> = scanned.iter().map(|x| (x.scene.id.to_string(), &x.scan)).collect();
-    let cross = crate::scan::cross_scene_duplicates(&scan_refs);
+    let table_sum = |geometric: bool, f: fn(&crate::tables::TableCounts) -> u64| -> u64 {
+        entries
+            .iter()
+            .flat_map(|e| &e.units)
+            .filter_map(|u| if geometric { u.geometric.as_ref() } else { u.matches.as_ref() })
+            .map(f)
+            .sum()
+    };
     let mut counts = BTreeMap::new();
     counts.insert("scenes".to_owned(), entries.len() as u64);
-    counts.insert("frames".to_owned(), total_frames);
+    counts.insert("frames".to_owned(), entries.iter().map(|e| e.frames).sum());
     counts.insert("duplicates_within_scenes".to_owned(), entries.iter().map(|e| e.duplicates).sum());
-    counts.insert("duplicates_across_scenes".to_owned(), cross.len() as u64);
+    counts.insert("duplicates_across_scenes".to_owned(), draft.cross_scene_duplicates.len() as u64);
     counts.insert("pairs".to_owned(), entries.iter().map(|e| e.pairs).sum());
     counts.insert("shortfalls".to_owned(), entries.iter().map(|e| e.shortfalls).sum());
     counts.insert("frames_without_pose".to_owned(), entries.iter().map(|e| e.no_pose.values().sum::<u64>()).sum());
     counts.insert("shards".to_owned(), entries.iter().map(|e| e.shards.len() as u64).sum());
-    let inputs = scanned
-        .iter()
-        .flat_map(|x| {
-            x.scene.files.iter().map(|f| InputEntry {
-                file: f.rel.clone(),
-                size: f.size,
-                blake3: f.blake3.clone(),
-                scene: x.scene.id.to_string(),
-            })
-        })
-        .collect();
+    counts.insert("table_frames".to_owned(), entries.iter().map(|e| e.table_frames).sum());
+    counts.insert("geometric_pairs".to_owned(), table_sum(true, |c| c.pairs));
+    counts.insert("geometric_shortfall".to_owned(), table_sum(true, |c| c.shortfall));
+    counts.insert("match_pairs".to_owned(), table_sum(false, |c| c.pairs));
+    counts.insert("match_shortfall".to_owned(), table_sum(false, |c| c.shortfall));
     outputs.sort_by(|a, b| a.path.cmp(&b.path));
     let manifest = Manifest {
         format: "donkit-dataset".into(),
@@ -715,16 +1045,16 @@ pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
         tool: format!("donkit-preprocess {}", env!("CARGO_PKG_VERSION")),
         settings: s.clone(),
         seed: s.seed,
-        pairs_per_frame: p,
-        inputs,
+        pairs_per_frame: draft.pairs_per_frame,
+        inputs: draft.inputs.clone(),
         scenes: entries,
         outputs,
         counts,
-        cross_scene_duplicates: cross,
-        warnings,
+        cross_scene_duplicates: draft.cross_scene_duplicates.clone(),
+        warnings: draft.warnings.clone(),
     };
     // Outputs of the previous run that this one no longer lists are removed.
-    if let Some(prev) = &previous {
+    if let Some(prev) = previous {
         let now: std::collections::HashSet<&str> = manifest.outputs.iter().map(|o| o.path.as_str()).collect();
         for o in &prev.outputs {
             if !now.contains(o.path.as_str()) {
@@ -738,4 +1068,138 @@ pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
     }
     write_atomic(out, "manifest.json", &serde_json::to_vec_pretty(&m_json).expect("JSON"))?;
     Ok(manifest)
+}
+
+fn prepare(opts: &RunOptions) -> Result<(Vec<ScannedScene>, Plan, Draft), PreprocessError> {
+    let s = &opts.settings;
+    s.validate().map_err(|reason| PreprocessError::Settings { reason })?;
+    let out = &opts.output;
+    std::fs::create_dir_all(out).map_err(|source| PreprocessError::Output { path: out.clone(), source })?;
+    let (scanned, warnings) = scan_all(&opts.inputs, s, opts.progress)?;
+    let total_frames: u64 = scanned.iter().map(|x| x.scan.frames.len() as u64).sum();
+    // The plan (folds, calibrations, sizes) is checked before anything is written.
+    let plan = crate::plan::make_plan(&scanned, s)?;
+    let p = s.pairs_per_frame(total_frames);
+    let draft = make_draft(&scanned, &plan, s, p, warnings);
+    Ok((scanned, plan, draft))
+}
+
+fn reused_scenes(
+    draft: &Draft,
+    done: &[(usize, UnitRecord)],
+    fresh: &std::collections::HashSet<(usize, String)>,
+) -> Vec<bool> {
+    (0..draft.scenes.len())
+        .map(|si| done.iter().filter(|(s, _)| *s == si).all(|(s, r)| !fresh.contains(&(*s, r.unit.clone()))))
+        .collect()
+}
+
+/// Run `preprocess shard` on one machine.
+pub fn run(opts: &RunOptions) -> Result<Manifest, PreprocessError> {
+    let (scanned, plan, draft) = prepare(opts)?;
+    let out = &opts.output;
+    let previous = read_manifest(out);
+    let (done, _) = execute(out, &scanned, &plan, &draft, &opts.settings, previous.as_ref(), &|_| true, opts.progress)?;
+    let fresh = fresh_units(out, previous.as_ref(), &draft, &done);
+    let reused = reused_scenes(&draft, &done, &fresh);
+    finalize(out, &draft, done, &reused, previous.as_ref())
+}
+
+/// Units that were written by this run (not reused).
+fn fresh_units(
+    out: &Path,
+    previous: Option<&Manifest>,
+    draft: &Draft,
+    done: &[(usize, UnitRecord)],
+) -> std::collections::HashSet<(usize, String)> {
+    let _ = out;
+    done.iter()
+        .filter(|(si, r)| {
+            let header = &draft.scenes[*si];
+            !previous
+                .and_then(|m| m.scenes.iter().find(|e| e.id == header.id && e.fingerprint == header.fingerprint))
+                .is_some_and(|e| e.units.iter().any(|x| x == r))
+        })
+        .map(|(si, r)| (*si, r.unit.clone()))
+        .collect()
+}
+
+/// Run partition `part` of `preprocess shard`: the units it owns, into the
+/// shared output directory, plus `partitions/part-IIII-of-NNNN.json` for
+/// `merge`. No index, folds or manifest: `merge` writes those.
+pub fn run_partition(opts: &RunOptions, part: Partition) -> Result<PartitionReport, PreprocessError> {
+    let (scanned, plan, draft) = prepare(opts)?;
+    let out = &opts.output;
+    let previous = read_manifest(out);
+    let owned = |i: usize| i % part.count as usize == part.index as usize;
+    let (done, reused) =
+        execute(out, &scanned, &plan, &draft, &opts.settings, previous.as_ref(), &owned, opts.progress)?;
+    let units_total = plan.units().len();
+    let frames = done
+        .iter()
+        .filter(|(_, r)| r.unit.starts_with("shard-"))
+        .map(|(si, r)| {
+            let n: usize = r.unit["shard-".len()..].parse().expect("shard unit name");
+            plan.scenes[*si].shards[n].len() as u64
+        })
+        .sum();
+    let report = PartitionReport { units_total, units_owned: done.len(), units_reused: reused, frames };
+    let doc = PartitionDoc { format: "donkit-partition".into(), partition: part, draft, done };
+    write_atomic(out, &partition_file(part), &serde_json::to_vec_pretty(&doc).expect("JSON"))?;
+    Ok(report)
+}
+
+/// Merge the partitions of a run in `out`: check that all N are there and
+/// agree, then write the index, folds and manifest exactly as a single run
+/// would, and remove the partition files.
+pub fn merge(out: &Path) -> Result<Manifest, PreprocessError> {
+    let dir = out.join("partitions");
+    let err = |path: &Path, reason: String| PreprocessError::Merge { path: path.to_owned(), reason };
+    let mut names: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|e| err(&dir, e.to_string()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        return Err(err(&dir, "no partition files (part-IIII-of-NNNN.json)".into()));
+    }
+    let mut docs = Vec::new();
+    for p in &names {
+        let b = std::fs::read(p).map_err(|e| err(p, e.to_string()))?;
+        let d: PartitionDoc = serde_json::from_slice(&b).map_err(|e| err(p, format!("not a partition file: {e}")))?;
+        docs.push((p.clone(), d));
+    }
+    let n = docs[0].1.partition.count;
+    let mut seen = vec![false; n as usize];
+    for (p, d) in &docs {
+        if d.partition.count != n {
+            return Err(err(p, format!("partition of {} but another file is of {n}", d.partition.count)));
+        }
+        if d.draft != docs[0].1.draft {
+            return Err(err(p, format!("its plan differs from {} (other inputs or settings)", docs[0].0.display())));
+        }
+        seen[d.partition.index as usize] = true;
+    }
+    if let Some(missing) = seen.iter().position(|x| !x) {
+        return Err(err(
+            &dir,
+            format!(
+                "partition {missing} of {n} has not finished (no {})",
+                partition_file(Partition { index: missing as u32, count: n })
+            ),
+        ));
+    }
+    let draft = docs[0].1.draft.clone();
+    let done: Vec<(usize, UnitRecord)> = docs.into_iter().flat_map(|(_, d)| d.done).collect();
+    let previous = read_manifest(out);
+    let fresh = fresh_units(out, previous.as_ref(), &draft, &done);
+    let reused = reused_scenes(&draft, &done, &fresh);
+    let m = finalize(out, &draft, done, &reused, previous.as_ref())?;
+    for p in &names {
+        let _ = std::fs::remove_file(p);
+    }
+    let _ = std::fs::remove_dir(&dir);
+    Ok(m)
 }

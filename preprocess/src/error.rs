@@ -66,6 +66,14 @@ pub enum PreprocessError {
         /// What is wrong.
         reason: String,
     },
+    /// Merging partitions failed.
+    #[error("merge: {path}: {reason}")]
+    Merge {
+        /// The partition file or directory.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// Nothing to do.
     #[error("no finished recordings (*.mcap) under {inputs:?}")]
     NoInput {

@@ -2,7 +2,7 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use donkit_preprocess::dataset::{run as run_shard, RunOptions};
+use donkit_preprocess::dataset::{merge, run as run_shard, run_partition, Manifest, Partition, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use std::io::IsTerminal;
 use std::path::PathBuf;
@@ -19,6 +19,15 @@ struct Cli {
 enum Cmd {
     /// Write shards with synthetic pairs, frame tables, the index and the manifest.
     Shard(Box<ShardArgs>),
+    /// Merge the partitions of a `shard --partition I/N` run: writes the index, folds and manifest.
+    Merge {
+        /// The output directory the partitions wrote to.
+        #[arg(long)]
+        output: PathBuf,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Print sampled view parameters as JSON (for replays and golden fixtures).
     AugSample {
         /// Image width.
@@ -81,6 +90,9 @@ struct ShardArgs {
     /// k-fold splits over the scenes (writes folds.json).
     #[arg(long)]
     folds: Option<u32>,
+    /// Process only partition I of N (0-based) for a batch scheduler; run `merge` when all are done.
+    #[arg(long, value_name = "I/N")]
+    partition: Option<Partition>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -163,55 +175,92 @@ fn run() -> anyhow::Result<ExitCode> {
                 progress: !a.quiet && std::io::stderr().is_terminal(),
             };
             let t0 = std::time::Instant::now();
-            let m = run_shard(&opts)?;
-            for w in &m.warnings {
-                eprintln!("warning: {}: {}", w.file, w.message);
-            }
-            if a.json {
-                let summary = serde_json::json!({
-                    "output": a.output,
-                    "seconds": t0.elapsed().as_secs_f64(),
-                    "pairs_per_frame": m.pairs_per_frame,
-                    "counts": m.counts,
-                    "scenes": m.scenes.iter().map(|e| serde_json::json!({
-                        "id": e.id, "kind": e.kind, "role": e.role, "frames": e.frames, "duplicates": e.duplicates,
-                        "pairs": e.pairs, "shortfalls": e.shortfalls, "shards": e.shards.len(), "reused": e.reused,
-                        "no_pose": e.no_pose,
-                    })).collect::<Vec<_>>(),
-                    "warnings": m.warnings,
+            if let Some(part) = a.partition {
+                let r = run_partition(&opts, part)?;
+                let line = serde_json::json!({
+                    "partition": format!("{}/{}", part.index, part.count),
+                    "units_total": r.units_total, "units_owned": r.units_owned, "units_reused": r.units_reused,
+                    "frames": r.frames, "seconds": t0.elapsed().as_secs_f64(),
                 });
-                println!("{}", serde_json::to_string_pretty(&summary)?);
-            } else {
-                println!(
-                    "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6}",
-                    "scene", "kind", "frames", "dups", "pairs", "short", "shards"
-                );
-                for e in &m.scenes {
+                if a.json {
+                    println!("{}", serde_json::to_string_pretty(&line)?);
+                } else {
                     println!(
-                        "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6}{}",
-                        e.id,
-                        e.kind,
-                        e.frames,
-                        e.duplicates,
-                        e.pairs,
-                        e.shortfalls,
-                        e.shards.len(),
-                        if e.reused { "  (reused)" } else { "" }
+                        "partition {}/{}: {} of {} units ({} reused), {} frames in {:.1} s; run `preprocess merge --output {}` when all partitions are done",
+                        part.index, part.count, r.units_owned, r.units_total, r.units_reused, r.frames,
+                        t0.elapsed().as_secs_f64(), a.output.display()
                     );
                 }
-                println!(
-                    "{} frames, {} pairs ({} per frame), {} shards -> {} in {:.1} s",
-                    m.counts["frames"],
-                    m.counts["pairs"],
-                    m.pairs_per_frame,
-                    m.counts["shards"],
-                    a.output.display(),
-                    t0.elapsed().as_secs_f64()
-                );
+                return Ok(ExitCode::SUCCESS);
             }
+            let m = run_shard(&opts)?;
+            summary(&m, &a.output, a.json, t0)?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Merge { output, json } => {
+            let t0 = std::time::Instant::now();
+            let m = merge(&output)?;
+            summary(&m, &output, json, t0)?;
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn summary(m: &Manifest, output: &std::path::Path, json: bool, t0: std::time::Instant) -> anyhow::Result<()> {
+    for w in &m.warnings {
+        eprintln!("warning: {}: {}", w.file, w.message);
+    }
+    if json {
+        let summary = serde_json::json!({
+            "output": output,
+            "seconds": t0.elapsed().as_secs_f64(),
+            "pairs_per_frame": m.pairs_per_frame,
+            "counts": m.counts,
+            "scenes": m.scenes.iter().map(|e| serde_json::json!({
+                "id": e.id, "kind": e.kind, "role": e.role, "frames": e.frames, "duplicates": e.duplicates,
+                "pairs": e.pairs, "shortfalls": e.shortfalls, "shards": e.shards.len(), "reused": e.reused,
+                "no_pose": e.no_pose, "table_frames": e.table_frames, "left_out": e.left_out,
+                "geometric_pairs": table_pairs(e, "geometric"), "match_pairs": table_pairs(e, "matches"),
+            })).collect::<Vec<_>>(),
+            "warnings": m.warnings,
+        });
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!(
+            "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6} {:>6} {:>6}",
+            "scene", "kind", "frames", "dups", "pairs", "short", "shards", "geo", "match"
+        );
+        for e in &m.scenes {
+            println!(
+                "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6} {:>6} {:>6}{}",
+                e.id,
+                e.kind,
+                e.frames,
+                e.duplicates,
+                e.pairs,
+                e.shortfalls,
+                e.shards.len(),
+                table_pairs(e, "geometric").map_or_else(|| "-".into(), |n| n.to_string()),
+                table_pairs(e, "matches").map_or_else(|| "-".into(), |n| n.to_string()),
+                if e.reused { "  (reused)" } else { "" }
+            );
+        }
+        println!(
+            "{} frames, {} pairs ({} per frame), {} shards -> {} in {:.1} s",
+            m.counts["frames"],
+            m.counts["pairs"],
+            m.pairs_per_frame,
+            m.counts["shards"],
+            output.display(),
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn table_pairs(e: &donkit_preprocess::dataset::SceneEntry, which: &str) -> Option<u64> {
+    let u = e.units.iter().find(|u| u.unit == "tables")?;
+    if which == "geometric" { u.geometric.as_ref() } else { u.matches.as_ref() }.map(|t| t.pairs)
 }
 
 fn main() -> ExitCode {

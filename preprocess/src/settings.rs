@@ -48,6 +48,8 @@ pub struct ShardSettings {
     pub max_tf_gap_ns: u64,
     /// Number of folds (None = no folds.json).
     pub folds: Option<u32>,
+    /// Geometric pairs, match tables and the support model.
+    pub tables: crate::tables::TableSettings,
 }
 
 impl Default for ShardSettings {
@@ -66,6 +68,7 @@ impl Default for ShardSettings {
             world_frame: None,
             max_tf_gap_ns: 50_000_000,
             folds: None,
+            tables: crate::tables::TableSettings::default(),
         }
     }
 }

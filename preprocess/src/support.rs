@@ -7,7 +7,7 @@ use crate::rng::PairRng;
 use donkit_schemas::geom::{cross, dot, normalize, sub};
 
 /// A plane `n·x + d = 0` with unit normal `n` pointing towards the cameras.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Plane {
     /// Unit normal.
     pub n: [f64; 3],
@@ -91,6 +91,175 @@ pub fn ransac_plane(
     Some(Plane { n, d, inliers })
 }
 
+/// A large vertical structure standing on the support plane that bounds
+/// everything above it (a bin wall): points within the band of its plane
+/// are not objects, whatever their height.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Wall {
+    /// Unit normal (horizontal).
+    pub n: [f64; 3],
+    /// Offset.
+    pub d: f64,
+    /// Horizontal direction along the wall.
+    pub axis: [f64; 3],
+    /// Extent along `axis` (metres): the longest run of its inliers without a gap.
+    pub range_m: [f64; 2],
+    /// Inliers.
+    pub inliers: usize,
+}
+
+/// Settings of the support model.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupportSettings {
+    /// Object = more than this above the support plane (metres; thin
+    /// objects such as gloves or labels need less).
+    pub object_height_m: f64,
+    /// RANSAC inlier distance of the support plane and walls, metres.
+    pub plane_threshold_m: f64,
+    /// RANSAC iterations.
+    pub ransac_iters: u32,
+    /// Frames of the scene sampled for the fit (evenly spaced).
+    pub frames: usize,
+    /// Pixel stride of the back-projected sample.
+    pub stride_px: u32,
+    /// A vertical plane is a wall when its inliers extend at least this far (metres).
+    pub wall_min_extent_m: f64,
+    /// Points this close to a wall are part of it (its thickness and rim), metres.
+    pub wall_band_m: f64,
+    /// A wall's inliers leave no gap longer than this along it, metres.
+    pub wall_max_gap_m: f64,
+    /// At most this many walls.
+    pub max_walls: usize,
+}
+
+impl Default for SupportSettings {
+    fn default() -> Self {
+        Self {
+            object_height_m: 0.01,
+            plane_threshold_m: 0.005,
+            ransac_iters: 400,
+            frames: 16,
+            stride_px: 8,
+            wall_min_extent_m: 0.25,
+            wall_band_m: 0.025,
+            wall_max_gap_m: 0.03,
+            max_walls: 8,
+        }
+    }
+}
+
+/// The support model of a scene: the dominant plane and the walls on it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Support {
+    /// The dominant support plane (table or bin floor).
+    pub floor: Plane,
+    /// Vertical structures that are not objects.
+    pub walls: Vec<Wall>,
+    /// The object threshold, metres.
+    pub object_height_m: f64,
+    /// Wall band, metres.
+    pub wall_band_m: f64,
+}
+
+impl Support {
+    /// Is the world point `p` on an object (above the floor by the
+    /// threshold and not part of a wall)?
+    #[must_use]
+    pub fn is_object(&self, p: [f64; 3]) -> bool {
+        if self.floor.height(p) <= self.object_height_m {
+            return false;
+        }
+        // A wall bounds the heap, so its whole line is excluded (past its
+        // ends lies the outside of the bin).
+        !self.walls.iter().any(|w| (dot(w.n, p) + w.d).abs() <= self.wall_band_m)
+    }
+}
+
+/// Fit the support model to world points: RANSAC for the floor, then
+/// repeatedly RANSAC for vertical planes (containing the floor normal) among
+/// the points above it, kept as walls when their inliers run without gaps
+/// for at least `wall_min_extent_m` and (nearly) all other points above the
+/// floor lie on one side (a plane grazing a heap of objects has points on
+/// both).
+#[must_use]
+pub fn fit_support(
+    points: &[[f64; 3]],
+    s: &SupportSettings,
+    viewpoint: [f64; 3],
+    rng: &mut PairRng,
+) -> Option<Support> {
+    let floor = ransac_plane(points, s.ransac_iters, s.plane_threshold_m, viewpoint, rng)?;
+    let mut above: Vec<[f64; 3]> = points.iter().copied().filter(|p| floor.height(*p) > s.object_height_m).collect();
+    let min_inliers = (points.len() / 100).max(30);
+    let mut walls = Vec::new();
+    // Each round takes the best vertical plane; short ones (object faces)
+    // leave the working set without becoming walls.
+    for _ in 0..4 * s.max_walls {
+        if walls.len() >= s.max_walls || above.len() < min_inliers {
+            break;
+        }
+        let mut best: Option<([f64; 3], f64, usize)> = None;
+        for _ in 0..s.ransac_iters {
+            let i = rng.randint(0, above.len() as i64) as usize;
+            let j = rng.randint(0, above.len() as i64) as usize;
+            let t = sub(above[j], above[i]);
+            // Horizontal part of the direction between the two samples.
+            let th = sub(t, scale(floor.n, dot(t, floor.n)));
+            if dot(th, th) < 1e-4 {
+                continue;
+            }
+            let n = normalize(cross(th, floor.n));
+            let d = -dot(n, above[i]);
+            let count = above.iter().filter(|p| (dot(n, **p) + d).abs() <= s.plane_threshold_m).count();
+            if best.is_none_or(|b| count > b.2) {
+                best = Some((n, d, count));
+            }
+        }
+        let Some((n, d, count)) = best else { break };
+        if count < min_inliers {
+            break;
+        }
+        let axis = normalize(cross(floor.n, n));
+        let mut along: Vec<f64> =
+            above.iter().filter(|p| (dot(n, **p) + d).abs() <= s.plane_threshold_m).map(|p| dot(axis, *p)).collect();
+        along.sort_by(f64::total_cmp);
+        // The longest contiguous run: a wall has no gaps, a plane that
+        // happens to graze several objects of a heap does.
+        let (mut lo, mut hi, mut start) = (along[0], along[0], 0);
+        for i in 1..=along.len() {
+            if i == along.len() || along[i] - along[i - 1] > s.wall_max_gap_m {
+                if along[i - 1] - along[start] > hi - lo {
+                    (lo, hi) = (along[start], along[i - 1]);
+                }
+                start = i;
+            }
+        }
+        // A wall bounds the heap: (nearly) everything above the floor is on one side of it.
+        let (mut front, mut back) = (0usize, 0usize);
+        for p in &above {
+            let h = dot(n, *p) + d;
+            if h > s.wall_band_m {
+                front += 1;
+            } else if h < -s.wall_band_m {
+                back += 1;
+            }
+        }
+        let bounds = front.min(back) as f64 <= 0.03 * (front + back) as f64;
+        if hi - lo < s.wall_min_extent_m || !bounds {
+            above.retain(|p| (dot(n, *p) + d).abs() > s.plane_threshold_m);
+            continue;
+        }
+        above.retain(|p| (dot(n, *p) + d).abs() > s.wall_band_m);
+        walls.push(Wall { n, d, axis, range_m: [lo, hi], inliers: count });
+    }
+    Some(Support { floor, walls, object_height_m: s.object_height_m, wall_band_m: s.wall_band_m })
+}
+
+fn scale(a: [f64; 3], k: f64) -> [f64; 3] {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -114,5 +283,44 @@ mod tests {
         assert!(p.inliers >= 3900 && p.inliers < 4100, "{}", p.inliers);
         assert!(p.height([0.1, 0.1, 0.08]) > 0.05);
         assert!(p.height([0.0, 0.0, 0.02]).abs() < 0.002);
+    }
+
+    #[test]
+    fn bin_walls_are_not_objects_but_boxes_are() {
+        let mut rng = PairRng::from_key([5; 32]);
+        let mut pts = Vec::new();
+        // Floor 60 x 40 cm at z = 0.02, walls 12 cm high along its four sides, a box 8 cm high.
+        for i in 0..60 {
+            for j in 0..40 {
+                pts.push([f64::from(i) / 100.0 - 0.3, f64::from(j) / 100.0 - 0.2, 0.02]);
+            }
+        }
+        for i in 0..60 {
+            for h in 1..12 {
+                let z = 0.02 + f64::from(h) / 100.0;
+                pts.push([f64::from(i) / 100.0 - 0.3, -0.2, z]);
+                pts.push([f64::from(i) / 100.0 - 0.3, 0.2, z]);
+            }
+        }
+        for j in 0..40 {
+            for h in 1..12 {
+                let z = 0.02 + f64::from(h) / 100.0;
+                pts.push([-0.3, f64::from(j) / 100.0 - 0.2, z]);
+                pts.push([0.3, f64::from(j) / 100.0 - 0.2, z]);
+            }
+        }
+        for i in 0..10 {
+            for j in 0..10 {
+                pts.push([f64::from(i) / 100.0, f64::from(j) / 100.0, 0.10]);
+            }
+        }
+        let s = SupportSettings::default();
+        let sup = fit_support(&pts, &s, [0.0, 0.0, 1.0], &mut rng).unwrap();
+        assert!(sup.floor.n[2] > 0.99);
+        assert_eq!(sup.walls.len(), 4, "{:?}", sup.walls);
+        assert!(sup.is_object([0.05, 0.05, 0.10]));
+        assert!(!sup.is_object([0.0, -0.2, 0.1]), "wall");
+        assert!(!sup.is_object([0.3, 0.0, 0.14]), "rim");
+        assert!(!sup.is_object([0.0, 0.0, 0.025]), "floor");
     }
 }

@@ -1,0 +1,222 @@
+//! The geometric tables `preprocess shard` writes, against the simulated
+//! cell's exact ground truth: match tables agree with the true
+//! correspondence (median ≤ 0.25 px, 99th percentile ≤ 1 px), occluded
+//! points do not leak (< 0.5 %), keypoints lie on objects (≥ 99 %), the
+//! fixed-base mode keeps A's keypoints and masks what B does not see, and
+//! the camera poses resolved through the transform tree agree with the true
+//! ones.
+
+use donkit_preprocess::dataset::{run, scan_all, RunOptions};
+use donkit_preprocess::npy::{parse_npz, Array};
+use donkit_preprocess::settings::{Pairs, ShardSettings};
+use donkit_schemas::calib::Intrinsics;
+use donkit_schemas::geom::Pose;
+use donkit_schemas::meta::{InvarianceAxis, SceneRole};
+use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::mcap_out::{write_scene, McapOptions};
+use donkit_sim::motion::PathKind;
+use donkit_sim::scene::ID_FIRST_OBJECT;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn cell() -> CellSettings {
+    let mut s = CellSettings::default();
+    s.wrist.intrinsics = Intrinsics::new(320, 240, 307.0, 308.0, 161.2, 119.1);
+    s.wrist.rate_hz = 2.0;
+    s
+}
+
+fn specs() -> Vec<SceneSpec> {
+    let mut inv = SceneSpec::sequence("inv-twist", PathKind::Twist, 8, 5);
+    inv.role = SceneRole::Invariance(InvarianceAxis::Twist);
+    vec![SceneSpec::sequence("orbit", PathKind::Orbit, 12, 21), inv]
+}
+
+fn settings() -> ShardSettings {
+    let mut s = ShardSettings {
+        seed: 3,
+        pairs: Pairs::Fixed(1),
+        correspondences: 64,
+        samples_per_shard: 64,
+        ..ShardSettings::default()
+    };
+    s.tables.match_pairs = 80;
+    s.tables.geometric_pairs = 30;
+    s.tables.geometric_correspondences = 500;
+    s.tables.fixed_base_keypoints = 300;
+    s
+}
+
+fn tables(path: &Path) -> BTreeMap<String, Array> {
+    parse_npz(&std::fs::read(path).unwrap()).unwrap().into_iter().collect()
+}
+
+/// Errors of table rows against the truth, and how many leak or miss objects.
+struct Score {
+    errs: Vec<f64>,
+    leaks: usize,
+    off_object: usize,
+    n: usize,
+}
+
+impl Score {
+    fn q(&self, f: f64) -> f64 {
+        let mut e = self.errs.clone();
+        e.sort_by(f64::total_cmp);
+        e[((e.len() - 1) as f64 * f) as usize]
+    }
+}
+
+#[allow(clippy::too_many_arguments, reason = "one row of a table")]
+fn score_row(sim: &SimScene, fa: u32, fb: u32, uv_a: &[f64], uv_b: &[f64], s: &mut Score, objects: bool) {
+    let (ta, tb) = (sim.truth(fa), sim.truth(fb));
+    let w = ta.frame.width as usize;
+    let b_from_world = tb.world_from_camera.inverse();
+    for (a, b) in uv_a.chunks(2).zip(uv_b.chunks(2)) {
+        if b[0].is_nan() {
+            continue;
+        }
+        s.n += 1;
+        let i = a[1] as usize * w + a[0] as usize;
+        if objects && ta.frame.object_id[i] < ID_FIRST_OBJECT {
+            s.off_object += 1;
+        }
+        let p = ta.frame.world_xyz[i];
+        let pb = b_from_world.transform_point(p);
+        let [ub, vb] = tb.intrinsics.project(pb).unwrap();
+        let j = (vb.round() as usize).min(tb.frame.height as usize - 1) * w + (ub.round() as usize).min(w - 1);
+        if (tb.frame.depth_m[j] - pb[2]).abs() > 0.01 {
+            s.leaks += 1;
+        } else {
+            s.errs.push(((b[0] - ub).powi(2) + (b[1] - vb).powi(2)).sqrt());
+        }
+    }
+}
+
+#[test]
+fn match_tables_and_geometric_pairs_agree_with_the_exact_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, out) = (dir.path().join("rec"), dir.path().join("out"));
+    std::fs::create_dir_all(&rec).unwrap();
+    let c = cell();
+    let sims: Vec<SimScene> = specs().iter().map(|s| SimScene::new(&c, s)).collect();
+    for sim in &sims {
+        write_scene(sim, &rec.join(format!("{}.mcap", sim.spec.id)), McapOptions::default()).unwrap();
+    }
+    let s = settings();
+    let m = run(&RunOptions { inputs: vec![rec.clone()], output: out.clone(), settings: s.clone(), progress: false })
+        .unwrap();
+
+    // Random pairs on the orbit.
+    let orbit = &sims[0];
+    let t = tables(&out.join("matches/orbit.npz"));
+    let (fa, fb, uva, uvb) = (t["frame_a"].to_f64(), t["frame_b"].to_f64(), t["uv_a"].to_f64(), t["uv_b"].to_f64());
+    assert_eq!(t["uv_a"].shape, [80, 200, 2]);
+    assert_eq!(t["valid"].shape, [80, 200]);
+    assert_eq!(t["motion"].shape, [80, 3]);
+    let mut sc = Score { errs: Vec::new(), leaks: 0, off_object: 0, n: 0 };
+    for p in 0..80 {
+        assert_ne!(fa[p], fb[p]);
+        score_row(
+            orbit,
+            fa[p] as u32,
+            fb[p] as u32,
+            &uva[p * 400..p * 400 + 400],
+            &uvb[p * 400..p * 400 + 400],
+            &mut sc,
+            true,
+        );
+    }
+    let (med, p99) = (sc.q(0.5), sc.q(0.99));
+    let (leak, off) = (sc.leaks as f64 / sc.n as f64, sc.off_object as f64 / sc.n as f64);
+    eprintln!(
+        "matches: {} keypoints, median {med:.3} px, p99 {p99:.3} px, leak {:.3} %, off objects {:.3} %",
+        sc.n,
+        leak * 100.0,
+        off * 100.0
+    );
+    assert_eq!(sc.n, 80 * 200);
+    assert!(med <= 0.25 && p99 <= 1.0, "median {med}, p99 {p99}");
+    assert!(leak < 0.005, "leak {leak}");
+    assert!(off <= 0.01, "keypoints off objects: {off}");
+    // Motion: twist/tilt from the true poses, zoom ≈ the depth ratio.
+    let motion = t["motion"].to_f64();
+    let (za, zb) = (t["z_a"].to_f64(), t["z_b"].to_f64());
+    for p in 0..80 {
+        let (pa, pb) = (orbit.truth(fa[p] as u32).world_from_camera, orbit.truth(fb[p] as u32).world_from_camera);
+        let (tw, ti) = donkit_preprocess::tables::twist_tilt_deg(&pa, &pb);
+        assert!((motion[p * 3] - tw).abs() < 0.05 && (motion[p * 3 + 1] - ti).abs() < 0.05);
+        let mut r: Vec<f64> = (0..200).map(|k| za[p * 200 + k] / zb[p * 200 + k]).collect();
+        r.sort_by(f64::total_cmp);
+        assert!((motion[p * 3 + 2] - 0.5 * (r[99] + r[100])).abs() < 1e-5);
+    }
+
+    // Geometric training pairs: every stored correspondence is right.
+    let g = tables(&out.join("geometric/orbit.npz"));
+    let count = g["count"].to_f64();
+    let (ga, gb, gua, gub) = (g["frame_a"].to_f64(), g["frame_b"].to_f64(), g["uv_a"].to_f64(), g["uv_b"].to_f64());
+    assert_eq!(g["uv_a"].shape, [30, 500, 2]);
+    let mut gs = Score { errs: Vec::new(), leaks: 0, off_object: 0, n: 0 };
+    for p in 0..30 {
+        let n = count[p] as usize;
+        assert!(n > 0 && n <= 500);
+        let row = p * 1000;
+        assert!(gua[row + 2 * n..row + 1000].iter().all(|x| x.is_nan()), "NaN past count");
+        score_row(orbit, ga[p] as u32, gb[p] as u32, &gua[row..row + 2 * n], &gub[row..row + 2 * n], &mut gs, false);
+    }
+    let (gm, g99) = (gs.q(0.5), gs.q(0.99));
+    eprintln!("geometric: {} correspondences, median {gm:.3} px, p99 {g99:.3} px, leak {} ", gs.n, gs.leaks);
+    assert!(gm <= 0.25 && g99 <= 1.0 && (gs.leaks as f64) < 0.005 * gs.n as f64);
+
+    // Fixed base: the same A keypoints for every B, masked where not visible.
+    let inv = &sims[1];
+    let f = tables(&out.join("matches/inv-twist.npz"));
+    assert_eq!(f["uv_a"].shape, [7, 300, 2], "A = frame 0, B = the 7 others");
+    let (fa, fb, uva, uvb) = (f["frame_a"].to_f64(), f["frame_b"].to_f64(), f["uv_a"].to_f64(), f["uv_b"].to_f64());
+    let valid = f["valid"].to_f64();
+    assert!(fa.iter().all(|&a| a == 0.0));
+    assert_eq!(fb, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
+    let mut fs = Score { errs: Vec::new(), leaks: 0, off_object: 0, n: 0 };
+    for p in 0..7 {
+        assert_eq!(&uva[p * 600..p * 600 + 600], &uva[..600], "same keypoints in every row");
+        for k in 0..300 {
+            assert_eq!(valid[p * 300 + k] == 1.0, !uvb[p * 600 + 2 * k].is_nan());
+        }
+        score_row(inv, 0, fb[p] as u32, &uva[p * 600..p * 600 + 600], &uvb[p * 600..p * 600 + 600], &mut fs, true);
+    }
+    let vis = valid.iter().filter(|&&v| v == 1.0).count();
+    eprintln!("fixed base: {vis} of {} visible, median {:.3} px, off objects {}", 7 * 300, fs.q(0.5), fs.off_object);
+    assert!(vis > 7 * 300 / 2 && fs.q(0.5) <= 0.25 && fs.q(0.99) <= 1.0);
+    assert!((fs.off_object as f64) <= 0.01 * fs.n as f64);
+
+    // The manifest lists the tables and says what they hold.
+    let e = m.scenes.iter().find(|e| e.id == "orbit").unwrap();
+    let u = e.units.iter().find(|u| u.unit == "tables").unwrap();
+    assert_eq!(u.matches.as_ref().unwrap().pairs, 80);
+    assert!(u.support.as_ref().unwrap().floor.n[2] > 0.99, "the support plane is the bin floor");
+    assert!(
+        m.outputs.iter().any(|o| o.path == "matches/orbit.npz")
+            && m.outputs.iter().any(|o| o.path == "geometric/orbit.npz")
+    );
+}
+
+#[test]
+fn camera_poses_through_the_transform_tree_agree_with_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let c = cell();
+    let sim = SimScene::new(&c, &specs()[0]);
+    write_scene(&sim, &dir.path().join("orbit.mcap"), McapOptions::default()).unwrap();
+    let (scanned, _) = scan_all(&[dir.path().to_owned()], &settings(), false).unwrap();
+    let frames = &scanned[0].scan.frames;
+    assert_eq!(frames.len(), 12);
+    let mut worst = (0.0f64, 0.0f64);
+    for (i, f) in frames.iter().enumerate() {
+        let got = Pose::from_matrix(&f.world_from_camera.expect("resolved"));
+        let truth = sim.truth(i as u32).world_from_camera;
+        let dt = (0..3).map(|k| (got.translation[k] - truth.translation[k]).powi(2)).sum::<f64>().sqrt();
+        let dr = (got.rotation.conjugate() * truth.rotation).angle_rad();
+        worst = (worst.0.max(dt), worst.1.max(dr));
+    }
+    eprintln!("worst pose error: {:.2e} m, {:.2e} rad", worst.0, worst.1);
+    assert!(worst.0 < 1e-4 && worst.1 < 1e-4, "{worst:?}");
+}
