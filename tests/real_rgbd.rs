@@ -35,7 +35,7 @@ fn write_recording(path: &Path, id: &str, k: &Intrinsics, frames: &[Frame], d: &
     let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
     let record = SceneRecord::new(SceneId::parse(id).unwrap(), SceneKind::Sequence);
     w.write_metadata(&mcap::records::Metadata { name: SCENE_RECORD.into(), metadata: record.to_map() }).unwrap();
-    let mut channel = |w: &mut mcap::Writer<_>, topic: &str, kind: MessageKind| {
+    let channel = |w: &mut mcap::Writer<_>, topic: &str, kind: MessageKind| {
         let s = kind.schema();
         let sid = w.add_schema(s.name, s.encoding, &s.data).unwrap();
         w.add_channel(sid, topic, "protobuf", &BTreeMap::new()).unwrap()
@@ -46,7 +46,7 @@ fn write_recording(path: &Path, id: &str, k: &Intrinsics, frames: &[Frame], d: &
     let c_depth = channel(&mut w, &cam.depth_image(), MessageKind::RawImage);
     let c_info = channel(&mut w, &cam.color_info(), MessageKind::CameraCalibration);
     let c_tf = channel(&mut w, TF, MessageKind::FrameTransforms);
-    let mut put = |w: &mut mcap::Writer<_>, ch: u16, seq: u32, t: u64, data: &[u8]| {
+    let put = |w: &mut mcap::Writer<_>, ch: u16, seq: u32, t: u64, data: &[u8]| {
         w.write_to_known_channel(
             &mcap::records::MessageHeader { channel_id: ch, sequence: seq, log_time: t, publish_time: t },
             data,
@@ -64,7 +64,7 @@ fn write_recording(path: &Path, id: &str, k: &Intrinsics, frames: &[Frame], d: &
             msg::FrameTransforms { transforms: vec![f.world_from_camera.to_frame_transform("world", frame_id, t)] };
         put(&mut w, c_tf, i as u32, t, &msg::encode(&tf));
         let img = msg::CompressedImage {
-            timestamp: stamp.clone(),
+            timestamp: stamp,
             frame_id: frame_id.into(),
             data: f.color.clone().into(),
             format: f.format.into(),

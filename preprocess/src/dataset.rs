@@ -603,6 +603,7 @@ fn fetch_messages(files: &mut [McapFile], locs: &[crate::scan::Loc]) -> Result<V
     Ok(out.into_iter().map(|m| m.expect("fetched")).collect())
 }
 
+#[allow(clippy::too_many_arguments, reason = "one shard's context, passed once from `execute`")]
 fn write_shard(
     out: &Path,
     sc: &ScannedScene,
@@ -710,8 +711,18 @@ fn write_frames(out: &Path, sc: &ScannedScene, plan: &ScenePlan) -> Result<UnitR
 struct DepthSpill {
     path: PathBuf,
     file: std::fs::File,
-    /// Per usable frame: offset, byte length, unit, width, height.
-    slots: Vec<(u64, usize, donkit_schemas::image::DepthUnit, u32, u32)>,
+    /// Per usable frame, where its depth is.
+    slots: Vec<SpillSlot>,
+}
+
+/// Where one depth image is in the scratch file.
+#[derive(Debug, Clone, Copy)]
+struct SpillSlot {
+    offset: u64,
+    len: usize,
+    unit: donkit_schemas::image::DepthUnit,
+    width: u32,
+    height: u32,
 }
 
 impl Drop for DepthSpill {
@@ -734,8 +745,7 @@ impl DepthSpill {
             let d = sc.scan.frames[f.frame_index].depth.expect("usable frames have depth");
             want.insert((d.loc.file, d.loc.chunk, d.loc.ordinal), g);
         }
-        let mut placed: Vec<Option<(u64, usize, donkit_schemas::image::DepthUnit, u32, u32)>> =
-            vec![None; plan.geo.len()];
+        let mut placed: Vec<Option<SpillSlot>> = vec![None; plan.geo.len()];
         let mut w = std::io::BufWriter::with_capacity(1 << 20, &spill.file);
         let mut offset = 0u64;
         for (fi, input) in sc.scene.files.iter().enumerate() {
@@ -753,7 +763,8 @@ impl DepthSpill {
                     RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad(e.to_string()))?;
                 let bytes = v.packed_native();
                 w.write_all(&bytes).map_err(|e| bad(format!("writing the depth scratch file: {e}")))?;
-                placed[g] = Some((offset, bytes.len(), v.unit, v.width(), v.height()));
+                placed[g] =
+                    Some(SpillSlot { offset, len: bytes.len(), unit: v.unit, width: v.width(), height: v.height() });
                 offset += bytes.len() as u64;
                 Ok(())
             })?;
@@ -782,7 +793,7 @@ impl DepthSpill {
         geo_pos
             .par_iter()
             .map(|&g| {
-                let (off, len, unit, w, h) = self.slots[g];
+                let SpillSlot { offset: off, len, unit, width: w, height: h } = self.slots[g];
                 let mut b = vec![0u8; len];
                 self.file
                     .read_exact_at(&mut b, off)

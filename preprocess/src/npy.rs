@@ -258,26 +258,78 @@ pub fn to_npz(arrays: &[(&str, &Array)]) -> Vec<u8> {
 }
 
 /// Read the members of a stored `.npz` (as written by [`to_npz`] or by
-/// `numpy.savez`), in order.
+/// `numpy.savez`, whose entries carry their sizes in a data descriptor and,
+/// for large arrays, in zip64 extra fields), in central-directory order.
 pub fn parse_npz(b: &[u8]) -> Result<Vec<(String, Array)>, NpyError> {
     let err = |r: String| NpyError { reason: r };
+    let u16_at = |i: usize| b.get(i..i + 2).map(|x| u16::from_le_bytes([x[0], x[1]]));
+    let u32_at = |i: usize| b.get(i..i + 4).map(|x| u32::from_le_bytes([x[0], x[1], x[2], x[3]]));
+    let u64_at = |i: usize| b.get(i..i + 8).map(|x| u64::from_le_bytes(x.try_into().expect("8 bytes")));
+    // End of central directory: the last signature within the final 64 KiB + 22 bytes.
+    let lo = b.len().saturating_sub(22 + 65_535);
+    let eocd = (lo..b.len().saturating_sub(21))
+        .rev()
+        .find(|&i| b[i..i + 4] == [0x50, 0x4b, 0x05, 0x06])
+        .ok_or_else(|| err("not a zip archive (no end of central directory)".into()))?;
+    let mut entries = u64::from(u16_at(eocd + 10).expect("in range"));
+    let mut cd = u64::from(u32_at(eocd + 16).expect("in range"));
+    if cd == 0xFFFF_FFFF || entries == 0xFFFF {
+        // Zip64 end of central directory, located by its locator just before the EOCD.
+        let loc = eocd.checked_sub(20).filter(|&l| b[l..l + 4] == [0x50, 0x4b, 0x06, 0x07]);
+        let z = loc.and_then(|l| u64_at(l + 8)).ok_or_else(|| err("zip64 locator missing".into()))? as usize;
+        entries = u64_at(z + 32).ok_or_else(|| err("zip64 directory truncated".into()))?;
+        cd = u64_at(z + 48).ok_or_else(|| err("zip64 directory truncated".into()))?;
+    }
     let mut out = Vec::new();
-    let mut i = 0usize;
-    while i + 30 <= b.len() && b[i..i + 4] == [0x50, 0x4b, 0x03, 0x04] {
-        let method = u16::from_le_bytes([b[i + 8], b[i + 9]]);
-        if method != 0 {
-            return Err(err(format!("member at {i}: compressed (method {method}); only stored npz is read")));
+    let mut i = cd as usize;
+    for _ in 0..entries {
+        if u32_at(i) != Some(0x0201_4b50) {
+            return Err(err(format!("central directory entry at {i}: bad signature")));
         }
-        let size = u32::from_le_bytes([b[i + 18], b[i + 19], b[i + 20], b[i + 21]]) as usize;
-        let nlen = u16::from_le_bytes([b[i + 26], b[i + 27]]) as usize;
-        let xlen = u16::from_le_bytes([b[i + 28], b[i + 29]]) as usize;
-        let name = String::from_utf8_lossy(&b[i + 30..i + 30 + nlen]).into_owned();
-        let start = i + 30 + nlen + xlen;
-        let body = b.get(start..start + size).ok_or_else(|| err(format!("member {name}: truncated")))?;
-        let name = name.strip_suffix(".npy").unwrap_or(&name).to_owned();
-        let a = parse_npy(body).map_err(|e| err(format!("member {name}: {}", e.reason)))?;
-        out.push((name, a));
-        i = start + size;
+        let method = u16_at(i + 10).expect("in range");
+        let mut size = u64::from(u32_at(i + 20).ok_or_else(|| err(format!("directory entry at {i}: truncated")))?);
+        let nlen = usize::from(u16_at(i + 28).expect("in range"));
+        let xlen = usize::from(u16_at(i + 30).expect("in range"));
+        let clen = usize::from(u16_at(i + 32).expect("in range"));
+        let mut local = u64::from(u32_at(i + 42).expect("in range"));
+        let name = String::from_utf8_lossy(b.get(i + 46..i + 46 + nlen).ok_or_else(|| err("name truncated".into()))?)
+            .into_owned();
+        // Zip64 extra field: the 0xFFFFFFFF values follow in order (uncompressed, compressed, offset).
+        let mut x = i + 46 + nlen;
+        let end = x + xlen;
+        while x + 4 <= end {
+            let (id, len) = (u16_at(x).expect("in range"), usize::from(u16_at(x + 2).expect("in range")));
+            if id == 1 {
+                let mut f = x + 4;
+                let mut next = || {
+                    let v = u64_at(f);
+                    f += 8;
+                    v
+                };
+                let usize_ = if u32_at(i + 24) == Some(0xFFFF_FFFF) { next() } else { None };
+                if size == 0xFFFF_FFFF {
+                    size = next().or(usize_).ok_or_else(|| err(format!("member {name}: zip64 size missing")))?;
+                }
+                if local == 0xFFFF_FFFF {
+                    local = next().ok_or_else(|| err(format!("member {name}: zip64 offset missing")))?;
+                }
+            }
+            x += 4 + len;
+        }
+        if method != 0 {
+            return Err(err(format!("member {name}: compressed (method {method}); only stored npz is read")));
+        }
+        let l = local as usize;
+        if u32_at(l) != Some(0x0403_4b50) {
+            return Err(err(format!("member {name}: no local header at {l}")));
+        }
+        let start =
+            l + 30 + usize::from(u16_at(l + 26).expect("in range")) + usize::from(u16_at(l + 28).expect("in range"));
+        let body = b.get(start..start + size as usize).ok_or_else(|| err(format!("member {name}: truncated")))?;
+        let short = name.strip_suffix(".npy").unwrap_or(&name).to_owned();
+        let a = parse_npy(body).map_err(|e| err(format!("member {short}: {}", e.reason)))?;
+        out.push((short, a));
+        i += 46 + nlen + xlen + clen;
     }
     Ok(out)
 }
@@ -309,5 +361,17 @@ mod tests {
         let back = parse_npz(&z).unwrap();
         assert_eq!(back[0], ("a".to_string(), a));
         assert_eq!(back[1].1, m);
+    }
+
+    #[test]
+    fn reads_numpy_savez_output() {
+        // Made by tests/python/make_npz_fixture.py (numpy.savez: data descriptors).
+        let z = parse_npz(include_bytes!("../../tests/fixtures/numpy_savez.npz")).unwrap();
+        let names: Vec<&str> = z.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["frame_a", "uv", "valid"]);
+        assert_eq!(z[0].1, Array::i32(&[3], &[0, 1, 2]));
+        assert_eq!(z[1].1.shape, [2, 3, 2]);
+        assert_eq!(z[1].1.to_f64()[11], 11.0);
+        assert_eq!(z[2].1, Array::bool(&[1, 3], &[true, false, true]));
     }
 }

@@ -73,6 +73,11 @@ impl Default for TableSettings {
     }
 }
 
+/// Loads the depth of usable frames (by position in the frame list), in
+/// the order asked; the caller decides where depth comes from (a scratch
+/// file, memory, a test).
+pub type DepthLoader<'a, E> = dyn FnMut(&[usize]) -> Result<Vec<Depth>, E> + 'a;
+
 /// A frame that can take part in the tables: its id, K and pose.
 #[derive(Debug, Clone)]
 pub struct GeoFrame {
@@ -176,7 +181,7 @@ pub fn scene_support<E>(
     seed: u64,
     scene: &str,
     frames: &[GeoFrame],
-    load: &mut dyn FnMut(&[usize]) -> Result<Vec<Depth>, E>,
+    load: &mut DepthLoader<'_, E>,
     s: &SupportSettings,
 ) -> Result<Option<Support>, E> {
     if frames.is_empty() {
@@ -309,7 +314,7 @@ enum Outcome {
 /// Load the depth of the frames a batch needs (each once).
 fn load_batch<E>(
     need: impl Iterator<Item = usize>,
-    load: &mut dyn FnMut(&[usize]) -> Result<Vec<Depth>, E>,
+    load: &mut DepthLoader<'_, E>,
 ) -> Result<BTreeMap<usize, Depth>, E> {
     let mut want: Vec<usize> = need.collect();
     want.sort_unstable();
@@ -347,7 +352,7 @@ fn run_candidates<E: Send>(
     s: &TableSettings,
     mut draw: impl FnMut(u64) -> (usize, usize, PairRng),
     frames: &[GeoFrame],
-    load: &mut dyn FnMut(&[usize]) -> Result<Vec<Depth>, E>,
+    load: &mut DepthLoader<'_, E>,
     work: &(dyn Fn(&View<'_>, &View<'_>, &mut PairRng) -> Option<Rows> + Sync),
 ) -> Result<(Vec<Rows>, TableCounts), E> {
     let mut counts = TableCounts::default();
@@ -436,7 +441,7 @@ pub fn geometric_pairs<E: Send>(
     seed: u64,
     scene: &str,
     frames: &[GeoFrame],
-    load: &mut dyn FnMut(&[usize]) -> Result<Vec<Depth>, E>,
+    load: &mut DepthLoader<'_, E>,
     s: &TableSettings,
 ) -> Result<GeometricTable, E> {
     let n = s.geometric_correspondences;
@@ -496,12 +501,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn push_pair(t: &mut MatchTable, fa: &GeoFrame, fb: &GeoFrame, r: &Rows, valid: &[bool]) {
     t.frame_a.push(fa.frame_index as i32);
     t.frame_b.push(fb.frame_index as i32);
-    for j in 0..t.k {
+    for (j, &ok) in valid.iter().enumerate().take(t.k) {
         t.uv_a.extend(r.uv_a[j]);
         t.uv_b.extend(r.uv_b[j]);
         t.z_a.push(r.z_a[j]);
         t.z_b.push(r.z_b[j]);
-        t.valid.push(valid[j]);
+        t.valid.push(ok);
     }
     let (twist, tilt) = twist_tilt_deg(&fa.world_from_camera, &fb.world_from_camera);
     let zoom = median((0..t.k).filter(|&j| valid[j]).map(|j| f64::from(r.z_a[j]) / f64::from(r.z_b[j])).collect());
@@ -516,7 +521,7 @@ pub fn match_table<E: Send>(
     scene: &str,
     frames: &[GeoFrame],
     support: &Support,
-    load: &mut dyn FnMut(&[usize]) -> Result<Vec<Depth>, E>,
+    load: &mut DepthLoader<'_, E>,
     s: &TableSettings,
 ) -> Result<MatchTable, E> {
     let k = s.match_keypoints;
@@ -567,7 +572,7 @@ pub fn fixed_base_table<E: Send>(
     scene: &str,
     frames: &[GeoFrame],
     support: &Support,
-    load: &mut dyn FnMut(&[usize]) -> Result<Vec<Depth>, E>,
+    load: &mut DepthLoader<'_, E>,
     s: &TableSettings,
 ) -> Result<MatchTable, E> {
     let k = s.fixed_base_keypoints;
