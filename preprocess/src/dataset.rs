@@ -713,6 +713,20 @@ struct DepthSpill {
     file: std::fs::File,
     /// Per usable frame, where its depth is.
     slots: Vec<SpillSlot>,
+    /// The most recently loaded images (bounded: `SPILL_CACHE` images).
+    cache: std::collections::HashMap<usize, std::sync::Arc<Depth>>,
+    /// Their load order, oldest first.
+    order: std::collections::VecDeque<usize>,
+}
+
+/// Depth images a scene's tables keep decoded (≈ 1.2 MB each at 640×480).
+const SPILL_CACHE: usize = 64;
+
+fn unit_bytes(u: donkit_schemas::image::DepthUnit) -> usize {
+    match u {
+        donkit_schemas::image::DepthUnit::Millimetres => 2,
+        donkit_schemas::image::DepthUnit::Metres => 4,
+    }
 }
 
 /// Where one depth image is in the scratch file.
@@ -739,7 +753,13 @@ impl DepthSpill {
         let err = |source| PreprocessError::Output { path: path.clone(), source };
         let file =
             std::fs::OpenOptions::new().create(true).truncate(true).read(true).write(true).open(&path).map_err(err)?;
-        let mut spill = Self { path: path.clone(), file, slots: Vec::with_capacity(plan.geo.len()) };
+        let mut spill = Self {
+            path: path.clone(),
+            file,
+            slots: Vec::with_capacity(plan.geo.len()),
+            cache: std::collections::HashMap::new(),
+            order: std::collections::VecDeque::new(),
+        };
         let mut want: std::collections::HashMap<(usize, u64, u32), usize> = std::collections::HashMap::new();
         for (g, f) in plan.geo.iter().enumerate() {
             let d = sc.scan.frames[f.frame_index].depth.expect("usable frames have depth");
@@ -788,7 +808,7 @@ impl DepthSpill {
         Ok(spill)
     }
 
-    fn load(&self, geo_pos: &[usize]) -> Result<Vec<Depth>, PreprocessError> {
+    fn read(&self, geo_pos: &[usize]) -> Result<Vec<Depth>, PreprocessError> {
         use std::os::unix::fs::FileExt as _;
         geo_pos
             .par_iter()
@@ -798,21 +818,40 @@ impl DepthSpill {
                 self.file
                     .read_exact_at(&mut b, off)
                     .map_err(|source| PreprocessError::Output { path: self.path.clone(), source })?;
-                let z_m = match unit {
-                    donkit_schemas::image::DepthUnit::Millimetres => b
-                        .chunks_exact(2)
-                        .map(|c| match u16::from_le_bytes([c[0], c[1]]) {
-                            0 => f32::NAN,
-                            mm => f32::from(mm) / 1000.0,
-                        })
-                        .collect(),
-                    donkit_schemas::image::DepthUnit::Metres => {
-                        b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+                let mut z_m = vec![0f32; len / unit_bytes(unit)];
+                match unit {
+                    donkit_schemas::image::DepthUnit::Millimetres => {
+                        for (z, c) in z_m.iter_mut().zip(b.chunks_exact(2)) {
+                            let mm = u16::from_le_bytes([c[0], c[1]]);
+                            *z = if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 };
+                        }
                     }
-                };
+                    donkit_schemas::image::DepthUnit::Metres => {
+                        for (z, c) in z_m.iter_mut().zip(b.chunks_exact(4)) {
+                            *z = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+                        }
+                    }
+                }
                 Ok(Depth { width: w, height: h, z_m })
             })
             .collect()
+    }
+
+    /// The depth of usable frames `geo_pos`, through the bounded cache.
+    fn load(&mut self, geo_pos: &[usize]) -> Result<Vec<std::sync::Arc<Depth>>, PreprocessError> {
+        let mut missing: Vec<usize> = geo_pos.iter().copied().filter(|g| !self.cache.contains_key(g)).collect();
+        missing.sort_unstable();
+        missing.dedup();
+        for (g, d) in missing.iter().zip(self.read(&missing)?) {
+            self.cache.insert(*g, std::sync::Arc::new(d));
+            self.order.push_back(*g);
+        }
+        let out = geo_pos.iter().map(|g| self.cache[g].clone()).collect();
+        while self.order.len() > SPILL_CACHE.max(geo_pos.len()) {
+            let old = self.order.pop_front().expect("non-empty");
+            self.cache.remove(&old);
+        }
+        Ok(out)
     }
 }
 
@@ -823,7 +862,7 @@ fn write_tables(
     s: &ShardSettings,
 ) -> Result<UnitRecord, PreprocessError> {
     let id = sc.scene.id.as_str();
-    let spill = DepthSpill::build(out, sc, plan)?;
+    let mut spill = DepthSpill::build(out, sc, plan)?;
     let mut load = |geo_pos: &[usize]| spill.load(geo_pos);
     let t = &s.tables;
     let mut outputs = Vec::new();

@@ -20,6 +20,7 @@ use donkit_schemas::geom::{dot, Pose};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 /// Settings of the tables (all of them go into the manifest).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,7 +77,7 @@ impl Default for TableSettings {
 /// Loads the depth of usable frames (by position in the frame list), in
 /// the order asked; the caller decides where depth comes from (a scratch
 /// file, memory, a test).
-pub type DepthLoader<'a, E> = dyn FnMut(&[usize]) -> Result<Vec<Depth>, E> + 'a;
+pub type DepthLoader<'a, E> = dyn FnMut(&[usize]) -> Result<Vec<Arc<Depth>>, E> + 'a;
 
 /// A frame that can take part in the tables: its id, K and pose.
 #[derive(Debug, Clone)]
@@ -162,7 +163,7 @@ fn sample_pixels(
 
 /// Back-projected world points of up to `s.frames` evenly spaced frames,
 /// every `stride_px`-th pixel, for the support fit.
-fn support_points(frames: &[GeoFrame], depths: &[Depth], stride: u32) -> Vec<[f64; 3]> {
+fn support_points(frames: &[GeoFrame], depths: &[Arc<Depth>], stride: u32) -> Vec<[f64; 3]> {
     let mut pts = Vec::new();
     for (f, d) in frames.iter().zip(depths) {
         for v in (0..d.height).step_by(stride as usize) {
@@ -315,7 +316,7 @@ enum Outcome {
 fn load_batch<E>(
     need: impl Iterator<Item = usize>,
     load: &mut DepthLoader<'_, E>,
-) -> Result<BTreeMap<usize, Depth>, E> {
+) -> Result<BTreeMap<usize, Arc<Depth>>, E> {
     let mut want: Vec<usize> = need.collect();
     want.sort_unstable();
     want.dedup();

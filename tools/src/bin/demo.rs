@@ -136,6 +136,23 @@ fn run() -> anyhow::Result<ExitCode> {
         m.counts["frames_without_pose"],
         t1.elapsed().as_secs_f64()
     );
+    println!(
+        "  geometric tables: {} training pairs, {} ground-truth match pairs ({} short) in {}/geometric and {}/matches",
+        m.counts["geometric_pairs"],
+        m.counts["match_pairs"],
+        m.counts["match_shortfall"],
+        ds_dir.display(),
+        ds_dir.display()
+    );
+    if let Ok(b) = std::fs::read(ds_dir.join("folds.json")) {
+        let doc: serde_json::Value = serde_json::from_slice(&b)?;
+        for f in doc["folds"].as_array().into_iter().flatten() {
+            let names = |role: &str| -> String {
+                f[role].as_array().into_iter().flatten().filter_map(|x| x.as_str()).collect::<Vec<_>>().join(",")
+            };
+            println!("  fold {}: test {} | val {} | train {}", f["fold"], names("test"), names("val"), names("train"));
+        }
+    }
     println!("  folds: {}", ds_dir.join("folds.json").display());
     println!("  manifest: {}", ds_dir.join("manifest.json").display());
     println!("total {:.1} s", t0.elapsed().as_secs_f64());
