@@ -186,19 +186,6 @@ pub fn shard_name(scene: &str, n: usize) -> String {
     format!("shards/{scene}-{n:06}.tar")
 }
 
-fn png_rgb8(w: u32, h: u32, rgb: &[u8]) -> Vec<u8> {
-    use image::ImageEncoder;
-    let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new_with_quality(
-        &mut out,
-        image::codecs::png::CompressionType::Fast,
-        image::codecs::png::FilterType::Sub,
-    )
-    .write_image(rgb, w, h, image::ExtendedColorType::Rgb8)
-    .expect("PNG encoding into memory of a consistent buffer");
-    out
-}
-
 #[derive(Serialize)]
 struct PairJson<'a> {
     view1: &'a crate::aug::ViewParams,
@@ -233,7 +220,7 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
             let img: msg::RawImage = msg::decode(MessageKind::RawImage, &fi.color).map_err(|e| e.to_string())?;
             let v = RawImageView::new(&img).map_err(|e| e.to_string())?;
             let rgb = v.to_rgb8();
-            ("rgb.png", png_rgb8(v.width, v.height, &rgb), Some(rgb))
+            ("rgb.png", crate::render::encode_view_png(v.width, v.height, &rgb), Some(rgb))
         }
         ColorStore::Compressed(fmt) => {
             let img: msg::CompressedImage =
@@ -297,8 +284,13 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
     let mut aug = Vec::with_capacity(p as usize);
     let mut shortfalls = 0;
     let mut rendered = Vec::new();
-    // The original's pyramid, shared by the views without jitter (built on first use).
-    let mut pyramid = None;
+    // One renderer per frame (its level-of-detail atlas), shared by the P pairs.
+    let renderer = if s.render_views {
+        pixels.as_ref().map(|px| crate::render::ViewRenderer::new(rec.width, rec.height, px))
+    } else {
+        None
+    };
+    let mut view_buf = Vec::new();
     for i in 0..p {
         let mut rng = PairRng::new(s.seed, fi.scene, &rec.hash, i);
         let pair: Pair = sample_pair(&mut rng, &s.aug, rec.width, rec.height, n, s.view_tries);
@@ -316,20 +308,13 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
             serde_json::to_value(PairJson { view1: &pair.view1, view2: &pair.view2, count, tries: pair.corr.tries })
                 .expect("JSON"),
         );
-        if s.render_views {
-            if let Some(px) = &pixels {
-                for (tag, v, g) in [("a", &pair.view1, &pair.geom1), ("b", &pair.view2, &pair.geom2)] {
-                    // Jitter first, on the original (the design note's order), then one warp.
-                    let img = if v.jitter.applied {
-                        crate::render::render_view_reference(rec.width, rec.height, px, &v.jitter, g)
-                    } else {
-                        let pyr = pyramid.get_or_insert_with(|| {
-                            crate::render::Pyramid::new(crate::render::RgbF::from_rgb8(rec.width, rec.height, px), 6)
-                        });
-                        crate::render::render_view_pyr(pyr, &v.jitter, g)
-                    };
-                    rendered.push((format!("{key}.v{i}{tag}.png"), png_rgb8(g.output[0], g.output[1], &img)));
-                }
+        if let Some(r) = &renderer {
+            for (tag, v, g) in [("a", &pair.view1, &pair.geom1), ("b", &pair.view2, &pair.geom2)] {
+                // One warp of the composed matrix; the jitter (in float, with the
+                // original's contrast mean) on each warped sample: docs/DATASET_FORMAT.md.
+                r.render_into(&v.jitter, g, &mut view_buf);
+                let png = crate::render::encode_view_png(g.output[0], g.output[1], &view_buf);
+                rendered.push((format!("{key}.v{i}{tag}.png"), png));
             }
         }
     }

@@ -3,8 +3,35 @@
 //! composed matrix with bilinear sampling, trilinear over a box pyramid
 //! where the view shrinks the image (antialiasing), and fill 0 wherever the
 //! per-stage validity fails.
+//!
+//! Two renderers: [`ViewRenderer`] (module `fast`, what the pipeline uses:
+//! one prepared pyramid per frame, vectorised loops, jitter per output
+//! pixel) and [`render_view_reference`] (the literal order of the design
+//! note, float throughout, slow), which the tests hold the fast one to.
+
+mod colour;
+mod fast;
+
+pub use fast::{render_view_fast, Kernel, ViewRenderer};
 
 use crate::aug::{Jitter, ViewGeometry};
+
+/// PNG of a rendered view (rgb8): the image crate's fastest compression
+/// (fdeflate) with the Sub filter, the same settings as the frames' own
+/// `rgb.png`. One function so that the pipeline and `bench-pairs` encode alike.
+#[must_use]
+pub fn encode_view_png(width: u32, height: u32, rgb8: &[u8]) -> Vec<u8> {
+    use image::ImageEncoder;
+    let mut out = Vec::new();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut out,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::Sub,
+    )
+    .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
+    .expect("PNG encoding into memory of a consistent buffer");
+    out
+}
 
 /// A float RGB image, channels interleaved, values in [0, 1].
 #[derive(Debug, Clone, PartialEq)]

@@ -6,7 +6,9 @@ Per pair at 640x480: sample the four augmentations with torchvision's
 semantics, compose view_from_orig, draw 2048 correspondences by rejection
 (vectorised batches, per-stage validity), and optionally render both views
 (jitter on the original in float, inverse warp of every output pixel,
-per-stage validity, bilinear sampling). Prints JSON: pairs/s with and
+per-stage validity, bilinear sampling; no antialiasing pyramid) and encode
+each as PNG (Pillow, zlib level 1, the counterpart of the image crate's
+fastest setting that `bench-pairs` uses). Prints JSON: pairs/s with and
 without rendering.
 
 usage: bench_reference.py [--pairs 200] [--render-pairs 20]
@@ -17,7 +19,10 @@ import math
 import random
 import time
 
+import io
+
 import numpy as np
+from PIL import Image
 
 W, H = 640, 480
 
@@ -170,10 +175,12 @@ def main():
     for _ in range(a.render_pairs):
         v1, v2 = sample_view(rng), sample_view(rng)
         correspondences(rng_np, v1, v2)
-        render(img, v1)
-        render(img, v2)
+        for v in (v1, v2):
+            buf = io.BytesIO()
+            Image.fromarray(render(img, v)).save(buf, "PNG", compress_level=1)
     rendered = a.render_pairs / (time.perf_counter() - t)
-    print(json.dumps({"pairs_per_s": plain, "pairs_per_s_rendered": rendered, "numpy": np.__version__}))
+    print(json.dumps({"pairs_per_s": plain, "pairs_per_s_rendered": rendered, "numpy": np.__version__,
+                      "pillow": Image.__version__}))
 
 
 if __name__ == "__main__":

@@ -92,6 +92,22 @@ jitter    --image IN.png --params P.json --out OUT.png [--npy OUT.npy]
     round(x * 255) (what render.rs does) or, with --quantize torchvision,
     by F.convert_image_dtype(x, uint8) (trunc(x * 255.999)).
 
+views     --image IN.png --params CASES.json --out-dir DIR [--size 160x120]
+          [--input-out DIR/view_input.png] [--prefix view_tv_]
+
+    Full-view replay, what a user does with a pair's stored parameters:
+    IN.png (rgb8; first box-downscaled to --size with Pillow if given, and
+    then written to --input-out) -> float [0, 1] -> the colour jitter as in
+    "jitter" -> affine -> perspective -> resized crop as in "geometry", all
+    through torchvision.transforms.v2.functional (BILINEAR, fill=0,
+    antialias=True, which only matters where a crop shrinks), with the
+    parameters of every case of CASES.json (sized for the image, e.g. from
+    `preprocess aug-sample --width 160 --height 120`). A ones channel is
+    warped along with the colour. Writes DIR/<prefix>K.png as RGBA: RGB the
+    view rounded to rgb8 (round(x * 255)), alpha 255 where the ones channel
+    is exactly 1 (no tap of any stage touched fill), else 0. Also prints,
+    per case, the agreement of v2 with the v1 functional API (PSNR).
+
 selftest  [--trials 40] [--seed 0]
 
     Checks the design document's formulas against torchvision directly:
@@ -405,6 +421,85 @@ def cmd_jitter(args):
 
 
 # --------------------------------------------------------------------------
+# full-view replay (torchvision.transforms.v2.functional)
+
+
+def replay_view_v2(img, view, w, h):
+    """img: float [3, H, W] in [0, 1]. Jitter, then affine -> perspective ->
+    resized crop with v2's functional API; returns [4, Hout, Wout] (RGB and
+    the warped ones channel)."""
+    import torchvision.transforms.v2.functional as F2
+
+    j = view["jitter"]
+    if j["applied"]:
+        for op in j["order"]:
+            op = int(op)
+            if op == 0:
+                img = F2.adjust_brightness(img, float(j["brightness"]))
+            elif op == 1:
+                img = F2.adjust_contrast(img, float(j["contrast"]))
+            elif op == 2:
+                img = F2.adjust_saturation(img, float(j["saturation"]))
+            else:
+                img = F2.adjust_hue(img, float(j["hue"]))
+    img = torch.cat([img, torch.ones_like(img[:1])], dim=0)
+    fill = [0.0] * 4
+    a = view["affine"]
+    if a["applied"]:
+        img = F2.affine(img, angle=float(a["angle"]), translate=[int(t) for t in a["translate"]],
+                        scale=float(a["scale"]), shear=[float(x) for x in a["shear"]],
+                        interpolation=BILINEAR, fill=fill)
+    p = view["perspective"]
+    if p["applied"]:
+        img = F2.perspective(img, [[int(x), int(y)] for x, y in p["startpoints"]],
+                             [[int(x), int(y)] for x, y in p["endpoints"]], interpolation=BILINEAR, fill=fill)
+    cr = view["crop"]
+    size = [int(cr["size"][0]), int(cr["size"][1])]
+    if cr["applied"]:
+        img = F2.resized_crop(img, int(cr["top"]), int(cr["left"]), int(cr["height"]), int(cr["width"]), size,
+                              interpolation=BILINEAR, antialias=True)
+    elif size != [h, w]:
+        img = F2.resize(img, size, interpolation=BILINEAR, antialias=True)
+    return img
+
+
+def cmd_views(args):
+    import os
+
+    from PIL import Image
+
+    src = Image.open(args.image).convert("RGB")
+    if args.size:
+        w, h = parse_grid(args.size)
+        if src.size != (w, h):
+            src = src.resize((w, h), Image.Resampling.BOX)
+        if args.input_out:
+            src.save(args.input_out, optimize=True)
+    w, h = src.size
+    rgb8 = F.pil_to_tensor(src)
+    img = F.convert_image_dtype(rgb8, torch.float32)
+    report = []
+    for k, case in enumerate(load_cases(args.params)):
+        view = case["view"]
+        if (int(case["width"]), int(case["height"])) != (w, h):
+            raise SystemExit(f"case {k} is for {case['width']}x{case['height']}, the image is {w}x{h}")
+        out = replay_view_v2(img, view, w, h)
+        rgb = (out[:3].clamp(0, 1) * 255.0 + 0.5).floor().to(torch.uint8)
+        alpha = torch.where(out[3] >= MASK_EXACT, 255, 0).to(torch.uint8)
+        rgba = torch.cat([rgb, alpha[None]], dim=0).permute(1, 2, 0).contiguous().numpy()
+        path = os.path.join(args.out_dir, f"{args.prefix}{k}.png")
+        Image.fromarray(rgba, "RGBA").save(path, optimize=True)
+        # The v1 functional API on the same parameters, for the record.
+        v1, _, _ = warp_view(torch.cat([apply_jitter(img, view["jitter"]), torch.ones_like(img[:1])]), view, w, h)
+        both = (out[3] >= MASK_EXACT) & (v1[3] >= MASK_EXACT)
+        mse = float(((out[:3] - v1[:3]) ** 2)[:, both].mean()) if bool(both.any()) else 0.0
+        report.append({"case": k, "out": path, "valid": int((out[3] >= MASK_EXACT).sum()),
+                       "v1_vs_v2_psnr_db": None if mse == 0 else 10 * math.log10(1 / mse)})
+    print(json.dumps({"versions": versions(), "cases": report}, indent=1), file=sys.stderr)
+    return 0
+
+
+# --------------------------------------------------------------------------
 # self test: the design document's formulas against torchvision
 
 
@@ -648,12 +743,20 @@ def main():
     j.add_argument("--npy")
     j.add_argument("--case", type=int, default=0)
     j.add_argument("--quantize", choices=["round", "torchvision"], default="round")
+    v = sub.add_parser("views", help="replay full views (jitter + warps) with torchvision v2, write RGBA PNGs")
+    v.add_argument("--image", required=True)
+    v.add_argument("--params", required=True)
+    v.add_argument("--out-dir", required=True)
+    v.add_argument("--size")
+    v.add_argument("--input-out")
+    v.add_argument("--prefix", default="view_tv_")
     s = sub.add_parser("selftest", help="the design document's formulas against torchvision")
     s.add_argument("--trials", type=int, default=40)
     s.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    return {"geometry": cmd_geometry, "jitter": cmd_jitter, "selftest": cmd_selftest}[args.mode](args)
+    modes = {"geometry": cmd_geometry, "jitter": cmd_jitter, "views": cmd_views, "selftest": cmd_selftest}
+    return modes[args.mode](args)
 
 
 if __name__ == "__main__":

@@ -12,4 +12,9 @@
 //! ```
 
 pub mod cell;
+pub mod eval;
+pub mod heatmap;
+pub mod inspect;
+pub mod plot;
 pub mod simcli;
+pub mod verify;

@@ -19,6 +19,7 @@ use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 use rayon::prelude::*;
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -38,7 +39,7 @@ struct Cli {
     python: Option<String>,
 }
 
-fn frames(n: u32) -> (Vec<GeoFrame>, Vec<Depth>) {
+fn frames(n: u32) -> (Vec<GeoFrame>, Vec<Arc<Depth>>) {
     let mut s = CellSettings::default();
     s.wrist.rate_hz = f64::from(n) / donkit_sim::cell::PATH_SECONDS;
     let sim = SimScene::new(&s, &SceneSpec::sequence("bench", PathKind::Orbit, n, 3));
@@ -50,10 +51,17 @@ fn frames(n: u32) -> (Vec<GeoFrame>, Vec<Depth>) {
         .collect();
     let depths = truths
         .iter()
-        .map(|t| Depth {
-            width: t.frame.width,
-            height: t.frame.height,
-            z_m: t.frame.depth_mm().iter().map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 }).collect(),
+        .map(|t| {
+            Arc::new(Depth {
+                width: t.frame.width,
+                height: t.frame.height,
+                z_m: t
+                    .frame
+                    .depth_mm()
+                    .iter()
+                    .map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 })
+                    .collect(),
+            })
         })
         .collect();
     (geo, depths)
@@ -72,7 +80,7 @@ where
 /// Project every pixel of A into B for the first `n` pairs (i, i + 3).
 fn all_pixels(
     geo: &[GeoFrame],
-    depths: &[Depth],
+    depths: &[Arc<Depth>],
     n: usize,
     tol: &donkit_preprocess::geometric::Tolerance,
 ) -> (u64, u64) {
@@ -115,14 +123,14 @@ fn run() -> anyhow::Result<ExitCode> {
     let (geo, depths) = frames(cli.frames);
     eprintln!("rendered {} frames in {:.1} s", geo.len(), t0.elapsed().as_secs_f64());
     let s = TableSettings { match_pairs: cli.pairs, geometric_pairs: cli.pairs, ..TableSettings::default() };
-    let mut load = |pos: &[usize]| -> Result<Vec<Depth>, std::convert::Infallible> {
+    let mut load = |pos: &[usize]| -> Result<Vec<Arc<Depth>>, std::convert::Infallible> {
         Ok(pos.iter().map(|&i| depths[i].clone()).collect())
     };
     let support = scene_support(1, "bench", &geo, &mut load, &s.support)?.context("no support plane")?;
     let mut rows = Vec::new();
     let mut json = serde_json::Map::new();
     for threads in [1usize, 2] {
-        let mut load = |pos: &[usize]| -> Result<Vec<Depth>, std::convert::Infallible> {
+        let mut load = |pos: &[usize]| -> Result<Vec<Arc<Depth>>, std::convert::Infallible> {
             Ok(pos.iter().map(|&i| depths[i].clone()).collect())
         };
         let (m, tm) = timed(threads, || match_table(1, "bench", &geo, &support, &mut load, &s));

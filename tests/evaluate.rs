@@ -1,0 +1,244 @@
+//! The evaluation end to end on the simulated cell: recordings → `preprocess
+//! shard` (with folds) → match tables → the method's table for the ground
+//! truth, the image-patch baseline and random predictions. The baseline must
+//! land far from both ends: ground truth ≪ baseline ≪ random.
+//!
+//! The match tables are built here from the simulator's exact ground truth
+//! (object pixels of A visible in B, exact projection), so the figures do
+//! not depend on the producer in `preprocess`; the producer's own tables,
+//! when it writes non-empty ones, are evaluated too.
+
+use donkit_preprocess::dataset::{run, RunOptions};
+use donkit_preprocess::settings::{Pairs, ShardSettings};
+use donkit_schemas::calib::Intrinsics;
+use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::mcap_out::{write_scene, McapOptions};
+use donkit_sim::motion::PathKind;
+use donkit_sim::scene::ID_FIRST_OBJECT;
+use donkit_tools::eval::baseline::PatchSettings;
+use donkit_tools::eval::data::MatchTable;
+use donkit_tools::eval::{evaluate, write_patch_descriptors, write_plots, EvalOptions, Evaluation, Selection, Source};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+const SCENES: [(&str, PathKind, u64); 3] =
+    [("ev-a", PathKind::Orbit, 1), ("ev-b", PathKind::Zoom, 2), ("ev-c", PathKind::Twist, 3)];
+const FRAMES: u32 = 10;
+const PAIRS: usize = 16;
+const KEYPOINTS: usize = 60;
+
+fn cell() -> CellSettings {
+    let mut s = CellSettings::default();
+    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
+    s.wrist.rate_hz = 2.0; // frames 0.5 s apart: real motion between them
+    s
+}
+
+fn sims() -> Vec<SimScene> {
+    let s = cell();
+    SCENES.iter().map(|&(id, path, seed)| SimScene::new(&s, &SceneSpec::sequence(id, path, FRAMES, seed))).collect()
+}
+
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The exact match table of `sim`: PAIRS pairs, KEYPOINTS object pixels of
+/// A visible in B each; frame indices from `frames/<scene>.json` by stamp.
+fn truth_table(sim: &SimScene, dataset: &Path) -> MatchTable {
+    let id = sim.spec.id.as_str();
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dataset.join(format!("frames/{id}.json"))).unwrap()).unwrap();
+    let index_of: BTreeMap<u64, i32> = doc["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["stamp_ns"].as_u64().unwrap(), r["frame_index"].as_i64().unwrap() as i32))
+        .collect();
+    let truths: Vec<_> = (0..FRAMES).map(|i| sim.truth(i)).collect();
+    let n = FRAMES as usize;
+    let mut t = MatchTable {
+        frame_a: vec![],
+        frame_b: vec![],
+        keypoints: KEYPOINTS,
+        uv_a: vec![],
+        uv_b: vec![],
+        z_a: vec![],
+        z_b: vec![],
+        valid: vec![],
+        motion: vec![],
+    };
+    for m in 0..PAIRS {
+        let a = m % n;
+        let b = (a + 1 + (m / n) % 2) % n; // neighbours one or two frames apart
+        let (ta, tb) = (&truths[a], &truths[b]);
+        let (w, h) = (ta.frame.width as usize, ta.frame.height as usize);
+        let b_from_world = tb.world_from_camera.inverse();
+        let mut cand = Vec::new();
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                if ta.frame.object_id[i] < ID_FIRST_OBJECT {
+                    continue;
+                }
+                let pb = b_from_world.transform_point(ta.frame.world_xyz[i]);
+                let Some([ub, vb]) = tb.intrinsics.project(pb) else { continue };
+                if !((0.0..=(w - 1) as f64).contains(&ub) && (0.0..=(h - 1) as f64).contains(&vb)) {
+                    continue;
+                }
+                let j = vb.round() as usize * w + ub.round() as usize;
+                if (tb.frame.depth_m[j] - pb[2]).abs() < 0.01 {
+                    cand.push((u, v, ub, vb, ta.frame.depth_m[i], pb[2]));
+                }
+            }
+        }
+        assert!(cand.len() >= KEYPOINTS, "{id} pair {a}->{b}: only {} visible object pixels", cand.len());
+        // Partial Fisher–Yates: KEYPOINTS distinct candidates.
+        for k in 0..KEYPOINTS {
+            let r = k + (mix((m as u64) << 32 | k as u64) % (cand.len() - k) as u64) as usize;
+            cand.swap(k, r);
+        }
+        let mut ratios = Vec::new();
+        for &(u, v, ub, vb, za, zb) in &cand[..KEYPOINTS] {
+            t.uv_a.extend([u as f32, v as f32]);
+            t.uv_b.extend([ub as f32, vb as f32]);
+            t.z_a.push(za as f32);
+            t.z_b.push(zb as f32);
+            t.valid.push(true);
+            ratios.push(za / zb);
+        }
+        ratios.sort_by(f64::total_cmp);
+        let (qa, qb) = (ta.world_from_camera.rotation, tb.world_from_camera.rotation);
+        let q = qa.conjugate() * qb;
+        let mut twist = 2.0 * q.z.atan2(q.w).to_degrees();
+        while twist > 180.0 {
+            twist -= 360.0;
+        }
+        while twist <= -180.0 {
+            twist += 360.0;
+        }
+        let (za, zb) = (qa.rotate([0.0, 0.0, 1.0]), qb.rotate([0.0, 0.0, 1.0]));
+        let tilt = (za[0] * zb[0] + za[1] * zb[1] + za[2] * zb[2]).clamp(-1.0, 1.0).acos().to_degrees();
+        let zoom = f64::midpoint(ratios[(KEYPOINTS - 1) / 2], ratios[KEYPOINTS / 2]);
+        t.motion.push([twist, tilt, zoom]);
+        t.frame_a.push(index_of[&ta.stamp_ns]);
+        t.frame_b.push(index_of[&tb.stamp_ns]);
+    }
+    t
+}
+
+/// Recordings and `preprocess shard --folds 3` into `out`.
+fn dataset(rec: &Path, out: &Path) {
+    for sim in sims() {
+        write_scene(&sim, &rec.join(format!("{}.mcap", sim.spec.id.as_str())), McapOptions::default()).unwrap();
+    }
+    let mut settings = ShardSettings {
+        seed: 5,
+        pairs: Pairs::Fixed(1),
+        correspondences: 50,
+        samples_per_shard: 4,
+        folds: Some(3),
+        ..ShardSettings::default()
+    };
+    settings.tables.geometric_pairs = 0;
+    settings.tables.match_pairs = PAIRS;
+    settings.tables.match_keypoints = KEYPOINTS;
+    run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings, progress: false }).unwrap();
+}
+
+fn eval_with(out: &Path, source: Source, threads: usize) -> Evaluation {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| evaluate(&EvalOptions::new(out, source))).unwrap()
+}
+
+/// The three ends of the scale on the tables currently in `out/matches`.
+fn ladder(out: &Path, what: &str) -> (Evaluation, Evaluation, Evaluation) {
+    let truth = eval_with(out, Source::Truth, 2);
+    let patch = eval_with(out, Source::Patch(PatchSettings::default()), 2);
+    let random = eval_with(out, Source::Random { seed: 1 }, 2);
+    println!("== {what}: ground truth\n{}", truth.report.table());
+    println!("== {what}: image-patch baseline\n{}", patch.report.table());
+    println!("== {what}: random\n{}", random.report.table());
+    let (t, p, r) = (&truth.report.overall, &patch.report.overall, &random.report.overall);
+    assert_eq!((t.mean_px, t.q95_px, t.auc), (Some(0.0), Some(0.0), Some(1.0)), "{what}: truth scores perfectly");
+    assert_eq!(p.count, r.count);
+    // Far worse than the ground truth …
+    assert!(p.mean_px.unwrap() > 2.0 && p.q90_px.unwrap() > 5.0 && p.auc.unwrap() < 0.95, "{what}: {p:?}");
+    // … and far better than random.
+    assert!(r.median_px.unwrap() > 30.0, "{what}: random {r:?}");
+    assert!(p.median_px.unwrap() * 5.0 < r.median_px.unwrap(), "{what}: patch {p:?} vs random {r:?}");
+    assert!(p.pck_at(10).unwrap() > 3.0 * r.pck_at(10).unwrap(), "{what}: patch {p:?} vs random {r:?}");
+    assert!(p.auc.unwrap() > r.auc.unwrap() + 0.25, "{what}: patch {p:?} vs random {r:?}");
+    (truth, patch, random)
+}
+
+#[test]
+fn patch_baseline_lies_between_ground_truth_and_random() {
+    let rec = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    dataset(rec.path(), out.path());
+    // The producer's tables, kept for the second round.
+    let produced: Vec<(String, Option<Vec<u8>>)> = SCENES
+        .iter()
+        .map(|(id, _, _)| (id.to_string(), std::fs::read(out.path().join(format!("matches/{id}.npz"))).ok()))
+        .collect();
+    for sim in sims() {
+        let t = truth_table(&sim, out.path());
+        std::fs::write(out.path().join(format!("matches/{}.npz", sim.spec.id.as_str())), t.to_npz()).unwrap();
+    }
+    let (_, patch, _) = ladder(out.path(), "exact tables");
+    // Every fold's test scene was evaluated, one scene per fold.
+    assert_eq!(patch.report.folds.len(), 3);
+    assert!(patch.report.folds.iter().all(|f| f.scenes.len() == 1 && f.pairs == PAIRS));
+    assert_eq!(patch.report.overall.count, 3 * PAIRS * KEYPOINTS);
+    // Motion bins hold every pair exactly once (or count it as outside).
+    for m in &patch.report.motion {
+        assert_eq!(m.bins.iter().map(|b| b.pairs).sum::<usize>() + m.outside_pairs, 3 * PAIRS, "{:?}", m.motion);
+    }
+    // Same bytes on one thread.
+    let one = eval_with(out.path(), Source::Patch(PatchSettings::default()), 1);
+    assert_eq!(serde_json::to_string(&one.report).unwrap(), serde_json::to_string(&patch.report).unwrap());
+    // The descriptor-image path (files on disk) gives the in-memory baseline's errors.
+    let desc = tempfile::tempdir().unwrap();
+    let n = write_patch_descriptors(out.path(), "ev-a", &PatchSettings::default(), desc.path()).unwrap();
+    assert_eq!(n, FRAMES as usize);
+    let scene = |source| {
+        let mut o = EvalOptions::new(out.path(), source);
+        o.selection = Selection::Scenes(vec!["ev-a".into()]);
+        evaluate(&o).unwrap()
+    };
+    let from_files = scene(Source::Descriptors(desc.path().to_owned()));
+    let in_memory = scene(Source::Patch(PatchSettings::default()));
+    assert_eq!(from_files.errors_px, in_memory.errors_px);
+    let fold_of_a = patch.report.scenes.iter().find(|s| s.scene == "ev-a").unwrap();
+    assert_eq!(from_files.report.overall, fold_of_a.summary);
+    // Plots: five PNGs that decode.
+    let plots = tempfile::tempdir().unwrap();
+    let files = write_plots(&patch, plots.path()).unwrap();
+    assert_eq!(files.len(), 5);
+    for f in &files {
+        let img = image::open(f).unwrap();
+        assert_eq!((img.width(), img.height()), (720, 480), "{}", f.display());
+    }
+    // The producer's tables, where it wrote non-empty ones.
+    let mut any = false;
+    for (id, bytes) in &produced {
+        let path = out.path().join(format!("matches/{id}.npz"));
+        match bytes {
+            Some(b) if MatchTable::parse(b, &path).is_ok_and(|t| t.pairs() > 0) => {
+                std::fs::write(&path, b).unwrap();
+                any = true;
+            }
+            _ => {
+                // Keep the exact table for this scene.
+            }
+        }
+    }
+    if any {
+        ladder(out.path(), "preprocess tables");
+    } else {
+        println!("preprocess wrote no non-empty match tables: only the exact tables were evaluated");
+    }
+}
