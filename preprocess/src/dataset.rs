@@ -313,7 +313,7 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
                 // One warp of the composed matrix; the jitter (in float, with the
                 // original's contrast mean) on each warped sample: docs/DATASET_FORMAT.md.
                 r.render_into(&v.jitter, g, &mut view_buf);
-                let png = crate::render::encode_view_png(g.output[0], g.output[1], &view_buf);
+                let png = crate::render::encode_view_png_with(g.output[0], g.output[1], &view_buf, s.view_png);
                 rendered.push((format!("{key}.v{i}{tag}.png"), png));
             }
         }
@@ -961,13 +961,15 @@ fn execute(
         })
         .sum();
     let pb = progress(progress_on, total_frames, "writing");
-    let mut done = Vec::new();
-    let mut reused = 0;
-    let mut open: Option<(usize, Vec<McapFile>)> = None;
-    for (i, &(si, unit)) in units.iter().enumerate() {
-        if !owned(i) {
-            continue;
-        }
+    let mine: Vec<(usize, UnitKind)> = units.iter().enumerate().filter(|(i, _)| owned(*i)).map(|(_, u)| *u).collect();
+    // One unit at a time per worker, `UNIT_WORKERS` workers: one unit's reads
+    // and writes overlap another's compute (which runs on the rayon pool), and
+    // at most that many units hold a batch in memory. Results go to their
+    // unit's slot, so the order of the output does not depend on scheduling.
+    let results: Vec<UnitSlot> = (0..mine.len()).map(|_| std::sync::Mutex::new(None)).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    let run_unit = |si: usize, unit: UnitKind| -> Result<(UnitRecord, bool), PreprocessError> {
         let sc = &scanned[si];
         let header = &draft.scenes[si];
         let name = unit.name();
@@ -979,31 +981,62 @@ fn execute(
             if let UnitKind::Shard(n) = unit {
                 pb.inc(plan.scenes[si].shards[n].len() as u64);
             }
-            reused += 1;
-            done.push((si, r.clone()));
-            continue;
+            return Ok((r.clone(), true));
         }
-        if open.as_ref().is_none_or(|(k, _)| *k != si) {
-            let files = sc.scene.files.iter().map(|f| McapFile::open(&f.path)).collect::<Result<_, _>>()?;
-            open = Some((si, files));
-        }
-        let files = &mut open.as_mut().expect("opened").1;
         let sp = &plan.scenes[si];
         let rec = match unit {
-            UnitKind::Shard(n) => write_shard(out, sc, &sp.shards[n], n, files, s, draft.pairs_per_frame, &pb)?,
-            UnitKind::Frames => write_frames(out, sc, sp)?,
-            UnitKind::Tables => {
-                pb.set_message(format!("{} tables", sc.scene.id));
-                let r = write_tables(out, sc, sp, s)?;
-                pb.set_message("writing");
-                r
+            UnitKind::Shard(n) => {
+                let mut files: Vec<McapFile> =
+                    sc.scene.files.iter().map(|f| McapFile::open(&f.path)).collect::<Result<_, _>>()?;
+                write_shard(out, sc, &sp.shards[n], n, &mut files, s, draft.pairs_per_frame, &pb)?
             }
+            UnitKind::Frames => write_frames(out, sc, sp)?,
+            UnitKind::Tables => write_tables(out, sc, sp, s)?,
         };
-        done.push((si, rec));
-    }
+        Ok((rec, false))
+    };
+    let workers = UNIT_WORKERS.min(mine.len()).max(1);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if k >= mine.len() || failed.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let (si, unit) = mine[k];
+                let r = run_unit(si, unit);
+                if r.is_err() {
+                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+                *results[k].lock().expect("unit slot") = Some(r);
+            });
+        }
+    });
     pb.finish_and_clear();
+    let mut done = Vec::with_capacity(mine.len());
+    let mut reused = 0;
+    for ((si, _), slot) in mine.iter().zip(results) {
+        match slot.into_inner().expect("unit slot") {
+            Some(Ok((rec, was_reused))) => {
+                reused += usize::from(was_reused);
+                done.push((*si, rec));
+            }
+            Some(Err(e)) => return Err(e),
+            // Not started because an earlier unit failed; that error is returned above or below.
+            None => {}
+        }
+    }
+    if done.len() < mine.len() {
+        return Err(PreprocessError::Settings { reason: "a unit failed without an error (internal)".into() });
+    }
     Ok((done, reused))
 }
+
+/// What one unit's worker left: its record and whether it was reused, or its error.
+type UnitSlot = std::sync::Mutex<Option<Result<(UnitRecord, bool), PreprocessError>>>;
+
+/// Units in flight at once (see `execute`).
+const UNIT_WORKERS: usize = 2;
 
 /// Index, folds and manifest from the draft and every unit's record.
 fn finalize(

@@ -81,6 +81,9 @@ struct ShardArgs {
     /// Render the views into the shards.
     #[arg(long)]
     render_views: bool,
+    /// PNG encoding of rendered views: `fast` (compressed) or `stored` (4x cheaper, 3x larger).
+    #[arg(long)]
+    view_png: Option<String>,
     /// Probability of each augmentation (synthetic: 1.0; geometric baseline: 0.5).
     #[arg(long)]
     p: Option<f64>,
@@ -132,6 +135,13 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
     }
     if a.render_views {
         s.render_views = true;
+    }
+    if let Some(v) = &a.view_png {
+        s.view_png = match v.as_str() {
+            "fast" => donkit_preprocess::render::ViewPng::Fast,
+            "stored" => donkit_preprocess::render::ViewPng::Stored,
+            _ => anyhow::bail!("--view-png `{v}`: expected fast or stored"),
+        };
     }
     if let Some(p) = a.p {
         s.aug.p = [p; 4];

@@ -233,6 +233,16 @@ impl McapFile {
 
     /// Read the messages of one chunk (by its index), in file order.
     pub fn chunk_messages(&mut self, ci: &ChunkIndex) -> Result<Vec<Msg>, InputError> {
+        self.chunk_messages_where(ci, &|_| true)
+    }
+
+    /// The messages of one chunk whose ordinal `keep` accepts (the others
+    /// are decompressed but not copied).
+    pub fn chunk_messages_where(
+        &mut self,
+        ci: &ChunkIndex,
+        keep: &dyn Fn(u32) -> bool,
+    ) -> Result<Vec<Msg>, InputError> {
         let path = self.path.clone();
         let buf = read_at(&mut self.file, &path, ci.chunk_start_offset, ci.chunk_length)?;
         let corrupt =
@@ -247,6 +257,10 @@ impl McapFile {
         for r in mcap::read::ChunkReader::new(header, &data).map_err(|e| corrupt(format!("chunk: {e}")))? {
             match r.map_err(|e| corrupt(format!("inside chunk: {e}")))? {
                 Record::Message { header, data } => {
+                    if !keep(ordinal) {
+                        ordinal += 1;
+                        continue;
+                    }
                     out.push(Msg {
                         channel_id: header.channel_id,
                         log_time: header.log_time,
@@ -346,10 +360,8 @@ impl McapFile {
                     offset: *c,
                     reason: "no chunk at this offset".into(),
                 })?;
-                for m in self.chunk_messages(ci)? {
-                    if ords.contains(&m.ordinal) {
-                        found.insert((m.chunk_offset, m.ordinal), m);
-                    }
+                for m in self.chunk_messages_where(ci, &|o| ords.contains(&o))? {
+                    found.insert((m.chunk_offset, m.ordinal), m);
                 }
             }
         } else {

@@ -16,20 +16,38 @@ pub use fast::{render_view_fast, Kernel, ViewRenderer};
 
 use crate::aug::{Jitter, ViewGeometry};
 
+/// How rendered views are PNG-encoded (a setting: CPU against disk).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ViewPng {
+    /// fdeflate's fastest compression with the Sub filter (≈ 0.3 of the raw size).
+    #[default]
+    Fast,
+    /// No compression (stored deflate blocks): ≈ 4× cheaper to encode, ≈ 3× larger.
+    Stored,
+}
+
 /// PNG of a rendered view (rgb8): the image crate's fastest compression
 /// (fdeflate) with the Sub filter, the same settings as the frames' own
 /// `rgb.png`. One function so that the pipeline and `bench-pairs` encode alike.
 #[must_use]
 pub fn encode_view_png(width: u32, height: u32, rgb8: &[u8]) -> Vec<u8> {
+    encode_view_png_with(width, height, rgb8, ViewPng::Fast)
+}
+
+/// PNG of a rendered view with the chosen encoding.
+#[must_use]
+pub fn encode_view_png_with(width: u32, height: u32, rgb8: &[u8], how: ViewPng) -> Vec<u8> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
+    let (c, f) = match how {
+        ViewPng::Fast => (CompressionType::Fast, FilterType::Sub),
+        ViewPng::Stored => (CompressionType::Uncompressed, FilterType::NoFilter),
+    };
     let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new_with_quality(
-        &mut out,
-        image::codecs::png::CompressionType::Fast,
-        image::codecs::png::FilterType::Sub,
-    )
-    .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
-    .expect("PNG encoding into memory of a consistent buffer");
+    PngEncoder::new_with_quality(&mut out, c, f)
+        .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
+        .expect("PNG encoding into memory of a consistent buffer");
     out
 }
 

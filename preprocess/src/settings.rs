@@ -38,6 +38,8 @@ pub struct ShardSettings {
     pub samples_per_shard: usize,
     /// Render the views into the shards (`v{p}a.png`, `v{p}b.png`).
     pub render_views: bool,
+    /// PNG encoding of the rendered views.
+    pub view_png: crate::render::ViewPng,
     /// The augmentations.
     pub aug: AugSettings,
     /// Colour and depth pair when their stamps differ by at most this, ns.
@@ -63,6 +65,7 @@ impl Default for ShardSettings {
             view_tries: 3,
             samples_per_shard: 256,
             render_views: false,
+            view_png: crate::render::ViewPng::Fast,
             aug: AugSettings::default(),
             depth_tolerance_ns: 0,
             world_frame: None,

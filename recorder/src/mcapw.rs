@@ -50,9 +50,14 @@ impl Codec {
             Self::Zstd { level } => zstd::bulk::compress(data, level),
             Self::Lz4 { acceleration } => {
                 let level = lz4_acceleration_level(acceleration);
+                // No LZ4 frame checksums: the chunk record carries the CRC-32 of
+                // the uncompressed data, and hashing twice more costs readers
+                // as much time as decompressing.
                 let mut enc = lz4::EncoderBuilder::new()
                     .level(level)
                     .block_size(lz4::BlockSize::Max4MB)
+                    .checksum(lz4::ContentChecksum::NoChecksum)
+                    .block_checksum(lz4::liblz4::BlockChecksum::NoBlockChecksum)
                     .build(Vec::with_capacity(data.len() / 2 + 1024))?;
                 enc.write_all(data)?;
                 let (out, r) = enc.finish();

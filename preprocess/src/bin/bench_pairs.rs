@@ -11,7 +11,9 @@
 use anyhow::Context;
 use clap::Parser;
 use donkit_preprocess::aug::{sample_pair, AugSettings, Pair};
-use donkit_preprocess::render::{encode_view_png, render_view_reference, Kernel, ViewRenderer};
+use donkit_preprocess::render::{
+    encode_view_png, encode_view_png_with, render_view_reference, Kernel, ViewPng, ViewRenderer,
+};
 use donkit_preprocess::rng::PairRng;
 use rayon::prelude::*;
 use std::process::ExitCode;
@@ -63,6 +65,7 @@ fn pair(i: usize, w: u32, h: u32) -> Pair {
 enum Work {
     Correspondences,
     Views,
+    ViewsStored,
     Reference,
 }
 
@@ -76,7 +79,7 @@ fn rate(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(u32, 
         (0..frames)
             .into_par_iter()
             .map(|f| {
-                let renderer = (work == Work::Views).then(|| ViewRenderer::new(*w, *h, px));
+                let renderer = matches!(work, Work::Views | Work::ViewsStored).then(|| ViewRenderer::new(*w, *h, px));
                 let mut view = Vec::new();
                 let mut bytes = 0;
                 for i in f * per_frame..((f + 1) * per_frame).min(pairs) {
@@ -85,10 +88,13 @@ fn rate(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(u32, 
                     for (v, g) in [(&p.view1, &p.geom1), (&p.view2, &p.geom2)] {
                         match work {
                             Work::Correspondences => continue,
-                            Work::Views => renderer.as_ref().expect("renderer").render_into(&v.jitter, g, &mut view),
+                            Work::Views | Work::ViewsStored => {
+                                renderer.as_ref().expect("renderer").render_into(&v.jitter, g, &mut view);
+                            }
                             Work::Reference => view = render_view_reference(*w, *h, px, &v.jitter, g),
                         }
-                        bytes += encode_view_png(g.output[0], g.output[1], &view).len();
+                        let how = if work == Work::ViewsStored { ViewPng::Stored } else { ViewPng::Fast };
+                        bytes += encode_view_png_with(g.output[0], g.output[1], &view, how).len();
                     }
                 }
                 bytes
@@ -144,7 +150,7 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
     let mut raw_bytes = 0;
     let t_stored = time(&mut || {
         for (img, (_, g)) in out.iter().zip(&views) {
-            raw_bytes += stored_png(g.output[0], g.output[1], img).len();
+            raw_bytes += encode_view_png_with(g.output[0], g.output[1], img, ViewPng::Stored).len();
         }
     });
     let valid: usize = out.iter().map(|v| v.chunks_exact(3).filter(|p| p != &[0, 0, 0]).count()).sum();
@@ -170,20 +176,6 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
     ]
 }
 
-/// PNG without compression (for the comparison in the stage table).
-fn stored_png(w: u32, h: u32, rgb: &[u8]) -> Vec<u8> {
-    use image::ImageEncoder;
-    let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new_with_quality(
-        &mut out,
-        image::codecs::png::CompressionType::Uncompressed,
-        image::codecs::png::FilterType::NoFilter,
-    )
-    .write_image(rgb, w, h, image::ExtendedColorType::Rgb8)
-    .expect("PNG encoding into memory of a consistent buffer");
-    out
-}
-
 fn run() -> anyhow::Result<ExitCode> {
     let a = Args::parse();
     let img = match &a.image {
@@ -194,7 +186,8 @@ fn run() -> anyhow::Result<ExitCode> {
         None => frame(),
     };
     let per_frame = a.pairs_per_frame.max(1);
-    let mut rows = vec![(Work::Correspondences, a.pairs), (Work::Views, a.render_pairs)];
+    let mut rows =
+        vec![(Work::Correspondences, a.pairs), (Work::Views, a.render_pairs), (Work::ViewsStored, a.render_pairs)];
     if a.reference_pairs > 0 {
         rows.push((Work::Reference, a.reference_pairs));
     }
@@ -210,7 +203,10 @@ fn run() -> anyhow::Result<ExitCode> {
     for (work, r1, r2) in rates {
         let name = match work {
             Work::Correspondences => "correspondences only",
-            Work::Views => "+ both views rendered (jitter, one warp, antialias) and PNG-encoded",
+            Work::Views => {
+                "+ both views rendered (jitter, one warp, antialias) and PNG-encoded (`--view-png fast`, default)"
+            }
+            Work::ViewsStored => "+ both views rendered, PNG stored uncompressed (`--view-png stored`)",
             Work::Reference => "+ both views by the literal reference renderer, PNG-encoded",
         };
         println!("| {name} | {r1:.0} | {r2:.0} | {:.2}x |", r2 / r1);
