@@ -31,7 +31,14 @@ struct Frame {
 
 /// Write a sequence recording: colour (passed through compressed), 16UC1
 /// depth, the calibration, and the camera pose on /tf at each image stamp.
-fn write_recording(path: &Path, id: &str, k: &Intrinsics, frames: &[Frame], d: &[f64]) {
+fn write_recording(
+    path: &Path,
+    id: &str,
+    k: &Intrinsics,
+    frames: &[Frame],
+    d: &[f64],
+    extra_tf: &[msg::FrameTransform],
+) {
     let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
     let record = SceneRecord::new(SceneId::parse(id).unwrap(), SceneKind::Sequence);
     w.write_metadata(&mcap::records::Metadata { name: SCENE_RECORD.into(), metadata: record.to_map() }).unwrap();
@@ -60,8 +67,9 @@ fn write_recording(path: &Path, id: &str, k: &Intrinsics, frames: &[Frame], d: &
     for (i, f) in frames.iter().enumerate() {
         let t = t0 + 100_000_000 * (i as u64 + 1);
         let stamp = Some(donkit_schemas::timestamp_from_ns(t));
-        let tf =
-            msg::FrameTransforms { transforms: vec![f.world_from_camera.to_frame_transform("world", frame_id, t)] };
+        let mut transforms = vec![f.world_from_camera.to_frame_transform("world", frame_id, t)];
+        transforms.extend(extra_tf.iter().cloned());
+        let tf = msg::FrameTransforms { transforms };
         put(&mut w, c_tf, i as u32, t, &msg::encode(&tf));
         let img = msg::CompressedImage {
             timestamp: stamp,
@@ -203,7 +211,7 @@ fn check(id: &str, k: &Intrinsics, frames: &[Frame], tolerance: donkit_preproces
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     std::fs::create_dir_all(&rec).unwrap();
-    write_recording(&rec.join(format!("{id}.mcap")), id, k, frames, &[]);
+    write_recording(&rec.join(format!("{id}.mcap")), id, k, frames, &[], &[]);
     let mut s = ShardSettings { pairs: Pairs::Fixed(1), correspondences: 64, ..ShardSettings::default() };
     s.tables.tolerance = tolerance;
     s.tables.min_baseline_m = 0.0;
@@ -252,14 +260,19 @@ fn distorted_or_mismatched_calibrations_are_clear_errors_naming_file_and_frame()
     let s = ShardSettings { pairs: Pairs::Fixed(1), correspondences: 16, ..ShardSettings::default() };
     let go =
         || run(&RunOptions { inputs: vec![rec.clone()], output: out.clone(), settings: s.clone(), progress: false });
-    write_recording(&rec.join("redwood.mcap"), "redwood", &k, &frames[..2], &[0.1, 0.0, 0.0, 0.0, 0.0]);
+    write_recording(&rec.join("redwood.mcap"), "redwood", &k, &frames[..2], &[0.1, 0.0, 0.0, 0.0, 0.0], &[]);
     let e = go().unwrap_err().to_string();
     assert!(e.contains("redwood.mcap") && e.contains("/wrist_camera/color/image") && e.contains("frame 0"), "{e}");
     assert!(e.to_lowercase().contains("distort"), "{e}");
     assert!(!out.join("manifest.json").exists(), "nothing is marked complete");
     // K for another image size.
     let small = Intrinsics::new(320, 240, 262.5, 262.5, 159.5, 119.5);
-    write_recording(&rec.join("redwood.mcap"), "redwood", &small, &frames[..2], &[]);
+    write_recording(&rec.join("redwood.mcap"), "redwood", &small, &frames[..2], &[], &[]);
     let e = go().unwrap_err().to_string();
     assert!(e.contains("is for 320x240 images but the image is 640x480") && e.contains("frame 0"), "{e}");
+    // A transform tree with two roots and no world frame set (geometry.md: an error).
+    let marker = Pose::new(Quat::IDENTITY, [0.0, 0.0, 1.0]).to_frame_transform("map", "marker", 1);
+    write_recording(&rec.join("redwood.mcap"), "redwood", &k, &frames[..2], &[], &[marker]);
+    let e = go().unwrap_err().to_string();
+    assert!(e.contains("redwood.mcap") && e.contains("world_frame") && e.to_lowercase().contains("root"), "{e}");
 }

@@ -107,7 +107,7 @@ pub struct SceneEntry {
 /// What one unit of work produced (kept for reuse and for merging partitions).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct UnitRecord {
-    /// `shard-NNNNNN`, `frames`, `geometric` or `matches`.
+    /// `shard-NNNNNN`, `frames` or `tables`.
     pub unit: String,
     /// Its files.
     pub outputs: Vec<OutputFile>,
@@ -430,23 +430,32 @@ fn progress(enabled: bool, len: u64, msg: &str) -> indicatif::ProgressBar {
     pb
 }
 
-/// Resolve the poses of a sequence scene's frames through its transform tree.
-fn resolve_poses(scan: &mut ScanResult, tf: &mut TransformBuffer, s: &ShardSettings) -> BTreeMap<String, u64> {
+/// Resolve the poses of a sequence scene's frames through its transform
+/// tree. A tree with several roots and no `world_frame` setting is an
+/// error (geometry.md), naming the scene's first file.
+fn resolve_poses(
+    scene: &Scene,
+    scan: &mut ScanResult,
+    tf: &mut TransformBuffer,
+    s: &ShardSettings,
+) -> Result<BTreeMap<String, u64>, InputError> {
     let mut no_pose: BTreeMap<String, u64> = BTreeMap::new();
     if tf.is_empty() {
         if !scan.frames.is_empty() {
             no_pose.insert("no transforms in the scene".into(), scan.frames.len() as u64);
         }
-        return no_pose;
+        return Ok(no_pose);
     }
     let world = match tf.world(s.world_frame.as_deref()) {
         Ok(w) => w,
         Err(e) => {
-            no_pose.insert(e.to_string(), scan.frames.len() as u64);
-            for f in &mut scan.frames {
-                f.pose_error = Some(e.to_string());
-            }
-            return no_pose;
+            return Err(InputError::Scene {
+                path: scene.files[0].path.clone(),
+                reason: format!(
+                    "scene `{}`: the world frame of its transform tree: {e} (choose one with the `world_frame` setting)",
+                    scene.id
+                ),
+            });
         }
     };
     for f in &mut scan.frames {
@@ -465,7 +474,7 @@ fn resolve_poses(scan: &mut ScanResult, tf: &mut TransformBuffer, s: &ShardSetti
             }
         }
     }
-    no_pose
+    Ok(no_pose)
 }
 
 /// A scanned scene, ready to write.
@@ -493,8 +502,11 @@ pub fn scan_all(
         .map(|scene| {
             let mut tf = TransformBuffer::default();
             let mut sc = scan(&scene, s.depth_tolerance_ns, &mut tf)?;
-            let no_pose =
-                if scene.kind == SceneKind::Sequence { resolve_poses(&mut sc, &mut tf, s) } else { BTreeMap::new() };
+            let no_pose = if scene.kind == SceneKind::Sequence {
+                resolve_poses(&scene, &mut sc, &mut tf, s)?
+            } else {
+                BTreeMap::new()
+            };
             pb.inc(1);
             Ok(ScannedScene { scene, scan: sc, tf, no_pose })
         })
@@ -755,7 +767,7 @@ impl DepthSpill {
         let mut offset = 0u64;
         for (fi, input) in sc.scene.files.iter().enumerate() {
             let mut f = McapFile::open(&input.path)?;
-            f.for_each_message(|ch, m| {
+            f.for_each_message_where(&|c, o| want.contains_key(&(fi, c, o)), |ch, m| {
                 let Some(&g) = want.get(&(fi, m.chunk_offset, m.ordinal)) else { return Ok(()) };
                 let bad = |reason: String| InputError::BadMessage {
                     path: input.path.clone(),
@@ -933,7 +945,7 @@ fn make_draft(scanned: &[ScannedScene], plan: &Plan, s: &ShardSettings, p: u32, 
         nsamples: plan.scenes.iter().map(|sp| sp.shards.iter().map(Vec::len).collect()).collect(),
         cross_scene_duplicates: crate::scan::cross_scene_duplicates(&scan_refs),
         warnings,
-        folds: s.folds.and_then(|k| crate::plan::folds_doc(plan, scanned, k)),
+        folds: s.folds.and_then(|k| crate::plan::folds_doc(plan, scanned, k, s.tables.geometric_pairs > 0)),
     }
 }
 

@@ -287,12 +287,24 @@ impl McapFile {
     /// Visit every message in file order, one chunk in memory at a time.
     pub fn for_each_message(
         &mut self,
+        each: impl FnMut(&ChannelInfo, Msg) -> Result<(), InputError>,
+    ) -> Result<(), InputError> {
+        self.for_each_message_where(&|_, _| true, each)
+    }
+
+    /// Visit the messages at (chunk offset, ordinal) that `keep` accepts, in
+    /// file order; in indexed files the others are not copied. (Unindexed
+    /// files are read linearly and `keep` sees `u64::MAX` as the chunk.)
+    pub fn for_each_message_where(
+        &mut self,
+        keep: &dyn Fn(u64, u32) -> bool,
         mut each: impl FnMut(&ChannelInfo, Msg) -> Result<(), InputError>,
     ) -> Result<(), InputError> {
         if self.indexed {
             let chunks = self.chunks.clone();
             for ci in &chunks {
-                for m in self.chunk_messages(ci)? {
+                let offset = ci.chunk_start_offset;
+                for m in self.chunk_messages_where(ci, &|o| keep(offset, o))? {
                     let ch = self.channel(m.channel_id, m.chunk_offset)?;
                     each(&ch, m)?;
                 }
@@ -319,6 +331,10 @@ impl McapFile {
                         offset: 0,
                         reason: format!("message on unknown channel {}", header.channel_id),
                     })?;
+                    if !keep(u64::MAX, ordinal) {
+                        ordinal += 1;
+                        return Ok(());
+                    }
                     let m = Msg {
                         channel_id: header.channel_id,
                         log_time: header.log_time,

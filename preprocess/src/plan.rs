@@ -1,7 +1,8 @@
 //! The plan of a run, computed from the scan alone and identical on every
 //! machine: which frames go to which shard, which frames can enter the
-//! geometric tables, the units of work (one per shard, frame table,
-//! geometric table and match table) and which partition owns each, and
+//! geometric tables, the units of work (one per shard, per frame table,
+//! and one per scene for its geometric pairs and match table) and which
+//! partition owns each, and
 //! the folds with every file each role needs.
 //!
 //! Because the plan depends only on the inputs and the settings, `--partition
@@ -262,32 +263,34 @@ pub fn make_plan(scanned: &[ScannedScene], s: &ShardSettings) -> Result<Plan, Pr
 /// `folds.json`: per fold the ids of each role and the shard and table
 /// files each role needs.
 #[must_use]
-pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32) -> Option<serde_json::Value> {
+pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool) -> Option<serde_json::Value> {
     let folds = plan.folds.as_ref()?;
     // Item (scene id, or stills group name) → its shards and tables.
-    let mut files: BTreeMap<String, (Vec<String>, Vec<String>)> = BTreeMap::new();
+    let mut files: BTreeMap<String, [Vec<String>; 3]> = BTreeMap::new();
     for (sc, p) in scanned.iter().zip(&plan.scenes) {
         let id = sc.scene.id.to_string();
-        let mut tables = Vec::new();
+        let (mut tables, mut geo) = (Vec::new(), Vec::new());
         if p.units.contains(&UnitKind::Tables) {
             tables.push(format!("matches/{id}.npz"));
+            if geometric {
+                geo.push(format!("geometric/{id}.npz"));
+            }
         }
         let mine: Vec<&crate::plan::StillsGroup> = plan.groups.iter().filter(|g| g.scene == id).collect();
         if mine.is_empty() {
             let shards = (0..p.shards.len()).map(|n| shard_name(&id, n)).collect();
-            files.insert(id, (shards, tables));
+            files.insert(id, [shards, tables, geo]);
         } else {
             for g in mine {
                 let mut shards: Vec<usize> = g.frames.iter().map(|&f| p.shard_of[f]).collect();
                 shards.dedup();
-                files.insert(g.name.clone(), (shards.into_iter().map(|n| shard_name(&id, n)).collect(), Vec::new()));
+                let shards = shards.into_iter().map(|n| shard_name(&id, n)).collect();
+                files.insert(g.name.clone(), [shards, Vec::new(), Vec::new()]);
             }
         }
     }
     let of = |ids: &[String], which: usize| -> Vec<String> {
-        ids.iter()
-            .flat_map(|i| files.get(i).map(|f| if which == 0 { f.0.clone() } else { f.1.clone() }).unwrap_or_default())
-            .collect()
+        ids.iter().flat_map(|i| files.get(i).map(|f| f[which].clone()).unwrap_or_default()).collect()
     };
     let list: Vec<serde_json::Value> = folds
         .iter()
@@ -299,6 +302,7 @@ pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32) -> Option<serde_
                 "test": f.test,
                 "shards": { "train": of(&f.train, 0), "val": of(&f.val, 0), "test": of(&f.test, 0) },
                 "matches": { "train": of(&f.train, 1), "val": of(&f.val, 1), "test": of(&f.test, 1) },
+                "geometric": { "train": of(&f.train, 2), "val": of(&f.val, 2), "test": of(&f.test, 2) },
             })
         })
         .collect();

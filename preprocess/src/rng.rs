@@ -1,5 +1,5 @@
 //! The portable generator of the augmentations: ChaCha12 keyed per pair by
-//! blake3(seed ‖ scene ‖ frame hash ‖ pair index), so a frame's pairs do not
+//! blake3("donkit-aug-v1" ‖ seed ‖ scene ‖ frame hash ‖ pair index), so a frame's pairs do not
 //! depend on which other frames exist, on thread scheduling or on how the
 //! run was partitioned.
 //!

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 /// Dataset format version: bumped on any change of layout, names, dtypes or
 /// semantics of the outputs (dataset.md and docs/DATASET_FORMAT.md).
-pub const DATASET_FORMAT_VERSION: u32 = 1;
+pub const DATASET_FORMAT_VERSION: u32 = 2;
 
 /// Pairs per frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
