@@ -15,8 +15,20 @@ use donkit_schemas::topics::{CameraTopics, TF};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-fn data() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
+/// The shared sequences: `$DONKIT_SHARED_DATA`, else `../shared/data` next
+/// to the repository, else `/work/shared/data`. `None` (the test says it is
+/// skipped) when none exists.
+fn data() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var_os("DONKIT_SHARED_DATA").map(PathBuf::from),
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")),
+        Some(PathBuf::from("/work/shared/data")),
+    ];
+    let found = candidates.into_iter().flatten().find(|p| p.join("redwood_rgbd").is_dir());
+    if found.is_none() {
+        eprintln!("skipped: the shared RGB-D sequences were not found (set DONKIT_SHARED_DATA)");
+    }
+    found
 }
 
 /// One registered RGB-D frame as the converters read it.
@@ -94,8 +106,8 @@ fn write_recording(
 
 /// Redwood: JPEG colour, 16-bit PNG depth in mm, K from camera_primesense.json
 /// (column-major), trajectory.log with camera-to-world 4×4 per frame.
-fn redwood() -> (Intrinsics, Vec<Frame>) {
-    let dir = data().join("redwood_rgbd");
+fn redwood(data: &Path) -> (Intrinsics, Vec<Frame>) {
+    let dir = data.join("redwood_rgbd");
     let cam: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.join("camera_primesense.json")).unwrap()).unwrap();
     let m: Vec<f64> = cam["intrinsic_matrix"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
@@ -131,8 +143,8 @@ fn redwood() -> (Intrinsics, Vec<Frame>) {
 
 /// Kinect (slambook2 ch5): PNG colour, big-endian 16-bit PGM depth in mm,
 /// pose.txt "tx ty tz qx qy qz qw" camera-to-world.
-fn kinect() -> (Intrinsics, Vec<Frame>) {
-    let dir = data().join("kinect_rgbd");
+fn kinect(data: &Path) -> (Intrinsics, Vec<Frame>) {
+    let dir = data.join("kinect_rgbd");
     let k = Intrinsics::new(640, 480, 518.0, 519.0, 325.5, 253.5);
     let poses = std::fs::read_to_string(dir.join("pose.txt")).unwrap();
     let frames = poses
@@ -239,20 +251,23 @@ fn check(id: &str, k: &Intrinsics, frames: &[Frame], tolerance: donkit_preproces
 
 #[test]
 fn redwood_living_room_colours_agree_at_matches() {
-    let (k, frames) = redwood();
+    let Some(d) = data() else { return };
+    let (k, frames) = redwood(&d);
     check("redwood", &k, &frames, donkit_preprocess::geometric::Tolerance::default());
 }
 
 #[test]
 fn kinect_colours_agree_at_matches() {
-    let (k, frames) = kinect();
+    let Some(d) = data() else { return };
+    let (k, frames) = kinect(&d);
     // A real structured-light sensor with approximate poses: a looser tolerance.
     check("kinect", &k, &frames, donkit_preprocess::geometric::Tolerance { t0_m: 0.02, k_per_m: 0.01 });
 }
 
 #[test]
 fn distorted_or_mismatched_calibrations_are_clear_errors_naming_file_and_frame() {
-    let (k, frames) = redwood();
+    let Some(d) = data() else { return };
+    let (k, frames) = redwood(&d);
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     std::fs::create_dir_all(&rec).unwrap();
