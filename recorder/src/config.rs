@@ -109,7 +109,7 @@ impl Default for RecorderConfig {
             chunk_size_bytes: 8 << 20,
             split_size_bytes: 4 << 30,
             split_duration_s: 3600,
-            queue_bytes: 128 << 20,
+            queue_bytes: 100 << 20,
             small_reserve_bytes: 8 << 20,
             small_message_bytes: 64 << 10,
             overflow: OverflowPolicy::Block,
