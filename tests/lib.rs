@@ -109,3 +109,24 @@ pub fn first_record_name(path: &Path) -> Option<String> {
         _ => None,
     }
 }
+
+/// Every file under `dir` (relative path → bytes), for byte-identity checks.
+///
+/// # Panics
+/// If the directory cannot be read.
+#[must_use]
+pub fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut m = BTreeMap::new();
+    let mut stack = vec![dir.to_owned()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).expect("readable directory") {
+            let p = e.expect("directory entry").path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                m.insert(p.strip_prefix(dir).expect("under dir").to_owned(), std::fs::read(&p).expect("readable file"));
+            }
+        }
+    }
+    m
+}

@@ -10,8 +10,9 @@ use donkit_schemas::meta::SceneRole;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
+use donkit_tests::all_bytes;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn cell() -> CellSettings {
     let mut s = CellSettings::default();
@@ -35,22 +36,6 @@ fn settings() -> ShardSettings {
     s.tables.geometric_pairs = 10;
     s.tables.geometric_correspondences = 100;
     s
-}
-
-fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(p.strip_prefix(dir).unwrap().to_owned(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
 }
 
 fn opts(rec: &Path, out: &Path, s: ShardSettings) -> RunOptions {

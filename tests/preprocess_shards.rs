@@ -9,9 +9,9 @@ use donkit_schemas::calib::Intrinsics;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
-use donkit_tests::run_python;
+use donkit_tests::{all_bytes, run_python};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn cell() -> CellSettings {
     let mut s = CellSettings::default();
@@ -56,22 +56,6 @@ fn run_with(inputs: &Path, out: &Path, s: ShardSettings, threads: usize) -> Mani
         run(&RunOptions { inputs: vec![inputs.to_owned()], output: out.to_owned(), settings: s, progress: false })
     })
     .unwrap()
-}
-
-fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut m = BTreeMap::new();
-    let mut stack = vec![dir.to_owned()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                m.insert(p.strip_prefix(dir).unwrap().to_owned(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    m
 }
 
 #[test]

@@ -125,7 +125,7 @@ fn gray(r: f32, g: f32, b: f32) -> f32 {
     0.2989 * r + 0.587 * g + 0.114 * b
 }
 
-fn rgb2hsv(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
+pub(crate) fn rgb2hsv(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     // torchvision `_rgb2hsv`.
     let maxc = r.max(g).max(b);
     let minc = r.min(g).min(b);
@@ -142,7 +142,7 @@ fn rgb2hsv(r: f32, g: f32, b: f32) -> (f32, f32, f32) {
     (h, s, maxc)
 }
 
-fn hsv2rgb(h: f32, s: f32, v: f32) -> (f32, f32, f32) {
+pub(crate) fn hsv2rgb(h: f32, s: f32, v: f32) -> (f32, f32, f32) {
     // torchvision `_hsv2rgb`.
     let i = (h * 6.0).floor();
     let f = h * 6.0 - i;

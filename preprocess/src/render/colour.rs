@@ -185,35 +185,12 @@ pub(crate) fn gray_sum(r: &[f32], g: &[f32], b: &[f32]) -> f64 {
 mod tests {
     use super::*;
 
-    /// torchvision's `_rgb2hsv` → shift → `_hsv2rgb`, written literally.
+    /// torchvision's `_rgb2hsv` → shift → `_hsv2rgb`: the reference renderer's literal formulas.
     fn hue_literal(c: [f32; 3], shift: f32) -> [f32; 3] {
-        let [r, g, b] = c;
-        let maxc = r.max(g).max(b);
-        let minc = r.min(g).min(b);
-        let eqc = maxc == minc;
-        let cr = maxc - minc;
-        let s = cr / if eqc { 1.0 } else { maxc };
-        let crd = if eqc { 1.0 } else { cr };
-        let (rc, gc, bc) = ((maxc - r) / crd, (maxc - g) / crd, (maxc - b) / crd);
-        let hr = if maxc == r { bc - gc } else { 0.0 };
-        let hg = if maxc == g && maxc != r { 2.0 + rc - bc } else { 0.0 };
-        let hb = if maxc != g && maxc != r { 4.0 + gc - rc } else { 0.0 };
-        let h = ((hr + hg + hb) / 6.0 + 1.0).rem_euclid(1.0);
+        let (h, s, v) = crate::render::rgb2hsv(c[0], c[1], c[2]);
         let h = (h + shift).rem_euclid(1.0);
-        let i = (h * 6.0).floor();
-        let f = h * 6.0 - i;
-        let v = maxc;
-        let p = (v * (1.0 - s)).clamp(0.0, 1.0);
-        let q = (v * (1.0 - s * f)).clamp(0.0, 1.0);
-        let t = (v * (1.0 - s * (1.0 - f))).clamp(0.0, 1.0);
-        match (i as i32).rem_euclid(6) {
-            0 => [v, t, p],
-            1 => [q, v, p],
-            2 => [p, v, t],
-            3 => [p, q, v],
-            4 => [t, p, v],
-            _ => [v, p, q],
-        }
+        let (r, g, b) = crate::render::hsv2rgb(h, s, v);
+        [r, g, b]
     }
 
     #[test]
