@@ -74,7 +74,11 @@ fn write_recording(
     };
     let t0 = 1_000_000_000u64;
     let mut cal = k.to_calibration(frame_id, t0);
-    cal.d = d.to_vec();
+    if !d.is_empty() {
+        // A lens model that is not implemented (plumb_bob and rational_polynomial are).
+        cal.d = d.to_vec();
+        cal.distortion_model = "equidistant".into();
+    }
     put(&mut w, c_info, 0, t0, &msg::encode(&cal));
     for (i, f) in frames.iter().enumerate() {
         let t = t0 + 100_000_000 * (i as u64 + 1);
@@ -265,7 +269,7 @@ fn kinect_colours_agree_at_matches() {
 }
 
 #[test]
-fn distorted_or_mismatched_calibrations_are_clear_errors_naming_file_and_frame() {
+fn unknown_lens_models_or_mismatched_calibrations_are_clear_errors_naming_file_and_frame() {
     let Some(d) = data() else { return };
     let (k, frames) = redwood(&d);
     let dir = tempfile::tempdir().unwrap();
@@ -275,10 +279,10 @@ fn distorted_or_mismatched_calibrations_are_clear_errors_naming_file_and_frame()
     let s = ShardSettings { pairs: Pairs::Fixed(1), correspondences: 16, ..ShardSettings::default() };
     let go =
         || run(&RunOptions { inputs: vec![rec.clone()], output: out.clone(), settings: s.clone(), progress: false });
-    write_recording(&rec.join("redwood.mcap"), "redwood", &k, &frames[..2], &[0.1, 0.0, 0.0, 0.0, 0.0], &[]);
+    write_recording(&rec.join("redwood.mcap"), "redwood", &k, &frames[..2], &[0.1, 0.0, 0.0, 0.0], &[]);
     let e = go().unwrap_err().to_string();
-    assert!(e.contains("redwood.mcap") && e.contains("/wrist_camera/color/image") && e.contains("frame 0"), "{e}");
-    assert!(e.to_lowercase().contains("distort"), "{e}");
+    assert!(e.contains("redwood.mcap") && e.contains("/wrist_camera/color/camera_info"), "{e}");
+    assert!(e.contains("unknown model `equidistant`"), "{e}");
     assert!(!out.join("manifest.json").exists(), "nothing is marked complete");
     // K for another image size.
     let small = Intrinsics::new(320, 240, 262.5, 262.5, 159.5, 119.5);

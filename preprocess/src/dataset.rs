@@ -17,7 +17,6 @@ use crate::tar;
 use crate::tf::TransformBuffer;
 use donkit_schemas::image::RawImageView;
 use donkit_schemas::meta::SceneKind;
-use donkit_schemas::msg::{self, MessageKind};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -217,14 +216,13 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
     // Colour: compressed bytes pass through; raw pixels become PNG.
     let (rgb_name, rgb_bytes, pixels): (&str, Vec<u8>, Option<Vec<u8>>) = match rec.store {
         ColorStore::Raw => {
-            let img: msg::RawImage = msg::decode(MessageKind::RawImage, &fi.color).map_err(|e| e.to_string())?;
+            let img = crate::msgs::raw_image(rec.codec, &fi.color)?;
             let v = RawImageView::new(&img).map_err(|e| e.to_string())?;
             let rgb = v.to_rgb8();
             ("rgb.png", crate::render::encode_view_png(v.width, v.height, &rgb), Some(rgb))
         }
         ColorStore::Compressed(fmt) => {
-            let img: msg::CompressedImage =
-                msg::decode(MessageKind::CompressedImage, &fi.color).map_err(|e| e.to_string())?;
+            let img = crate::msgs::compressed_image(rec.codec, &fi.color)?;
             let name = if fmt.extension() == "png" { "rgb.png" } else { "rgb.jpg" };
             let pixels = if s.render_views {
                 let dynimg = image::load_from_memory(&img.data).map_err(|e| format!("undecodable image: {e}"))?;
@@ -238,7 +236,8 @@ fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltS
     members.push((format!("{key}.{rgb_name}"), rgb_bytes));
     let mut depth_unit = None;
     if let Some(d) = &fi.depth {
-        let img: msg::RawImage = msg::decode(MessageKind::RawImage, d).map_err(|e| e.to_string())?;
+        let codec = rec.depth.map_or(rec.codec, |d| d.codec);
+        let img = crate::msgs::raw_image(codec, d)?;
         let dv = RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| e.to_string())?;
         if dv.width() != rec.width || dv.height() != rec.height {
             return Err(format!(
@@ -495,7 +494,7 @@ pub fn scan_all(
     s: &ShardSettings,
     progress_on: bool,
 ) -> Result<(Vec<ScannedScene>, Vec<Warning>), PreprocessError> {
-    let (scenes, warnings) = discover(inputs)?;
+    let (scenes, warnings) = discover(inputs, &s.topics, s.scene_map.as_ref())?;
     let pb = progress(progress_on, scenes.len() as u64, "scanning");
     let scanned: Vec<Result<ScannedScene, InputError>> = scenes
         .into_par_iter()
@@ -775,7 +774,8 @@ impl DepthSpill {
                     log_time_ns: m.log_time,
                     reason: format!("depth of frame {}: {reason}", plan.geo[g].frame_index),
                 };
-                let img: msg::RawImage = msg::decode(MessageKind::RawImage, &m.data).map_err(|e| bad(e.to_string()))?;
+                let codec = sc.scan.frames[plan.geo[g].frame_index].depth.expect("usable frames have depth").codec;
+                let img = crate::msgs::raw_image(codec, &m.data).map_err(&bad)?;
                 let v =
                     RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad(e.to_string()))?;
                 let bytes = v.packed_native();

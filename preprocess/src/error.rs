@@ -36,6 +36,24 @@ pub enum InputError {
         /// What is wrong.
         reason: String,
     },
+    /// A scene in which no topic is a colour image.
+    #[error("{path}: scene `{scene}`: no colour image topic matches our conventions, the realsense-ros or zivid-ros defaults, or --color-topic; the recording has: {topics}")]
+    NoStreams {
+        /// The (first) file of the scene.
+        path: PathBuf,
+        /// The scene.
+        scene: String,
+        /// Its topics and their types.
+        topics: String,
+    },
+    /// A rosbag2 bag directory that cannot be read.
+    #[error("{path}: {reason}")]
+    Bag {
+        /// The bag's metadata file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// A bad `scene` record.
     #[error("{path}: scene record: {reason}")]
     Scene {

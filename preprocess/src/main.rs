@@ -93,6 +93,24 @@ struct ShardArgs {
     /// k-fold splits over the scenes (writes folds.json).
     #[arg(long)]
     folds: Option<u32>,
+    /// Scene map (TOML, `[[scene]]` tables with `input` and any of `id`, `kind`, `role`).
+    #[arg(long, value_name = "FILE")]
+    scenes: Option<PathBuf>,
+    /// The colour image topic, for drivers whose topic names are not known.
+    #[arg(long, value_name = "TOPIC")]
+    color_topic: Option<String>,
+    /// The depth topic registered to the colour image.
+    #[arg(long, value_name = "TOPIC")]
+    depth_topic: Option<String>,
+    /// The colour calibration topic (CameraInfo or CameraCalibration).
+    #[arg(long, value_name = "TOPIC")]
+    camera_info_topic: Option<String>,
+    /// The camera's name in the dataset (default: the namespace of the colour topic).
+    #[arg(long)]
+    camera_name: Option<String>,
+    /// Colour and depth pair when their stamps differ by at most this (ms; default 0: equal stamps).
+    #[arg(long)]
+    depth_tolerance_ms: Option<f64>,
     /// Process only partition I of N (0-based) for a batch scheduler; run `merge` when all are done.
     #[arg(long, value_name = "I/N")]
     partition: Option<Partition>,
@@ -151,6 +169,23 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
     }
     if a.folds.is_some() {
         s.folds = a.folds;
+    }
+    if let Some(p) = &a.scenes {
+        s.scene_map = Some(donkit_preprocess::scene::SceneMap::load(p)?);
+    }
+    for (field, flag) in [
+        (&mut s.topics.color, &a.color_topic),
+        (&mut s.topics.depth, &a.depth_topic),
+        (&mut s.topics.camera_info, &a.camera_info_topic),
+        (&mut s.topics.camera, &a.camera_name),
+    ] {
+        if flag.is_some() {
+            field.clone_from(flag);
+        }
+    }
+    if let Some(ms) = a.depth_tolerance_ms {
+        anyhow::ensure!(ms >= 0.0 && ms.is_finite(), "--depth-tolerance-ms {ms}: must be ≥ 0");
+        s.depth_tolerance_ns = (ms * 1e6).round() as u64;
     }
     Ok(s)
 }

@@ -4,11 +4,12 @@
 
 use crate::error::InputError;
 use crate::mcapread::{ChannelInfo, McapFile, Msg};
+use crate::msgs::{self, Codec};
 use crate::scene::Scene;
 use crate::tf::TransformBuffer;
-use donkit_schemas::calib::Intrinsics;
+use donkit_schemas::calib::{Distortion, Intrinsics};
 use donkit_schemas::image::{compressed_format, frame_hash_compressed, frame_hash_raw, CompressedFormat, RawImageView};
-use donkit_schemas::msg::{self, MessageKind};
+use donkit_schemas::msg;
 use donkit_schemas::topics::StreamRole;
 use std::collections::{BTreeMap, HashMap};
 
@@ -37,6 +38,8 @@ pub enum ColorStore {
 pub struct DepthRef {
     /// Where.
     pub loc: Loc,
+    /// How the message is encoded.
+    pub codec: Codec,
     /// Unit.
     pub unit: donkit_schemas::image::DepthUnit,
     /// Size.
@@ -54,6 +57,8 @@ pub struct Calib {
     pub k: [f64; 9],
     /// Distortion coefficients.
     pub d: Vec<f64>,
+    /// Lens model name (`plumb_bob`, `rational_polynomial`).
+    pub model: String,
     /// Image size.
     pub width: u32,
     /// Image size.
@@ -61,13 +66,14 @@ pub struct Calib {
 }
 
 impl Calib {
-    /// Undistorted pinhole intrinsics, or why not.
+    /// Pinhole intrinsics with the lens model, or why not.
     pub fn intrinsics(&self) -> Result<Intrinsics, donkit_schemas::calib::CalibError> {
         Intrinsics::from_calibration(&msg::CameraCalibration {
             width: self.width,
             height: self.height,
             k: self.k.to_vec(),
             d: self.d.clone(),
+            distortion_model: self.model.clone(),
             ..Default::default()
         })
     }
@@ -78,6 +84,8 @@ impl Calib {
 pub struct FrameRec {
     /// Where the colour message is.
     pub loc: Loc,
+    /// How the colour message is encoded.
+    pub codec: Codec,
     /// Topic.
     pub topic: String,
     /// Camera name (first topic segment).
@@ -135,6 +143,8 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
     let mut depths: HashMap<(String, u64), DepthRef> = HashMap::new();
     let mut calibs: HashMap<String, Vec<Calib>> = HashMap::new();
     let mut triggers: HashMap<String, Vec<(u64, String)>> = HashMap::new();
+    // Per depth topic: (file, messages, messages with any valid depth).
+    let mut depth_seen: BTreeMap<String, (usize, u64, u64)> = BTreeMap::new();
     for (fi, input) in scene.files.iter().enumerate() {
         let mut f = McapFile::open(&input.path)?;
         let path = input.path.clone();
@@ -145,36 +155,35 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                 log_time_ns: m.log_time,
                 reason,
             };
-            let role = StreamRole::of_topic(&ch.topic);
+            let role = scene.streams.role(&ch.topic);
             let loc = Loc { file: fi, chunk: m.chunk_offset, ordinal: m.ordinal };
-            let kind = MessageKind::from_schema_name(&ch.schema);
-            let is_proto = ch.message_encoding == "protobuf";
+            let codec = Codec::of(ch);
             match &role {
                 StreamRole::ColorImage { camera } => {
-                    let (hash, width, height, store, frame_id, stamp) = match (is_proto, kind) {
-                        (true, Some(MessageKind::RawImage)) => {
-                            let img: msg::RawImage = msg::decode(MessageKind::RawImage, &m.data).map_err(|e| bad(e.to_string()))?;
+                    let (hash, width, height, store, frame_id, stamp) = match codec {
+                        Some(c) if msgs::is_raw_image(c) => {
+                            let img = msgs::raw_image(c, &m.data).map_err(&bad)?;
                             let v = RawImageView::new(&img).map_err(|e| bad(e.to_string()))?;
                             let v = v.require_color().map_err(|e| bad(e.to_string()))?;
                             (frame_hash_raw(&v), v.width, v.height, ColorStore::Raw, img.frame_id.clone(), img.timestamp.as_ref().map(msg::Timestamp::total_nanos))
                         }
-                        (true, Some(MessageKind::CompressedImage)) => {
-                            let img: msg::CompressedImage =
-                                msg::decode(MessageKind::CompressedImage, &m.data).map_err(|e| bad(e.to_string()))?;
+                        Some(c) if msgs::is_compressed_image(c) => {
+                            let img = msgs::compressed_image(c, &m.data).map_err(&bad)?;
                             let fmt = compressed_format(&img).map_err(|e| bad(e.to_string()))?;
                             let (w, h) = image_dims(&img.data, fmt).map_err(|e| bad(format!("undecodable {} image: {e}", fmt.extension())))?;
                             (frame_hash_compressed(&img.data), w, h, ColorStore::Compressed(fmt), img.frame_id.clone(), img.timestamp.as_ref().map(msg::Timestamp::total_nanos))
                         }
                         _ => {
                             return Err(bad(format!(
-                                "unsupported image message: encoding `{}`, schema `{}` (expected protobuf foxglove.RawImage or foxglove.CompressedImage)",
-                                ch.message_encoding, ch.schema
+                                "unsupported image message: {} (expected protobuf foxglove.RawImage or foxglove.CompressedImage, or cdr sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage)",
+                                msgs::describe(ch)
                             )))
                         }
                     };
                     let stamp_ns = stamp.filter(|&s| s > 0).unwrap_or(m.publish_time);
                     frames.push(FrameRec {
                         loc,
+                        codec: codec.expect("matched above"),
                         topic: ch.topic.clone(),
                         camera: camera.clone(),
                         frame_id,
@@ -192,31 +201,41 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                     });
                 }
                 StreamRole::DepthImage { .. } => {
-                    if !(is_proto && kind == Some(MessageKind::RawImage)) {
-                        return Err(bad(format!("depth must be a protobuf foxglove.RawImage, found `{}` `{}`", ch.message_encoding, ch.schema)));
-                    }
-                    let img: msg::RawImage = msg::decode(MessageKind::RawImage, &m.data).map_err(|e| bad(e.to_string()))?;
+                    let Some(c) = codec.filter(|&c| msgs::is_raw_image(c)) else {
+                        return Err(bad(format!(
+                            "depth must be a raw image (protobuf foxglove.RawImage or cdr sensor_msgs/msg/Image), found {}",
+                            msgs::describe(ch)
+                        )));
+                    };
+                    let img = msgs::raw_image(c, &m.data).map_err(&bad)?;
                     let v = RawImageView::new(&img).map_err(|e| bad(e.to_string()))?;
                     let d = v.require_depth().map_err(|e| bad(e.to_string()))?;
                     let stamp = img.timestamp.as_ref().map_or(m.publish_time, msg::Timestamp::total_nanos);
+                    let seen = depth_seen.entry(ch.topic.clone()).or_insert((fi, 0, 0));
+                    seen.1 += 1;
+                    if has_valid_depth(&d) {
+                        seen.2 += 1;
+                    }
                     depths.insert(
                         (img.frame_id.clone(), stamp),
-                        DepthRef { loc, unit: d.unit, width: d.width(), height: d.height() },
+                        DepthRef { loc, codec: c, unit: d.unit, width: d.width(), height: d.height() },
                     );
                 }
                 StreamRole::ColorInfo { camera } => {
-                    if is_proto && kind == Some(MessageKind::CameraCalibration) {
-                        let c: msg::CameraCalibration =
-                            msg::decode(MessageKind::CameraCalibration, &m.data).map_err(|e| bad(e.to_string()))?;
+                    if let Some(c) = codec.and_then(|c| msgs::calibration(c, &m.data)) {
+                        let c = c.map_err(&bad)?;
                         if c.k.len() != 9 {
                             return Err(bad(format!("field `K`: {} values, expected 9", c.k.len())));
                         }
+                        Distortion::parse(&c.distortion_model, &c.d).map_err(|e| bad(e.to_string()))?;
                         let stamp_ns = c.timestamp.as_ref().map_or(m.publish_time, msg::Timestamp::total_nanos);
                         let k: [f64; 9] = c.k[..9].try_into().expect("9 values");
                         let list = calibs.entry(camera.clone()).or_default();
-                        let same = list.last().is_some_and(|l| l.k == k && l.d == c.d && l.width == c.width && l.height == c.height);
+                        let same = list.last().is_some_and(|l| {
+                            l.k == k && l.d == c.d && l.model == c.distortion_model && l.width == c.width && l.height == c.height
+                        });
                         if !same {
-                            list.push(Calib { stamp_ns, k, d: c.d.clone(), width: c.width, height: c.height });
+                            list.push(Calib { stamp_ns, k, d: c.d.clone(), model: c.distortion_model.clone(), width: c.width, height: c.height });
                         }
                     }
                 }
@@ -229,22 +248,10 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                     }
                 }
                 StreamRole::Tf | StreamRole::TfStatic => {
-                    if is_proto {
-                        let is_static = role == StreamRole::TfStatic;
-                        match kind {
-                            Some(MessageKind::FrameTransforms) => {
-                                let t: msg::FrameTransforms =
-                                    msg::decode(MessageKind::FrameTransforms, &m.data).map_err(|e| bad(e.to_string()))?;
-                                for x in &t.transforms {
-                                    tf.add(x, is_static).map_err(&bad)?;
-                                }
-                            }
-                            Some(MessageKind::FrameTransform) => {
-                                let x: msg::FrameTransform =
-                                    msg::decode(MessageKind::FrameTransform, &m.data).map_err(|e| bad(e.to_string()))?;
-                                tf.add(&x, is_static).map_err(&bad)?;
-                            }
-                            _ => {}
+                    let is_static = role == StreamRole::TfStatic;
+                    if let Some(t) = codec.and_then(|c| msgs::transforms(c, &m.data)) {
+                        for x in &t.map_err(&bad)? {
+                            tf.add(x, is_static).map_err(&bad)?;
                         }
                     }
                 }
@@ -252,6 +259,18 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
             }
             Ok(())
         })?;
+    }
+    for (topic, (fi, n, valid)) in &depth_seen {
+        if *valid == 0 {
+            return Err(InputError::BadMessage {
+                path: scene.files[*fi].path.clone(),
+                topic: topic.clone(),
+                log_time_ns: 0,
+                reason: format!(
+                    "all {n} depth images have no valid depth (every pixel 0, NaN or non-finite): is this the registered depth topic, in the unit its encoding says?"
+                ),
+            });
+        }
     }
     // Frame order: (publish time, log time, hash); exact duplicates removed.
     frames.sort_by_key(|a| (a.stamp_ns, a.log_time_ns, a.hash));
@@ -278,6 +297,11 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
         });
     }
     Ok(ScanResult { frames, duplicates, calibs, unpaired })
+}
+
+/// True if any pixel has a return (stops at the first).
+fn has_valid_depth(d: &donkit_schemas::image::DepthView<'_>) -> bool {
+    (0..d.height()).any(|v| (0..d.width()).any(|u| d.depth_m(u, v).is_some()))
 }
 
 fn lookup_depth(depths: &HashMap<(String, u64), DepthRef>, frame_id: &str, stamp: u64, tol: u64) -> Option<DepthRef> {

@@ -1,12 +1,19 @@
 //! Finding recordings and grouping them into scenes (recording.md: every
 //! file whose `scene` record has the same id; a file without the record is
 //! a scene of its own, named after the file).
+//!
+//! A rosbag2 bag (a directory with `metadata.yaml` and its `*.mcap` files,
+//! as `ros2 bag record -s mcap` leaves it) is one scene named after the
+//! directory, its files the parts in the order of `relative_file_paths`.
+//! Without a `scene` record the kind comes from the content (registered
+//! depth and dynamic transforms from a camera that is not the fixed
+//! zivid-ros one: a sequence; otherwise stills) and the role is `fold`; a scene map (`--scenes FILE`) overrides id, kind and role per input.
 
 use crate::error::{InputError, PreprocessError};
 use crate::mcapread::{hash_file, McapFile};
-use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, MCAP_EXTENSION, PARTIAL_SUFFIX, SCENE_RECORD};
-use donkit_schemas::topics::StreamRole;
-use std::collections::BTreeMap;
+use crate::streams::{StreamMap, TopicSettings};
+use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole, MCAP_EXTENSION, PARTIAL_SUFFIX, SCENE_RECORD};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 /// One input recording.
@@ -38,6 +45,8 @@ pub struct Scene {
     pub record: SceneRecord,
     /// Files in (part, name) order.
     pub files: Vec<InputFile>,
+    /// Which topics are colour, depth, calibration and transforms.
+    pub streams: StreamMap,
 }
 
 /// Something worth telling the user that does not stop the run.
@@ -49,84 +58,325 @@ pub struct Warning {
     pub message: String,
 }
 
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> std::io::Result<()> {
-    let mut entries: Vec<_> = std::fs::read_dir(dir)?.collect::<Result<_, _>>()?;
+/// The rosbag2 metadata file that makes a directory a bag.
+pub const BAG_METADATA: &str = "metadata.yaml";
+
+/// One entry of a scene map file.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneMapEntry {
+    /// The input: a bag directory's name, or a file's path relative to its
+    /// input (as the manifest lists it), or its name without `.mcap`.
+    pub input: String,
+    /// Scene id.
+    pub id: Option<String>,
+    /// `sequence` or `stills`.
+    pub kind: Option<String>,
+    /// `fold`, `invariance:<twist|zoom|tilt>`, `novel` or `holdout`.
+    pub role: Option<String>,
+}
+
+/// A scene map: `[[scene]]` tables of [`SceneMapEntry`] in TOML.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneMap {
+    /// The entries.
+    #[serde(default, rename = "scene")]
+    pub scenes: Vec<SceneMapEntry>,
+    /// Where it was read from (for errors).
+    #[serde(skip)]
+    pub path: PathBuf,
+}
+
+impl SceneMap {
+    /// Read and check a scene map file.
+    pub fn load(path: &Path) -> Result<Self, PreprocessError> {
+        let bad =
+            |reason: String| PreprocessError::Settings { reason: format!("scene map {}: {reason}", path.display()) };
+        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+        let mut m: Self = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        m.path = path.to_owned();
+        let mut seen = BTreeSet::new();
+        for e in &m.scenes {
+            if !seen.insert(e.input.clone()) {
+                return Err(bad(format!("input `{}` is listed twice", e.input)));
+            }
+            if let Some(id) = &e.id {
+                SceneId::parse(id).map_err(|err| bad(format!("input `{}`: id: {err}", e.input)))?;
+            }
+            if let Some(k) = &e.kind {
+                SceneKind::parse(k)
+                    .ok_or_else(|| bad(format!("input `{}`: kind `{k}` (expected sequence or stills)", e.input)))?;
+            }
+            if let Some(r) = &e.role {
+                SceneRole::parse(r).ok_or_else(|| {
+                    bad(format!(
+                        "input `{}`: role `{r}` (expected fold, invariance:<twist|zoom|tilt>, novel or holdout)",
+                        e.input
+                    ))
+                })?;
+            }
+        }
+        Ok(m)
+    }
+}
+
+/// A recording found on disk, before it is opened.
+struct Found {
+    path: PathBuf,
+    rel: String,
+    /// The bag it belongs to: (name, part).
+    bag: Option<(String, u32)>,
+}
+
+/// The `.mcap` files of a bag directory, in `relative_file_paths` order.
+fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
+    let meta = dir.join(BAG_METADATA);
+    let text = std::fs::read_to_string(&meta).map_err(|source| InputError::Io { path: meta.clone(), source })?;
+    let bag_err = |reason: String| InputError::Bag { path: meta.clone(), reason };
+    // The few keys we need, without a YAML library: `storage_identifier: X`
+    // and the list under `relative_file_paths:`.
+    let mut storage = None;
+    let mut files = Vec::new();
+    let mut in_list = false;
+    for line in text.lines() {
+        let t = line.trim();
+        if let Some(v) = t.strip_prefix("storage_identifier:") {
+            storage = Some(v.trim().trim_matches(['"', '\'']).to_owned());
+        }
+        if t.starts_with("relative_file_paths:") {
+            in_list = true;
+            continue;
+        }
+        if in_list {
+            if let Some(item) = t.strip_prefix("- ") {
+                files.push(item.trim().trim_matches(['"', '\'']).to_owned());
+                continue;
+            }
+            in_list = false;
+        }
+    }
+    match storage.as_deref() {
+        Some("mcap") | None => {}
+        Some(other) => {
+            return Err(bag_err(format!(
+                "storage `{other}` is not read; convert the bag with `ros2 bag convert` to storage `mcap`"
+            )))
+        }
+    }
+    let mut paths: Vec<PathBuf> = files.iter().map(|f| dir.join(f)).collect();
+    if paths.is_empty() {
+        let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|source| InputError::Io { path: dir.to_owned(), source })?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.extension().and_then(|e| e.to_str()) == Some(MCAP_EXTENSION))
+            .collect();
+        // `<name>_0.mcap`, `<name>_1.mcap`, …, `<name>_10.mcap` in number order.
+        found.sort_by_key(|p| {
+            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let n = stem.rsplit_once('_').and_then(|(_, n)| n.parse::<u64>().ok()).unwrap_or(0);
+            (n, stem)
+        });
+        paths = found;
+    }
+    for p in &paths {
+        if p.extension().and_then(|e| e.to_str()) != Some(MCAP_EXTENSION) {
+            return Err(bag_err(format!("file `{}` is not an MCAP file", p.display())));
+        }
+        if !p.is_file() {
+            return Err(bag_err(format!("file `{}` listed in the metadata is missing", p.display())));
+        }
+    }
+    if paths.is_empty() {
+        return Err(bag_err("the bag has no .mcap file".into()));
+    }
+    Ok(paths)
+}
+
+fn rel_of(root: &Path, p: &Path) -> String {
+    if root.is_dir() {
+        p.strip_prefix(root).unwrap_or(p).to_string_lossy().into_owned()
+    } else {
+        p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+    }
+}
+
+fn add_bag(root: &Path, dir: &Path, out: &mut Vec<Found>) -> Result<(), InputError> {
+    let name = dir
+        .canonicalize()
+        .unwrap_or_else(|_| dir.to_owned())
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    for (i, p) in bag_files(dir)?.into_iter().enumerate() {
+        let rel = if root == dir {
+            format!("{name}/{}", p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        } else {
+            rel_of(root, &p)
+        };
+        out.push(Found { path: p, rel, bag: Some((name.clone(), u32::try_from(i).unwrap_or(u32::MAX))) });
+    }
+    Ok(())
+}
+
+fn walk(root: &Path, dir: &Path, out: &mut Vec<Found>, warnings: &mut Vec<Warning>) -> Result<(), InputError> {
+    if dir.join(BAG_METADATA).is_file() {
+        return add_bag(root, dir, out);
+    }
+    let io = |source| InputError::Io { path: dir.to_owned(), source };
+    let mut entries: Vec<_> = std::fs::read_dir(dir).map_err(io)?.collect::<Result<_, _>>().map_err(io)?;
     entries.sort_by_key(std::fs::DirEntry::file_name);
     for e in entries {
         let p = e.path();
-        if e.file_type()?.is_dir() {
-            walk(&p, out)?;
-        } else {
-            out.push(p);
+        if e.file_type().map_err(io)?.is_dir() {
+            walk(root, &p, out, warnings)?;
+            continue;
+        }
+        let rel = rel_of(root, &p);
+        if p.to_string_lossy().ends_with(PARTIAL_SUFFIX) {
+            warnings.push(Warning {
+                file: rel,
+                message: "unfinished recording skipped (run `recorder recover` on it)".into(),
+            });
+        } else if p.extension().and_then(|e| e.to_str()) == Some(MCAP_EXTENSION) {
+            out.push(Found { path: p, rel, bag: None });
         }
     }
     Ok(())
 }
 
-/// Find recordings under `inputs` (files or directories, recursively), read
-/// their scene records and group them.
-pub fn discover(inputs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Warning>), PreprocessError> {
+fn stem(p: &Path) -> String {
+    p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Find recordings under `inputs` (files, directories recursively, and
+/// rosbag2 bag directories), read their scene records, apply the scene
+/// map, resolve each scene's topics and group.
+pub fn discover(
+    inputs: &[PathBuf],
+    topics: &TopicSettings,
+    map: Option<&SceneMap>,
+) -> Result<(Vec<Scene>, Vec<Warning>), PreprocessError> {
     let mut warnings = Vec::new();
-    let mut files = Vec::new();
+    let mut found = Vec::new();
     for (ri, root) in inputs.iter().enumerate() {
-        let mut paths = Vec::new();
+        let mut here = Vec::new();
         if root.is_dir() {
-            walk(root, &mut paths).map_err(|source| InputError::Io { path: root.clone(), source })?;
+            walk(root, root, &mut here, &mut warnings)?;
         } else {
-            paths.push(root.clone());
+            here.push(Found { path: root.clone(), rel: rel_of(root, root), bag: None });
         }
-        for p in paths {
-            let name = p.to_string_lossy().into_owned();
-            let rel_base = if root.is_dir() {
-                p.strip_prefix(root).unwrap_or(&p).to_string_lossy().into_owned()
-            } else {
-                p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
-            };
-            let rel = if inputs.len() > 1 { format!("{ri}/{rel_base}") } else { rel_base };
-            if name.ends_with(PARTIAL_SUFFIX) {
-                warnings.push(Warning {
-                    file: rel,
-                    message: "unfinished recording skipped (run `recorder recover` on it)".into(),
-                });
-                continue;
+        for mut f in here {
+            if inputs.len() > 1 {
+                f.rel = format!("{ri}/{}", f.rel);
             }
-            if p.extension().and_then(|e| e.to_str()) != Some(MCAP_EXTENSION) {
-                continue;
-            }
-            files.push((p, rel));
+            found.push(f);
         }
     }
-    if files.is_empty() {
+    if found.is_empty() {
         return Err(PreprocessError::NoInput { inputs: inputs.to_vec() });
     }
-    let mut by_scene: BTreeMap<SceneId, Vec<InputFile>> = BTreeMap::new();
-    for (path, rel) in files {
+    let mut used = BTreeSet::new();
+    // Scene id → (files, topics with their types, implied kind pending).
+    let mut by_scene: BTreeMap<SceneId, Vec<(InputFile, BTreeMap<String, String>)>> = BTreeMap::new();
+    let mut implied: BTreeSet<SceneId> = BTreeSet::new();
+    let mut bags: BTreeSet<SceneId> = BTreeSet::new();
+    let mut overrides: BTreeMap<SceneId, &SceneMapEntry> = BTreeMap::new();
+    for Found { path, rel, bag } in found {
         let f = McapFile::open(&path)?;
         let (size, blake3) = hash_file(&path)?;
-        let (record, has_record) = if let Some(m) = f.metadata.get(SCENE_RECORD) {
-            (
-                SceneRecord::from_map(m)
-                    .map_err(|e| InputError::Scene { path: path.clone(), reason: e.to_string() })?,
-                true,
-            )
-        } else {
-            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            let id = SceneId::sanitize(&stem)
-                .map_err(|e| InputError::Scene { path: path.clone(), reason: e.to_string() })?;
-            let has_depth =
-                f.channels.values().any(|c| matches!(StreamRole::of_topic(&c.topic), StreamRole::DepthImage { .. }));
-            let kind = if has_depth { SceneKind::Sequence } else { SceneKind::Stills };
-            warnings.push(Warning {
-                file: rel.clone(),
-                message: format!("no scene record: scene `{id}` ({})", kind.as_str()),
-            });
-            (SceneRecord::new(id, kind), false)
+        let topic_types: BTreeMap<String, String> =
+            f.channels.values().map(|c| (c.topic.clone(), crate::msgs::describe(c))).collect();
+        let names: Vec<String> = match &bag {
+            Some((name, _)) => vec![name.clone(), rel.clone()],
+            None => vec![rel.clone(), stem(&path)],
         };
-        by_scene.entry(record.id.clone()).or_default().push(InputFile { path, rel, size, blake3, record, has_record });
+        let entry = map.and_then(|m| m.scenes.iter().find(|e| names.contains(&e.input)));
+        if let Some(e) = entry {
+            used.insert(e.input.clone());
+        }
+        let scene_err = |reason: String| InputError::Scene { path: path.clone(), reason };
+        let (mut record, has_record) = if let Some(m) = f.metadata.get(SCENE_RECORD) {
+            (SceneRecord::from_map(m).map_err(|e| scene_err(e.to_string()))?, true)
+        } else {
+            let raw = bag.as_ref().map_or_else(|| stem(&path), |(name, _)| name.clone());
+            let id = SceneId::sanitize(&raw).map_err(|e| scene_err(e.to_string()))?;
+            let mut r = SceneRecord::new(id, SceneKind::Stills);
+            r.part = bag.as_ref().map_or(0, |(_, part)| *part);
+            (r, false)
+        };
+        if let Some(e) = entry {
+            if let Some(id) = &e.id {
+                record.id = SceneId::parse(id).map_err(|err| scene_err(err.to_string()))?;
+            }
+            if let Some(r) = &e.role {
+                record.role = SceneRole::parse(r).expect("checked when the map was loaded");
+            }
+            overrides.insert(record.id.clone(), e);
+        }
+        if !has_record {
+            implied.insert(record.id.clone());
+        }
+        if bag.is_some() {
+            bags.insert(record.id.clone());
+        }
+        by_scene
+            .entry(record.id.clone())
+            .or_default()
+            .push((InputFile { path, rel, size, blake3, record, has_record }, topic_types));
+    }
+    if let Some(m) = map {
+        let unused: Vec<&str> = m.scenes.iter().map(|e| e.input.as_str()).filter(|i| !used.contains(*i)).collect();
+        if !unused.is_empty() {
+            return Err(PreprocessError::Settings {
+                reason: format!(
+                    "scene map {}: {} match no input (inputs are named by bag directory, by path as the manifest                      lists it, or by file name without .mcap)",
+                    m.path.display(),
+                    unused.iter().map(|u| format!("`{u}`")).collect::<Vec<_>>().join(", ")
+                ),
+            });
+        }
     }
     let mut scenes = Vec::new();
-    for (id, mut files) in by_scene {
+    for (id, entries) in by_scene {
+        let mut all_topics: BTreeMap<String, String> = BTreeMap::new();
+        let mut files = Vec::with_capacity(entries.len());
+        for (f, t) in entries {
+            all_topics.extend(t);
+            files.push(f);
+        }
         files.sort_by(|a, b| (a.record.part, &a.rel).cmp(&(b.record.part, &b.rel)));
+        let streams = StreamMap::resolve(all_topics.keys().map(String::as_str), topics);
+        if !streams.has_color() {
+            let listed = if all_topics.is_empty() {
+                "no topics at all".to_owned()
+            } else {
+                all_topics.iter().map(|(t, ty)| format!("{t} ({ty})")).collect::<Vec<_>>().join(", ")
+            };
+            return Err(
+                InputError::NoStreams { path: files[0].path.clone(), scene: id.to_string(), topics: listed }.into()
+            );
+        }
+        let override_kind = overrides.get(&id).and_then(|e| e.kind.as_deref()).and_then(SceneKind::parse);
+        if implied.contains(&id) {
+            let kind = override_kind.unwrap_or_else(|| streams.implied_kind());
+            for f in files.iter_mut().filter(|f| !f.has_record) {
+                f.record.kind = kind;
+            }
+            let what = if bags.contains(&id) { "rosbag2 bag" } else { "no scene record" };
+            warnings.push(Warning {
+                file: files[0].rel.clone(),
+                message: format!("{what}: scene `{id}` ({}, role {})", kind.as_str(), files[0].record.role.as_str()),
+            });
+        } else if let Some(k) = override_kind {
+            for f in &mut files {
+                f.record.kind = k;
+            }
+        }
+        for n in &streams.notes {
+            warnings.push(Warning { file: files[0].rel.clone(), message: n.clone() });
+        }
         let kind = files[0].record.kind;
         if let Some(f) = files.iter().find(|f| f.record.kind != kind) {
             return Err(InputError::Scene {
@@ -141,7 +391,7 @@ pub fn discover(inputs: &[PathBuf]) -> Result<(Vec<Scene>, Vec<Warning>), Prepro
             .into());
         }
         let record = files[0].record.clone();
-        scenes.push(Scene { id, kind, record, files });
+        scenes.push(Scene { id, kind, record, files, streams });
     }
     Ok((scenes, warnings))
 }

@@ -52,6 +52,13 @@ pub struct ShardSettings {
     pub folds: Option<u32>,
     /// Geometric pairs, match tables and the support model.
     pub tables: crate::tables::TableSettings,
+    /// Topics named by the user (omitted from the manifest when none are).
+    #[serde(skip_serializing_if = "crate::streams::TopicSettings::is_empty")]
+    pub topics: crate::streams::TopicSettings,
+    /// Scene ids, kinds and roles per input (`--scenes FILE`; omitted from
+    /// the manifest when not given).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene_map: Option<crate::scene::SceneMap>,
 }
 
 impl Default for ShardSettings {
@@ -72,6 +79,8 @@ impl Default for ShardSettings {
             max_tf_gap_ns: 50_000_000,
             folds: None,
             tables: crate::tables::TableSettings::default(),
+            topics: crate::streams::TopicSettings::default(),
+            scene_map: None,
         }
     }
 }

@@ -361,14 +361,24 @@ pub enum CompressedFormat {
 }
 
 impl CompressedFormat {
-    /// Parse the `format` field (`png`, `jpeg`, `jpg`, also `image/png`…).
+    /// Parse the `format` field (`png`, `jpeg`, `jpg`, also `image/png`, and
+    /// ROS image_transport's `rgb8; jpeg compressed bgr8`; its
+    /// `compressedDepth` is not a colour image and is refused).
     pub fn parse(format: &str) -> Result<Self, ImageError> {
         let f = format.trim().to_ascii_lowercase();
         let f = f.strip_prefix("image/").unwrap_or(&f);
         match f {
             "png" => Ok(Self::Png),
             "jpeg" | "jpg" => Ok(Self::Jpeg),
-            _ => Err(ImageError::UnknownFormat { format: format.to_owned() }),
+            _ => {
+                // image_transport: "<encoding>; <png|jpeg> compressed <encoding>".
+                let words: Vec<&str> = f.split([';', ' ']).filter(|w| !w.is_empty()).collect();
+                match words.as_slice() {
+                    [_, "png", "compressed", ..] => Ok(Self::Png),
+                    [_, "jpeg", "compressed", ..] => Ok(Self::Jpeg),
+                    _ => Err(ImageError::UnknownFormat { format: format.to_owned() }),
+                }
+            }
         }
     }
     /// File extension used in shards (`png` or `jpg`).
@@ -509,5 +519,8 @@ mod tests {
         assert_eq!(CompressedFormat::parse("jpeg").unwrap(), CompressedFormat::Jpeg);
         assert_eq!(CompressedFormat::parse("image/png").unwrap(), CompressedFormat::Png);
         assert!(CompressedFormat::parse("h264").is_err());
+        assert_eq!(CompressedFormat::parse("rgb8; jpeg compressed bgr8").unwrap(), CompressedFormat::Jpeg);
+        assert_eq!(CompressedFormat::parse("bgr8; png compressed bgr8").unwrap(), CompressedFormat::Png);
+        assert!(CompressedFormat::parse("16UC1; compressedDepth png").is_err());
     }
 }

@@ -9,7 +9,8 @@
 //! - typed, validated views of images and calibrations with errors that
 //!   name the field that is wrong ([`image`], [`calib`]);
 //! - rigid transforms and the `a_from_b` naming convention ([`geom`]);
-//! - the `scene` and `recorder` MCAP metadata records and scene ids ([`meta`]).
+//! - the `scene` and `recorder` MCAP metadata records and scene ids ([`meta`]);
+//! - ROS 2 messages in CDR, decoded into the same Foxglove types ([`ros2`]).
 //!
 //! It must not do I/O, and must not depend on zenoh, rayon, or any
 //! runtime: the recorder, the preprocessing and the tools all link it, and
@@ -38,6 +39,7 @@ pub mod geom;
 pub mod image;
 pub mod meta;
 pub mod msg;
+pub mod ros2;
 pub mod topics;
 
 /// Version of the recording conventions this crate implements. Written into

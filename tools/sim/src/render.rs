@@ -51,7 +51,8 @@ fn to_srgb8(c: f32) -> u8 {
 /// One rendered row: colour, depth, world points, ids.
 type Row = (Vec<u8>, Vec<f64>, Vec<[f64; 3]>, Vec<u16>);
 
-/// Render a view of `scene` by a pinhole camera with pose `world_from_camera`.
+/// Render a view of `scene` by a camera with pose `world_from_camera` (a
+/// pinhole with the lens model of `k`: pixels are those of the raw image).
 #[must_use]
 pub fn render(scene: &Scene, k: &Intrinsics, world_from_camera: &Pose) -> RenderedFrame {
     let (w, h) = (k.width as usize, k.height as usize);
@@ -64,10 +65,11 @@ pub fn render(scene: &Scene, k: &Intrinsics, world_from_camera: &Pose) -> Render
             let mut xyz = Vec::with_capacity(w);
             let mut ids = Vec::with_capacity(w);
             for u in 0..w {
-                let y = (v as f64 - k.cy) / k.fy;
-                let x = (u as f64 - k.cx - k.skew * y) / k.fx;
-                let d = world_from_camera.transform_vector([x, y, 1.0]);
-                if let Some(hit) = scene.cast(o, d) {
+                // The ray through the raw pixel: undistorted by the lens model.
+                let hit = k
+                    .ray(u as f64, v as f64)
+                    .and_then(|[x, y]| scene.cast(o, world_from_camera.transform_vector([x, y, 1.0])));
+                if let Some(hit) = hit {
                     let c = scene.shade(&hit);
                     rgb.extend_from_slice(&[to_srgb8(c[0]), to_srgb8(c[1]), to_srgb8(c[2])]);
                     depth.push(hit.t);

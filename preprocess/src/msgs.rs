@@ -1,0 +1,100 @@
+//! The two payload families a recording may hold, behind one decoder:
+//! Foxglove well-known messages in protobuf (our conventions) and ROS 2
+//! messages in CDR (rosbag2 bags, rmw_zenoh and bridge recordings). Both
+//! decode into the Foxglove types, so validation and everything after it
+//! is shared.
+
+use crate::mcapread::ChannelInfo;
+use donkit_schemas::msg::{self, MessageKind};
+use donkit_schemas::ros2::{self, Ros2Type};
+
+/// How a channel's payloads are encoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Codec {
+    /// `protobuf` with a `foxglove.*` schema.
+    Foxglove(MessageKind),
+    /// `cdr` with a ROS 2 schema (`sensor_msgs/msg/Image`, …).
+    Ros2(Ros2Type),
+}
+
+impl Codec {
+    /// The codec of a channel, if we decode it.
+    #[must_use]
+    pub fn of(ch: &ChannelInfo) -> Option<Self> {
+        match ch.message_encoding.as_str() {
+            msg::MCAP_PROTOBUF => MessageKind::from_schema_name(&ch.schema).map(Self::Foxglove),
+            ros2::MCAP_CDR => Ros2Type::from_name(&ch.schema).map(Self::Ros2),
+            _ => None,
+        }
+    }
+}
+
+/// How a channel is described in errors: `encoding` `schema`.
+#[must_use]
+pub fn describe(ch: &ChannelInfo) -> String {
+    let schema = if ch.schema.is_empty() { "(no schema)" } else { ch.schema.as_str() };
+    format!("`{}` `{schema}`", ch.message_encoding)
+}
+
+/// A raw image (colour or depth).
+pub fn raw_image(codec: Codec, data: &[u8]) -> Result<msg::RawImage, String> {
+    match codec {
+        Codec::Foxglove(MessageKind::RawImage) => msg::decode(MessageKind::RawImage, data).map_err(|e| e.to_string()),
+        Codec::Ros2(Ros2Type::Image) => ros2::decode_image(data).map_err(|e| e.to_string()),
+        other => Err(format!("{other:?} is not a raw image")),
+    }
+}
+
+/// A compressed image.
+pub fn compressed_image(codec: Codec, data: &[u8]) -> Result<msg::CompressedImage, String> {
+    match codec {
+        Codec::Foxglove(MessageKind::CompressedImage) => {
+            msg::decode(MessageKind::CompressedImage, data).map_err(|e| e.to_string())
+        }
+        Codec::Ros2(Ros2Type::CompressedImage) => ros2::decode_compressed_image(data).map_err(|e| e.to_string()),
+        other => Err(format!("{other:?} is not a compressed image")),
+    }
+}
+
+/// True for the codecs of raw images.
+#[must_use]
+pub fn is_raw_image(codec: Codec) -> bool {
+    matches!(codec, Codec::Foxglove(MessageKind::RawImage) | Codec::Ros2(Ros2Type::Image))
+}
+
+/// True for the codecs of compressed images.
+#[must_use]
+pub fn is_compressed_image(codec: Codec) -> bool {
+    matches!(codec, Codec::Foxglove(MessageKind::CompressedImage) | Codec::Ros2(Ros2Type::CompressedImage))
+}
+
+/// A calibration, if the codec is one.
+pub fn calibration(codec: Codec, data: &[u8]) -> Option<Result<msg::CameraCalibration, String>> {
+    match codec {
+        Codec::Foxglove(MessageKind::CameraCalibration) => {
+            Some(msg::decode(MessageKind::CameraCalibration, data).map_err(|e| e.to_string()))
+        }
+        Codec::Ros2(Ros2Type::CameraInfo) => Some(ros2::decode_camera_info(data).map_err(|e| e.to_string())),
+        _ => None,
+    }
+}
+
+/// The transforms of a message, if the codec carries transforms.
+pub fn transforms(codec: Codec, data: &[u8]) -> Option<Result<Vec<msg::FrameTransform>, String>> {
+    match codec {
+        Codec::Foxglove(MessageKind::FrameTransforms) => Some(
+            msg::decode::<msg::FrameTransforms>(MessageKind::FrameTransforms, data)
+                .map(|t| t.transforms)
+                .map_err(|e| e.to_string()),
+        ),
+        Codec::Foxglove(MessageKind::FrameTransform) => Some(
+            msg::decode::<msg::FrameTransform>(MessageKind::FrameTransform, data)
+                .map(|t| vec![t])
+                .map_err(|e| e.to_string()),
+        ),
+        Codec::Ros2(Ros2Type::TfMessage) => {
+            Some(ros2::decode_tf(data).map(|t| t.transforms).map_err(|e| e.to_string()))
+        }
+        _ => None,
+    }
+}

@@ -1,0 +1,285 @@
+//! Which topics of a recording are colour, registered depth, calibration,
+//! trigger and transforms.
+//!
+//! Three sources, first match wins:
+//! 1. topics named in the settings (`--color-topic`, `--depth-topic`,
+//!    `--camera-info-topic`);
+//! 2. our conventions (`/<cam>/color/image`, recording.md);
+//! 3. the defaults of the ROS 2 drivers (ros2.md): realsense-ros
+//!    (`…/color/image_raw`, `…/aligned_depth_to_color/image_raw`,
+//!    `…/color/camera_info`) and zivid-ros (`…/color/image_color`,
+//!    `…/depth/image`, `…/color/camera_info`); the camera is the namespace
+//!    before the suffix (`camera/camera`), or `camera` at the root.
+//!
+//! A compressed colour topic (`…/image_raw/compressed`) is used only when
+//! its raw sibling is absent, so a frame is never taken twice.
+
+use donkit_schemas::topics::StreamRole;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// Topics named by the user (one camera), for drivers whose names we do
+/// not know.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TopicSettings {
+    /// The colour image topic.
+    pub color: Option<String>,
+    /// The registered depth topic.
+    pub depth: Option<String>,
+    /// The colour calibration topic.
+    pub camera_info: Option<String>,
+    /// The camera's name in the dataset (default: the namespace of the colour topic).
+    pub camera: Option<String>,
+}
+
+impl TopicSettings {
+    /// True when nothing is named.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self == &Self::default()
+    }
+}
+
+/// ROS 2 driver suffixes: (suffix, role kind).
+const DRIVER_SUFFIXES: [(&str, Kind); 9] = [
+    ("/color/image_raw", Kind::Color),
+    ("/color/image_raw/compressed", Kind::ColorCompressed),
+    ("/color/image_color", Kind::Color),
+    ("/color/image_color/compressed", Kind::ColorCompressed),
+    ("/aligned_depth_to_color/image_raw", Kind::Depth),
+    ("/depth/image", Kind::Depth),
+    ("/color/camera_info", Kind::ColorInfo),
+    ("/aligned_depth_to_color/camera_info", Kind::DepthInfo),
+    ("/depth/camera_info", Kind::DepthInfo),
+];
+
+/// Depth topics of the drivers that are *not* registered to colour.
+const UNREGISTERED_DEPTH: [&str; 2] = ["/depth/image_rect_raw", "/depth/image_raw"];
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Color,
+    ColorCompressed,
+    Depth,
+    ColorInfo,
+    DepthInfo,
+}
+
+fn camera_of(prefix: &str) -> String {
+    let p = prefix.trim_start_matches('/');
+    if p.is_empty() {
+        "camera".to_owned()
+    } else {
+        p.to_owned()
+    }
+}
+
+fn driver_role(topic: &str) -> Option<(Kind, String)> {
+    DRIVER_SUFFIXES.iter().find_map(|&(suffix, kind)| {
+        let prefix = topic.strip_suffix(suffix)?;
+        (prefix.is_empty() || prefix.starts_with('/')).then(|| (kind, camera_of(prefix)))
+    })
+}
+
+/// The roles of the topics of one scene.
+#[derive(Debug, Clone, Default)]
+pub struct StreamMap {
+    roles: BTreeMap<String, StreamRole>,
+    /// Notes for the user (topics passed over and why).
+    pub notes: Vec<String>,
+    /// The colour comes from zivid-ros (`…/color/image_color`): the fixed camera.
+    fixed_camera: bool,
+}
+
+impl StreamMap {
+    /// Resolve the roles of `topics` (every topic of the scene).
+    #[must_use]
+    pub fn resolve<'a>(topics: impl IntoIterator<Item = &'a str>, named: &TopicSettings) -> Self {
+        let topics: BTreeSet<&str> = topics.into_iter().collect();
+        let mut roles = BTreeMap::new();
+        let mut notes = Vec::new();
+        let named_camera = || {
+            named.camera.clone().unwrap_or_else(|| {
+                named.color.as_deref().and_then(driver_role).map_or_else(
+                    || {
+                        named
+                            .color
+                            .as_deref()
+                            .map_or("camera".into(), |c| camera_of(c.rsplit_once('/').map_or("", |(p, _)| p)))
+                    },
+                    |(_, cam)| cam,
+                )
+            })
+        };
+        for &t in &topics {
+            let explicit = if named.color.as_deref() == Some(t) {
+                Some(StreamRole::ColorImage { camera: named_camera() })
+            } else if named.depth.as_deref() == Some(t) {
+                Some(StreamRole::DepthImage { camera: named_camera() })
+            } else if named.camera_info.as_deref() == Some(t) {
+                Some(StreamRole::ColorInfo { camera: named_camera() })
+            } else {
+                None
+            };
+            let role = explicit.unwrap_or_else(|| {
+                let ours = StreamRole::of_topic(t);
+                if ours != StreamRole::Other {
+                    return ours;
+                }
+                match driver_role(t) {
+                    Some((Kind::Color, camera)) => StreamRole::ColorImage { camera },
+                    Some((Kind::ColorCompressed, camera)) => {
+                        let raw = t.strip_suffix("/compressed").unwrap_or(t);
+                        if topics.contains(raw) {
+                            notes.push(format!("`{t}` passed over: its raw sibling `{raw}` is used"));
+                            StreamRole::Other
+                        } else {
+                            StreamRole::ColorImage { camera }
+                        }
+                    }
+                    Some((Kind::Depth, camera)) => StreamRole::DepthImage { camera },
+                    Some((Kind::ColorInfo, camera)) => StreamRole::ColorInfo { camera },
+                    Some((Kind::DepthInfo, camera)) => StreamRole::DepthInfo { camera },
+                    None => StreamRole::Other,
+                }
+            });
+            roles.insert(t.to_owned(), role);
+        }
+        // An explicitly named topic missing from the scene is worth a note.
+        for (what, t) in [("colour", &named.color), ("depth", &named.depth), ("calibration", &named.camera_info)] {
+            if let Some(t) = t {
+                if !topics.contains(t.as_str()) {
+                    notes.push(format!("the {what} topic `{t}` named in the settings is not in this scene"));
+                }
+            }
+        }
+        let has_depth = roles.values().any(|r| matches!(r, StreamRole::DepthImage { .. }));
+        if !has_depth {
+            for &t in &topics {
+                if UNREGISTERED_DEPTH.iter().any(|s| t.ends_with(s)) {
+                    notes.push(format!(
+                        "`{t}` is depth that is not registered to colour (realsense-ros: launch with \
+                         align_depth.enable:=true for …/aligned_depth_to_color/image_raw, or name a registered \
+                         depth topic with --depth-topic); the scene is read as stills"
+                    ));
+                }
+            }
+        }
+        let fixed_camera = roles.iter().any(|(t, r)| {
+            matches!(r, StreamRole::ColorImage { .. })
+                && (t.ends_with("/color/image_color") || t.ends_with("/color/image_color/compressed"))
+        });
+        Self { roles, notes, fixed_camera }
+    }
+
+    /// The kind a scene without a `scene` record has: a sequence when it
+    /// has registered depth and dynamic transforms (`/tf`) and its colour is
+    /// not the fixed zivid-ros camera's; stills otherwise.
+    #[must_use]
+    pub fn implied_kind(&self) -> donkit_schemas::meta::SceneKind {
+        let dynamic_tf = self.roles.values().any(|r| matches!(r, StreamRole::Tf));
+        if self.has_depth() && dynamic_tf && !self.fixed_camera {
+            donkit_schemas::meta::SceneKind::Sequence
+        } else {
+            donkit_schemas::meta::SceneKind::Stills
+        }
+    }
+
+    /// The role of a topic.
+    #[must_use]
+    pub fn role(&self, topic: &str) -> StreamRole {
+        self.roles.get(topic).cloned().unwrap_or(StreamRole::Other)
+    }
+
+    /// True if some topic is a colour image.
+    #[must_use]
+    pub fn has_color(&self) -> bool {
+        self.roles.values().any(|r| matches!(r, StreamRole::ColorImage { .. }))
+    }
+
+    /// True if some topic is registered depth.
+    #[must_use]
+    pub fn has_depth(&self) -> bool {
+        self.roles.values().any(|r| matches!(r, StreamRole::DepthImage { .. }))
+    }
+
+    /// True if some topic carries transforms.
+    #[must_use]
+    pub fn has_tf(&self) -> bool {
+        self.roles.values().any(|r| matches!(r, StreamRole::Tf | StreamRole::TfStatic))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam(c: &str) -> String {
+        c.to_owned()
+    }
+
+    #[test]
+    fn driver_defaults_and_our_conventions() {
+        let topics = [
+            "/camera/camera/color/image_raw",
+            "/camera/camera/color/image_raw/compressed",
+            "/camera/camera/aligned_depth_to_color/image_raw",
+            "/camera/camera/color/camera_info",
+            "/color/image_color",
+            "/depth/image",
+            "/color/camera_info",
+            "/wrist_camera/color/image",
+            "/tf",
+            "/tf_static",
+            "/joint_states",
+        ];
+        let m = StreamMap::resolve(topics, &TopicSettings::default());
+        assert_eq!(m.role("/camera/camera/color/image_raw"), StreamRole::ColorImage { camera: cam("camera/camera") });
+        assert_eq!(m.role("/camera/camera/color/image_raw/compressed"), StreamRole::Other);
+        assert_eq!(
+            m.role("/camera/camera/aligned_depth_to_color/image_raw"),
+            StreamRole::DepthImage { camera: cam("camera/camera") }
+        );
+        assert_eq!(m.role("/camera/camera/color/camera_info"), StreamRole::ColorInfo { camera: cam("camera/camera") });
+        assert_eq!(m.role("/color/image_color"), StreamRole::ColorImage { camera: cam("camera") });
+        assert_eq!(m.role("/depth/image"), StreamRole::DepthImage { camera: cam("camera") });
+        assert_eq!(m.role("/color/camera_info"), StreamRole::ColorInfo { camera: cam("camera") });
+        assert_eq!(m.role("/wrist_camera/color/image"), StreamRole::ColorImage { camera: cam("wrist_camera") });
+        assert_eq!(m.role("/tf_static"), StreamRole::TfStatic);
+        assert_eq!(m.role("/joint_states"), StreamRole::Other);
+        assert!(m.has_color() && m.has_depth() && m.has_tf());
+        assert_eq!(m.notes.len(), 1, "{:?}", m.notes);
+        let realsense = ["/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw", "/tf"];
+        let kind = |t: &[&str]| StreamMap::resolve(t.iter().copied(), &TopicSettings::default()).implied_kind();
+        assert_eq!(kind(&realsense), donkit_schemas::meta::SceneKind::Sequence);
+        assert_eq!(kind(&realsense[..2]), donkit_schemas::meta::SceneKind::Stills, "no /tf: a fixed camera");
+        assert_eq!(kind(&["/color/image_color", "/depth/image", "/tf"]), donkit_schemas::meta::SceneKind::Stills);
+    }
+
+    #[test]
+    fn compressed_alone_is_used_and_unregistered_depth_is_explained() {
+        let m = StreamMap::resolve(
+            ["/camera/camera/color/image_raw/compressed", "/camera/camera/depth/image_rect_raw"],
+            &TopicSettings::default(),
+        );
+        assert!(m.has_color() && !m.has_depth());
+        assert!(m.notes.iter().any(|n| n.contains("align_depth.enable")), "{:?}", m.notes);
+    }
+
+    #[test]
+    fn named_topics_win() {
+        let named = TopicSettings {
+            color: Some("/cam0/rgb".into()),
+            depth: Some("/cam0/registered_depth".into()),
+            camera_info: Some("/cam0/info".into()),
+            camera: None,
+        };
+        let m = StreamMap::resolve(["/cam0/rgb", "/cam0/registered_depth", "/cam0/info", "/tf"], &named);
+        assert_eq!(m.role("/cam0/rgb"), StreamRole::ColorImage { camera: cam("cam0") });
+        assert_eq!(m.role("/cam0/registered_depth"), StreamRole::DepthImage { camera: cam("cam0") });
+        assert_eq!(m.role("/cam0/info"), StreamRole::ColorInfo { camera: cam("cam0") });
+        let m = StreamMap::resolve(["/x"], &named);
+        assert_eq!(m.notes.len(), 3);
+    }
+}
