@@ -139,9 +139,9 @@ fn rosbags_bags_preprocess_like_our_recordings_and_pass_the_truth_checks() {
     let mut sb = s.clone();
     sb.scene_map = Some(SceneMap::load(&map).unwrap());
     let out_b = dir.path().join("out-bags");
-    let mb = go(&[bags.clone()], &out_b, &sb).unwrap();
+    let mb = go(std::slice::from_ref(&bags), &out_b, &sb).unwrap();
     let out_n = dir.path().join("out-native");
-    let mn = go(&[native.clone()], &out_n, &s).unwrap();
+    let mn = go(std::slice::from_ref(&native), &out_n, &s).unwrap();
 
     // Same scenes, kinds, roles and frame counts; the stills' duplicate found.
     let summary = |m: &Manifest| -> Vec<(String, String, String, u64, u64)> {
@@ -286,7 +286,7 @@ fn bad_bags_are_clear_errors_naming_file_and_topic() {
     let mut named = s.clone();
     named.topics.color = Some("/cam0/rgb".into());
     named.topics.camera_info = Some("/cam0/info".into());
-    let m = go(&[odd.clone()], &out, &named).unwrap();
+    let m = go(std::slice::from_ref(&odd), &out, &named).unwrap();
     assert_eq!((m.scenes[0].id.as_str(), m.scenes[0].kind.as_str(), m.scenes[0].frames), ("odd", "stills", 1));
     std::fs::remove_dir_all(&out).unwrap();
 
@@ -307,12 +307,7 @@ fn bad_bags_are_clear_errors_naming_file_and_topic() {
     let mut b = Bag::new(dir.path(), "nan");
     let nan: Vec<u8> = (0..12).flat_map(|_| f32::NAN.to_le_bytes()).collect();
     for t in 1..3u64 {
-        b.write(
-            "/color/image_color",
-            ros2::Ros2Type::Image,
-            t,
-            &image_cdr(t, "z", "rgb8", 4, 3, 3, &vec![t as u8; 36]),
-        );
+        b.write("/color/image_color", ros2::Ros2Type::Image, t, &image_cdr(t, "z", "rgb8", 4, 3, 3, &[t as u8; 36]));
         b.write("/depth/image", ros2::Ros2Type::Image, t, &image_cdr(t, "z", "32FC1", 4, 3, 4, &nan));
     }
     let e = expect_error(&b.finish(), &out, &s);
@@ -332,12 +327,7 @@ fn bad_bags_are_clear_errors_naming_file_and_topic() {
     // A truncated bag file (a recorder killed mid-write).
     let mut b = Bag::new(dir.path(), "killed");
     for t in 1..40u64 {
-        b.write(
-            "/color/image_color",
-            ros2::Ros2Type::Image,
-            t,
-            &image_cdr(t, "z", "rgb8", 4, 3, 3, &vec![t as u8; 36]),
-        );
+        b.write("/color/image_color", ros2::Ros2Type::Image, t, &image_cdr(t, "z", "rgb8", 4, 3, 3, &[t as u8; 36]));
     }
     let killed = b.finish();
     let f = killed.join("killed_0.mcap");

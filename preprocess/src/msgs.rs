@@ -69,6 +69,7 @@ pub fn is_compressed_image(codec: Codec) -> bool {
 }
 
 /// A calibration, if the codec is one.
+#[must_use]
 pub fn calibration(codec: Codec, data: &[u8]) -> Option<Result<msg::CameraCalibration, String>> {
     match codec {
         Codec::Foxglove(MessageKind::CameraCalibration) => {
@@ -80,6 +81,7 @@ pub fn calibration(codec: Codec, data: &[u8]) -> Option<Result<msg::CameraCalibr
 }
 
 /// The transforms of a message, if the codec carries transforms.
+#[must_use]
 pub fn transforms(codec: Codec, data: &[u8]) -> Option<Result<Vec<msg::FrameTransform>, String>> {
     match codec {
         Codec::Foxglove(MessageKind::FrameTransforms) => Some(

@@ -95,7 +95,7 @@ impl SceneMap {
             |reason: String| PreprocessError::Settings { reason: format!("scene map {}: {reason}", path.display()) };
         let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
         let mut m: Self = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
-        m.path = path.to_owned();
+        path.clone_into(&mut m.path);
         let mut seen = BTreeSet::new();
         for e in &m.scenes {
             if !seen.insert(e.input.clone()) {
@@ -120,6 +120,9 @@ impl SceneMap {
         Ok(m)
     }
 }
+
+/// Topic → its encoding and schema, as errors describe them.
+type TopicTypes = BTreeMap<String, String>;
 
 /// A recording found on disk, before it is opened.
 struct Found {
@@ -279,7 +282,7 @@ pub fn discover(
     }
     let mut used = BTreeSet::new();
     // Scene id → (files, topics with their types, implied kind pending).
-    let mut by_scene: BTreeMap<SceneId, Vec<(InputFile, BTreeMap<String, String>)>> = BTreeMap::new();
+    let mut by_scene: BTreeMap<SceneId, Vec<(InputFile, TopicTypes)>> = BTreeMap::new();
     let mut implied: BTreeSet<SceneId> = BTreeSet::new();
     let mut bags: BTreeSet<SceneId> = BTreeSet::new();
     let mut overrides: BTreeMap<SceneId, &SceneMapEntry> = BTreeMap::new();
@@ -340,7 +343,7 @@ pub fn discover(
     }
     let mut scenes = Vec::new();
     for (id, entries) in by_scene {
-        let mut all_topics: BTreeMap<String, String> = BTreeMap::new();
+        let mut all_topics = TopicTypes::new();
         let mut files = Vec::with_capacity(entries.len());
         for (f, t) in entries {
             all_topics.extend(t);
@@ -364,11 +367,12 @@ pub fn discover(
             for f in files.iter_mut().filter(|f| !f.has_record) {
                 f.record.kind = kind;
             }
-            let what = if bags.contains(&id) { "rosbag2 bag" } else { "no scene record" };
-            warnings.push(Warning {
-                file: files[0].rel.clone(),
-                message: format!("{what}: scene `{id}` ({}, role {})", kind.as_str(), files[0].record.role.as_str()),
-            });
+            let message = if bags.contains(&id) {
+                format!("rosbag2 bag: scene `{id}` ({}, role {})", kind.as_str(), files[0].record.role.as_str())
+            } else {
+                format!("no scene record: scene `{id}` ({})", kind.as_str())
+            };
+            warnings.push(Warning { file: files[0].rel.clone(), message });
         } else if let Some(k) = override_kind {
             for f in &mut files {
                 f.record.kind = k;

@@ -213,7 +213,7 @@ impl<'a> Reader<'a> {
         if align > 1 && n > 0 {
             self.align(align, field)?;
         }
-        let bytes = n.checked_mul(elem_size).unwrap_or(usize::MAX);
+        let bytes = n.saturating_mul(elem_size);
         if bytes > self.buf.len() - self.pos {
             return Err(self.truncated(field, bytes));
         }
@@ -475,8 +475,8 @@ pub fn encode_tf(m: &FrameTransforms) -> Vec<u8> {
     w.u32(u32::try_from(m.transforms.len()).expect("few transforms"));
     for t in &m.transforms {
         w.header(ts_ns(t.timestamp.as_ref()), &t.parent_frame_id).string(&t.child_frame_id);
-        let v = t.translation.clone().unwrap_or_default();
-        let q = t.rotation.clone().unwrap_or_default();
+        let v = t.translation.unwrap_or_default();
+        let q = t.rotation.unwrap_or_default();
         for x in [v.x, v.y, v.z, q.x, q.y, q.z, q.w] {
             w.f64(x);
         }
