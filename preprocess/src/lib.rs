@@ -5,8 +5,10 @@
 //!
 //! This crate owns the dataset format (`docs/DATASET_FORMAT.md`): the
 //! augmentation geometry ([`aug`], [`geom`], [`render`]), its portable
-//! generator ([`rng`]), streaming MCAP reading ([`mcapread`]), scene
-//! grouping ([`scene`]), the frame scan ([`scan`]), the transform tree
+//! generator ([`rng`]), streaming MCAP reading ([`mcapread`]), the two
+//! payload families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic
+//! roles of our conventions and the ROS 2 drivers ([`streams`]), scene
+//! grouping of recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`]), the transform tree
 //! ([`tf`]), `.npy`/`.npz` and tar encodings ([`npy`], [`tar`]) and the
 //! pipeline ([`dataset`]). It must never link zenoh (it runs on training
 //! machines and batch nodes; checked by `cargo tree` in CI).
