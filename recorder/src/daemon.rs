@@ -3,6 +3,7 @@
 
 use crate::config::{OverflowPolicy, RecorderConfig};
 use crate::ingest::{ingest, Encoding, Incoming, IngestSettings};
+use crate::logging::Verdict;
 use crate::queue::{ByteQueue, Pushed};
 use crate::recover;
 use crate::status::{QueueStatus, SceneStatus, Status};
@@ -109,6 +110,8 @@ struct Shared {
     queue: ByteQueue<Item>,
     status: Mutex<Status>,
     ingest: IngestSettings,
+    /// Rejections, drops, gaps: a handful of lines per topic and reason.
+    log_limit: crate::logging::RateLimiter,
 }
 
 impl Shared {
@@ -132,7 +135,9 @@ impl Shared {
                 self.status().topic(&topic).received += 1;
                 if self.queue.push(Item::Msg(m), size, self.cfg.overflow) == Pushed::Dropped {
                     self.status().topic(&topic).dropped += 1;
-                    tracing::warn!(topic, bytes = size, "queue full: message dropped");
+                    if let Verdict::Log { suppressed } = self.log_limit.check(&topic, "dropped", now) {
+                        tracing::warn!(topic, bytes = size, suppressed, "queue full: message dropped");
+                    }
                 }
             }
             Err(rej) => {
@@ -143,7 +148,9 @@ impl Shared {
                     t.received += 1;
                     *t.rejected.entry(rej.label().to_owned()).or_default() += 1;
                 }
-                tracing::warn!(topic, reason = %rej, "message rejected");
+                if let Verdict::Log { suppressed } = self.log_limit.check(&topic, rej.label(), now) {
+                    tracing::warn!(topic, reason = %rej, suppressed, "message rejected");
+                }
             }
         }
     }
@@ -204,6 +211,7 @@ impl Recorder {
                 clock_offset_ns: cfg.clock_offset_ns.clone(),
                 max_future_ns: cfg.max_future_s.saturating_mul(1_000_000_000),
             },
+            log_limit: crate::logging::RateLimiter::new(10_000_000_000),
             cfg,
         });
         let writer = {
@@ -577,7 +585,14 @@ fn on_message(sh: &Shared, st: &mut WriterState, m: &Incoming) {
         if let Some(prev) = st.last_seq.insert(m.topic.clone(), seq) {
             if seq > prev + 1 {
                 sh.status().topic(&m.topic).upstream_missed += seq - prev - 1;
-                tracing::warn!(topic = m.topic, missed = seq - prev - 1, "samples lost upstream (sequence gap)");
+                if let Verdict::Log { suppressed } = sh.log_limit.check(&m.topic, "gap", m.log_time_ns) {
+                    tracing::warn!(
+                        topic = m.topic,
+                        missed = seq - prev - 1,
+                        suppressed,
+                        "samples lost upstream (sequence gap)"
+                    );
+                }
             }
         }
     }
@@ -592,7 +607,9 @@ fn on_message(sh: &Shared, st: &mut WriterState, m: &Incoming) {
         if let Some(h) = frame_hash(m) {
             if !st.seen_frames.entry(m.topic.clone()).or_default().insert(h) {
                 sh.status().topic(&m.topic).duplicates += 1;
-                tracing::info!(topic = m.topic, "exact duplicate still skipped");
+                if let Verdict::Log { suppressed } = sh.log_limit.check(&m.topic, "duplicate", m.log_time_ns) {
+                    tracing::info!(topic = m.topic, suppressed, "exact duplicate still skipped");
+                }
                 return;
             }
         }
@@ -600,7 +617,15 @@ fn on_message(sh: &Shared, st: &mut WriterState, m: &Incoming) {
     if let Some(prev) = st.last_stamp.insert(m.topic.clone(), m.publish_time_ns) {
         if m.publish_time_ns < prev && m.latch_key.is_none() {
             sh.status().topic(&m.topic).backwards += 1;
-            tracing::warn!(topic = m.topic, from_ns = prev, to_ns = m.publish_time_ns, "timestamp went backwards");
+            if let Verdict::Log { suppressed } = sh.log_limit.check(&m.topic, "backwards", m.log_time_ns) {
+                tracing::warn!(
+                    topic = m.topic,
+                    from_ns = prev,
+                    to_ns = m.publish_time_ns,
+                    suppressed,
+                    "timestamp went backwards"
+                );
+            }
         }
     }
     match file.write(m, m.log_time_ns) {

@@ -5,7 +5,8 @@
 //! incoming samples ([`ingest`]), the byte-bounded queue between the Zenoh
 //! callbacks and the writer ([`queue`]), the scene files with their chunk
 //! and fsync timers ([`writer`]), crash recovery ([`recover`]), the status
-//! ([`status`]) and the daemon that ties them together ([`daemon`]). It
+//! ([`status`]), logging that never stalls ingest ([`logging`]) and the
+//! daemon that ties them together ([`daemon`]). It
 //! depends on `donkit-schemas` for every convention and must not depend on
 //! `donkit-preprocess` (recording and preprocessing run on different
 //! machines).
@@ -27,6 +28,7 @@
 pub mod config;
 pub mod daemon;
 pub mod ingest;
+pub mod logging;
 pub mod mcapw;
 pub mod queue;
 pub mod recover;

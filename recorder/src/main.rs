@@ -263,7 +263,8 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_env("DONKIT_LOG")
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
         )
-        .with_writer(std::io::stderr)
+        // Never block a Zenoh callback on stderr (a pipe nobody reads fills at 64 KiB).
+        .with_writer(donkit_recorder::logging::NonBlockingStderr::start(4096))
         .init();
     match run() {
         Ok(code) => code,
