@@ -11,6 +11,9 @@
 //! buffer before anything is allocated, and errors name the field and the
 //! byte offset in the payload.
 
+pub mod msgdef;
+pub mod rmw;
+
 use crate::msg::{CameraCalibration, CompressedImage, FrameTransform, FrameTransforms, Quaternion, RawImage, Vector3};
 use thiserror::Error;
 
