@@ -14,7 +14,7 @@ fn main() {
     let payload = bytes::Bytes::from(data);
     for (codec, threads) in [(Codec::Lz4 { acceleration: 1 }, 1), (Codec::Lz4 { acceleration: 1 }, 2), (Codec::None, 1)]
     {
-        let opts = FileOptions { codec, chunk_size_bytes: 8 << 20, threads };
+        let opts = FileOptions { codec, chunk_size_bytes: 8 << 20, threads, profile: "" };
         let mut f = SceneFile::create(std::path::Path::new(&dir), &rec, opts, "x").unwrap();
         let t = std::time::Instant::now();
         let n = 600u64;
@@ -26,6 +26,7 @@ fn main() {
                 log_time_ns: i,
                 publish_time_ns: i,
                 seq: None,
+                publisher: None,
                 latch_key: None,
                 is_image: true,
             };

@@ -91,6 +91,8 @@ pub struct RecorderConfig {
     pub dedupe_stills: bool,
     /// Publish the status on `<prefix>/@recorder/<name>/status` this often, milliseconds (0 = never).
     pub status_interval_ms: u64,
+    /// ROS 2 sources (rmw_zenoh, zenoh-bridge-ros2dds) and message definitions.
+    pub ros2: crate::ros2::Ros2Settings,
 }
 
 impl Default for RecorderConfig {
@@ -117,6 +119,7 @@ impl Default for RecorderConfig {
             max_future_s: 600,
             dedupe_stills: true,
             status_interval_ms: 1000,
+            ros2: crate::ros2::Ros2Settings::default(),
         }
     }
 }
@@ -173,6 +176,16 @@ impl RecorderConfig {
         }
         if donkit_schemas::meta::SceneId::parse(&self.name).is_err() {
             return bad("name", "must be [A-Za-z0-9_-]{1,64}");
+        }
+        for s in &self.ros2.source {
+            for t in &s.topics {
+                if t != "**" && !t.starts_with('/') {
+                    return Err(ConfigError::Invalid {
+                        key: "ros2.source.topics",
+                        reason: format!("`{t}`: a ROS topic starts with `/` (or use `**` for all)"),
+                    });
+                }
+            }
         }
         Ok(())
     }

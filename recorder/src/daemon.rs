@@ -2,10 +2,11 @@
 //! writer thread → scene files; control and status over Zenoh queryables.
 
 use crate::config::{OverflowPolicy, RecorderConfig};
-use crate::ingest::{ingest, Encoding, Incoming, IngestSettings};
+use crate::ingest::{ingest, ingest_ros2, Encoding, Incoming, IngestSettings};
 use crate::logging::Verdict;
 use crate::queue::{ByteQueue, Pushed};
 use crate::recover;
+use crate::ros2::{Ros2Channel, Ros2Style};
 use crate::status::{QueueStatus, SceneStatus, Status};
 use crate::writer::{next_part, FileOptions, SceneFile, WriteError};
 use bytes::Bytes;
@@ -128,7 +129,20 @@ impl Shared {
 
     fn on_sample(&self, key: &str, encoding: &str, payload: Bytes, attachment: Option<&[u8]>) {
         let now = now_ns();
-        match ingest(&self.ingest, key, encoding, payload, attachment, now) {
+        let res = ingest(&self.ingest, key, encoding, payload, attachment, now);
+        let topic = || topics::topic_from_key(&self.ingest.prefix, key).unwrap_or_else(|_| key.to_owned());
+        self.accept(res, &topic, now);
+    }
+
+    fn on_ros2_sample(&self, topic: &str, channel: &Arc<Ros2Channel>, payload: Bytes, attachment: Option<&[u8]>) {
+        let now = now_ns();
+        let res = ingest_ros2(&self.ingest, topic, channel, payload, attachment, now);
+        self.accept(res, &|| topic.to_owned(), now);
+    }
+
+    /// Queue a validated message, or count and (rate-limited) log its rejection.
+    fn accept(&self, res: Result<Incoming, crate::ingest::Rejection>, rejected_topic: &dyn Fn() -> String, now: u64) {
+        match res {
             Ok(m) => {
                 let topic = m.topic.clone();
                 let size = m.size();
@@ -141,7 +155,7 @@ impl Shared {
                 }
             }
             Err(rej) => {
-                let topic = topics::topic_from_key(&self.ingest.prefix, key).unwrap_or_else(|_| key.to_owned());
+                let topic = rejected_topic();
                 {
                     let mut st = self.status();
                     let t = st.topic(&topic);
@@ -190,6 +204,7 @@ pub struct Recorder {
     writer: Option<JoinHandle<()>>,
     status_thread: Option<JoinHandle<()>>,
     stop_status: Arc<AtomicBool>,
+    ros2: Option<Ros2Runtime>,
 }
 
 impl Recorder {
@@ -285,7 +300,12 @@ impl Recorder {
         } else {
             None
         };
-        Ok(Self { shared, session, subscribers, queryables, writer: Some(writer), status_thread, stop_status })
+        let ros2 = if shared.cfg.ros2.source.is_empty() {
+            None
+        } else {
+            Some(Ros2Runtime::start(&shared, &session).map_err(|e| zerr("ROS 2 discovery", e))?)
+        };
+        Ok(Self { shared, session, subscribers, queryables, writer: Some(writer), status_thread, stop_status, ros2 })
     }
 
     /// Start recording a scene (finishing the current one, if any).
@@ -330,6 +350,9 @@ impl Recorder {
     /// and close the session.
     #[must_use]
     pub fn shutdown(mut self) -> Status {
+        if let Some(r) = self.ros2.take() {
+            r.stop();
+        }
         for s in self.subscribers.drain(..) {
             let _ = s.undeclare().wait();
         }
@@ -427,7 +450,8 @@ fn file_options(cfg: &RecorderConfig) -> FileOptions {
         crate::config::Compression::Zstd => crate::mcapw::Codec::Zstd { level: 1 },
         crate::config::Compression::None => crate::mcapw::Codec::None,
     };
-    FileOptions { codec, chunk_size_bytes: cfg.chunk_size_bytes, threads: cfg.compression_threads }
+    let profile = if cfg.ros2.source.is_empty() { "" } else { donkit_schemas::ros2::PROFILE_ROS2 };
+    FileOptions { codec, chunk_size_bytes: cfg.chunk_size_bytes, threads: cfg.compression_threads, profile }
 }
 
 fn writer_loop(sh: &Shared) {
@@ -576,13 +600,32 @@ fn frame_hash(m: &Incoming) -> Option<[u8; 32]> {
             let img: msg::CompressedImage = prost::Message::decode(m.payload.clone()).ok()?;
             Some(frame_hash_compressed(&img.data))
         }
+        Encoding::Ros2(c) => match donkit_schemas::ros2::Ros2Type::from_name(&c.ty)? {
+            donkit_schemas::ros2::Ros2Type::Image => {
+                let img = donkit_schemas::ros2::decode_image(&m.payload).ok()?;
+                Some(frame_hash_raw(&RawImageView::new(&img).ok()?))
+            }
+            donkit_schemas::ros2::Ros2Type::CompressedImage => {
+                let img = donkit_schemas::ros2::decode_compressed_image(&m.payload).ok()?;
+                Some(frame_hash_compressed(&img.data))
+            }
+            _ => None,
+        },
         _ => None,
     }
 }
 
 fn on_message(sh: &Shared, st: &mut WriterState, m: &Incoming) {
     if let Some(seq) = m.seq {
-        if let Some(prev) = st.last_seq.insert(m.topic.clone(), seq) {
+        let stream = match &m.publisher {
+            Some(gid) => gid.iter().fold(format!("{}#", m.topic), |mut k, b| {
+                use std::fmt::Write as _;
+                let _ = write!(k, "{b:02x}");
+                k
+            }),
+            None => m.topic.clone(),
+        };
+        if let Some(prev) = st.last_seq.insert(stream, seq) {
             if seq > prev + 1 {
                 sh.status().topic(&m.topic).upstream_missed += seq - prev - 1;
                 if let Verdict::Log { suppressed } = sh.log_limit.check(&m.topic, "gap", m.log_time_ns) {
@@ -652,4 +695,227 @@ fn on_message(sh: &Shared, st: &mut WriterState, m: &Incoming) {
         finish_file(sh, st);
         open_file(sh, st, rec);
     }
+}
+
+/// What discovery found: a publisher of a wanted topic.
+enum Found {
+    Rmw { source: usize, token: donkit_schemas::ros2::rmw::RmwToken },
+    Bridge { source: usize, token: donkit_schemas::ros2::rmw::BridgeToken },
+}
+
+/// Declarations kept alive while recording.
+enum Kept {
+    Subscriber(zenoh_ext::AdvancedSubscriber<()>),
+    Token(zenoh::liveliness::LivelinessToken),
+}
+
+/// ROS 2 discovery: liveliness subscribers feed a thread that declares the
+/// data subscribers and the recorder's own subscriber tokens (declarations
+/// are not made inside Zenoh callbacks).
+struct Ros2Runtime {
+    liveliness: Vec<zenoh::pubsub::Subscriber<()>>,
+    thread: Option<JoinHandle<Vec<Kept>>>,
+    tx: Option<std::sync::mpsc::Sender<Option<Found>>>,
+}
+
+impl Ros2Runtime {
+    fn start(sh: &Arc<Shared>, session: &zenoh::Session) -> Result<Self, zenoh::Error> {
+        use donkit_schemas::ros2::rmw::{BridgeToken, RmwToken, BRIDGE_PUBLISHERS_KEY};
+        let (tx, rx) = std::sync::mpsc::channel::<Option<Found>>();
+        let mut liveliness = Vec::new();
+        for (i, src) in sh.cfg.ros2.source.iter().enumerate() {
+            let tx = tx.clone();
+            let sh2 = Arc::clone(sh);
+            let key = match src.style {
+                Ros2Style::RmwZenoh => donkit_schemas::ros2::rmw::rmw_tokens_key(src.domain),
+                Ros2Style::Bridge => BRIDGE_PUBLISHERS_KEY.to_owned(),
+            };
+            let style = src.style;
+            let sub = session
+                .liveliness()
+                .declare_subscriber(&key)
+                .history(true)
+                .callback(move |s: zenoh::sample::Sample| {
+                    if s.kind() != zenoh::sample::SampleKind::Put {
+                        return;
+                    }
+                    let k = s.key_expr().as_str();
+                    let found = match style {
+                        Ros2Style::RmwZenoh => match RmwToken::parse(k) {
+                            Ok(Some(token)) => Some(Found::Rmw { source: i, token }),
+                            Ok(None) => None,
+                            Err(e) => {
+                                sh2.note_ros2_problem(k, "bad_token", &e.to_string());
+                                None
+                            }
+                        },
+                        Ros2Style::Bridge => match BridgeToken::parse(k) {
+                            Ok(token) => Some(Found::Bridge { source: i, token }),
+                            Err(e) => {
+                                sh2.note_ros2_problem(k, "bad_token", &e.to_string());
+                                None
+                            }
+                        },
+                    };
+                    if let Some(f) = found {
+                        let _ = tx.send(Some(f));
+                    }
+                })
+                .wait()?;
+            liveliness.push(sub);
+        }
+        let sh = Arc::clone(sh);
+        let session = session.clone();
+        let thread = std::thread::Builder::new()
+            .name("ros2-discovery".into())
+            .spawn(move || discovery_loop(&sh, &session, &rx))
+            .map_err(|e| zenoh::Error::from(e.to_string()))?;
+        Ok(Self { liveliness, thread: Some(thread), tx: Some(tx) })
+    }
+
+    fn stop(mut self) {
+        for l in self.liveliness.drain(..) {
+            let _ = l.undeclare().wait();
+        }
+        if let Some(tx) = self.tx.take() {
+            let _ = tx.send(None);
+        }
+        if let Some(t) = self.thread.take() {
+            if let Ok(kept) = t.join() {
+                for k in kept {
+                    match k {
+                        Kept::Subscriber(s) => {
+                            let _ = s.undeclare().wait();
+                        }
+                        Kept::Token(t) => {
+                            let _ = t.undeclare().wait();
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Shared {
+    /// A ROS 2 problem that is not a message: counted under the topic (or
+    /// token) and logged at a bounded rate.
+    fn note_ros2_problem(&self, topic: &str, label: &'static str, reason: &str) {
+        {
+            let mut st = self.status();
+            *st.topic(topic).rejected.entry(label.to_owned()).or_default() += 1;
+            st.errors += 1;
+            st.last_error = Some(format!("{topic}: {reason}"));
+        }
+        if let Verdict::Log { suppressed } = self.log_limit.check(topic, label, now_ns()) {
+            tracing::warn!(topic, reason, suppressed, "ROS 2 topic not recorded");
+        }
+    }
+}
+
+fn discovery_loop(
+    sh: &Arc<Shared>,
+    session: &zenoh::Session,
+    rx: &std::sync::mpsc::Receiver<Option<Found>>,
+) -> Vec<Kept> {
+    use donkit_schemas::ros2::rmw::{subscriber_qos, EntityKind, RmwKey, RmwToken};
+    use zenoh_ext::{AdvancedSubscriberBuilderExt as _, HistoryConfig};
+    let defs = crate::ros2::Definitions::new(sh.cfg.ros2.msg_path.clone());
+    let zid = session.zid().to_string();
+    let mut kept = Vec::new();
+    let mut seen = HashSet::new();
+    let mut entity_id = 1u64;
+    while let Ok(Some(found)) = rx.recv() {
+        // (data key, ROS topic, type, hash, reliable, transient local, depth, rmw token to declare)
+        let (key, topic, ty, hash, (reliable, transient, depth), token) = match found {
+            Found::Rmw { source, token } => {
+                let src = &sh.cfg.ros2.source[source];
+                if token.kind != EntityKind::Publisher
+                    || token.domain != src.domain
+                    || !crate::ros2::wanted(&src.topics, &token.topic)
+                {
+                    continue;
+                }
+                let qos = crate::ros2::parse_rmw_qos(&token.qos);
+                let key = RmwKey {
+                    domain: token.domain,
+                    topic: token.topic.clone(),
+                    ty: token.ty.clone(),
+                    hash: token.hash.clone(),
+                }
+                .to_key();
+                let sub_token = RmwToken {
+                    kind: EntityKind::Subscriber,
+                    qos: subscriber_qos(qos.1, qos.2.max(1)),
+                    ..token.clone()
+                };
+                (key, token.topic, token.ty, Some(token.hash), qos, Some(sub_token))
+            }
+            Found::Bridge { source, token } => {
+                let src = &sh.cfg.ros2.source[source];
+                let ns = src.namespace.trim_matches('/');
+                let rest = if ns.is_empty() {
+                    Some(token.key.as_str())
+                } else {
+                    token.key.strip_prefix(ns).and_then(|r| r.strip_prefix('/'))
+                };
+                let Some(rest) = rest else { continue };
+                let topic = format!("/{rest}");
+                if !crate::ros2::wanted(&src.topics, &topic) {
+                    continue;
+                }
+                // The bridge's QoS field is not rmw's: topics that ROS latches are transient local.
+                let transient =
+                    topic.ends_with("/tf_static") || topic == "/tf_static" || topic.ends_with("camera_info");
+                let hash = donkit_schemas::ros2::msgdef::type_hash(&token.ty).map(str::to_owned);
+                (token.key.clone(), topic, token.ty, hash, (true, transient, if transient { 1 } else { 10 }), None)
+            }
+        };
+        if !seen.insert(key.clone()) {
+            continue;
+        }
+        let definition = match defs.get(&ty) {
+            Ok(d) => d,
+            Err(reason) => {
+                sh.note_ros2_problem(&topic, "no_definition", &reason);
+                continue;
+            }
+        };
+        let type_hash = hash
+            .filter(|h| h.starts_with("RIHS01_"))
+            .or_else(|| donkit_schemas::ros2::msgdef::type_hash(&ty).map(str::to_owned));
+        let channel = Arc::new(Ros2Channel {
+            ty: ty.clone(),
+            definition: definition.to_string(),
+            type_hash,
+            qos_yaml: crate::ros2::qos_yaml(reliable, transient, depth),
+        });
+        let sh2 = Arc::clone(sh);
+        let t2 = topic.clone();
+        let sub = session
+            .declare_subscriber(&key)
+            .history(HistoryConfig::default().detect_late_publishers())
+            .callback(move |sample: zenoh::sample::Sample| {
+                let f = zenoh::sample::SampleFields::from(sample);
+                let att = f.attachment.as_ref().map(|a| a.to_bytes().into_owned());
+                sh2.on_ros2_sample(&t2, &channel, payload_bytes(f.payload), att.as_deref());
+            })
+            .wait();
+        match sub {
+            Ok(s) => kept.push(Kept::Subscriber(s)),
+            Err(e) => {
+                sh.note_ros2_problem(&topic, "subscribe", &e.to_string());
+                continue;
+            }
+        }
+        tracing::info!(topic, ty, key, "recording ROS 2 topic");
+        if let Some(tok) = token {
+            match session.liveliness().declare_token(tok.to_key(&zid, "donkit_recorder", entity_id)).wait() {
+                Ok(t) => kept.push(Kept::Token(t)),
+                Err(e) => sh.note_ros2_problem(&topic, "token", &e.to_string()),
+            }
+            entity_id += 1;
+        }
+    }
+    kept
 }

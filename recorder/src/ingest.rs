@@ -17,6 +17,8 @@ pub enum Encoding {
     Json,
     /// Raw bytes; the string is the Zenoh encoding, used as MCAP message encoding.
     Raw(String),
+    /// ROS 2 CDR, recorded as rosbag2 does (`cdr`, `ros2msg` schema).
+    Ros2(std::sync::Arc<crate::ros2::Ros2Channel>),
 }
 
 /// A message ready for the writer.
@@ -34,6 +36,8 @@ pub struct Incoming {
     pub publish_time_ns: u64,
     /// Upstream sequence number (Zenoh attachment), if any.
     pub seq: Option<u64>,
+    /// The upstream publisher (rmw_zenoh GID) the sequence number counts for.
+    pub publisher: Option<[u8; 16]>,
     /// Latching key for static transforms and calibrations (`None` for others).
     pub latch_key: Option<String>,
     /// True for image messages (deduplicated in stills scenes).
@@ -268,6 +272,130 @@ pub fn ingest(
         log_time_ns: receive_ns,
         publish_time_ns,
         seq: attachment.and_then(msg::parse_seq_attachment),
+        publisher: None,
+        latch_key,
+        is_image,
+    })
+}
+
+/// Validate one ROS 2 sample (CDR) on `topic` (an MCAP topic, with its
+/// leading `/`) and make it recordable. `attachment` is rmw_zenoh's (the
+/// bridge sends none): its source timestamp becomes publish_time and its
+/// sequence number is counted per publisher GID.
+pub fn ingest_ros2(
+    s: &IngestSettings,
+    topic: &str,
+    channel: &std::sync::Arc<crate::ros2::Ros2Channel>,
+    payload: Bytes,
+    attachment: Option<&[u8]>,
+    receive_ns: u64,
+) -> Result<Incoming, Rejection> {
+    use donkit_schemas::ros2::{self, Ros2Type};
+    let ty = channel.ty.as_str();
+    let undecodable = |e: &dyn std::fmt::Display| Rejection::Undecodable {
+        topic: topic.to_owned(),
+        schema: ty.to_owned(),
+        reason: e.to_string(),
+    };
+    let invalid = |e: &dyn std::fmt::Display| Rejection::Invalid {
+        topic: topic.to_owned(),
+        schema: ty.to_owned(),
+        reason: e.to_string(),
+    };
+    let is_static = topic == topics::TF_STATIC;
+    let mut latch_key = None;
+    let mut is_image = false;
+    let stamp = match Ros2Type::from_name(ty) {
+        Some(Ros2Type::Image) => {
+            let m = ros2::decode_image(&payload).map_err(|e| undecodable(&e))?;
+            RawImageView::new(&m).map_err(|e| invalid(&e))?;
+            is_image = true;
+            ts_ns(topic, m.timestamp.as_ref(), false)?
+        }
+        Some(Ros2Type::CompressedImage) => {
+            let m = ros2::decode_compressed_image(&payload).map_err(|e| undecodable(&e))?;
+            compressed_format(&m).map_err(|e| invalid(&e))?;
+            if m.data.is_empty() {
+                return Err(invalid(&"field `data` is empty"));
+            }
+            is_image = true;
+            ts_ns(topic, m.timestamp.as_ref(), false)?
+        }
+        Some(Ros2Type::CameraInfo) => {
+            let m = ros2::decode_camera_info(&payload).map_err(|e| undecodable(&e))?;
+            if m.width == 0 || m.height == 0 || !(m.k[0] > 0.0 && m.k[4] > 0.0) {
+                return Err(invalid(&format!("{}x{} with K = {:?}", m.width, m.height, m.k)));
+            }
+            latch_key = Some(topic.to_owned());
+            ts_ns(topic, m.timestamp.as_ref(), false)?
+        }
+        Some(Ros2Type::TfMessage) => {
+            let m = ros2::decode_tf(&payload).map_err(|e| undecodable(&e))?;
+            if m.transforms.is_empty() {
+                return Err(invalid(&"no transforms"));
+            }
+            let mut newest = 0;
+            for t in &m.transforms {
+                if t.parent_frame_id.is_empty() || t.child_frame_id.is_empty() {
+                    return Err(invalid(&"a transform without parent or child frame id"));
+                }
+                let q = t.rotation.unwrap_or_default();
+                let n = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+                if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
+                    return Err(invalid(&format!(
+                        "the rotation of `{}` → `{}` is not a unit quaternion (norm {n})",
+                        t.parent_frame_id, t.child_frame_id
+                    )));
+                }
+                newest = newest.max(ts_ns(topic, t.timestamp.as_ref(), is_static)?);
+            }
+            if is_static {
+                let mut children: Vec<&str> = m.transforms.iter().map(|t| t.child_frame_id.as_str()).collect();
+                children.sort_unstable();
+                latch_key = Some(format!("{topic}#{}", children.join(",")));
+            }
+            newest
+        }
+        None => {
+            // A type we carry no decoder for (its definition is known): the
+            // encapsulation header at least must be CDR.
+            if payload.len() < 4 || payload[0] != 0 || payload[1] > 0x0b {
+                return Err(undecodable(&"no CDR encapsulation header"));
+            }
+            0
+        }
+    };
+    let att = attachment.and_then(|a| ros2::rmw::Attachment::parse(a).ok());
+    let offset = s.clock_offset_ns.get(topic).copied().unwrap_or(0);
+    // publish_time: the source timestamp of the attachment (rosbag2's send
+    // time), else the message's own stamp, else the receive time.
+    let own = att.and_then(|a| u64::try_from(a.source_timestamp_ns).ok()).filter(|&t| t > 0).unwrap_or(stamp);
+    let publish_time_ns = if own == 0 && !is_static {
+        receive_ns
+    } else {
+        own.checked_add_signed(offset).ok_or_else(|| Rejection::Timestamp {
+            topic: topic.to_owned(),
+            reason: format!("stamp {own} ns with clock offset {offset} ns is out of range"),
+        })?
+    };
+    if publish_time_ns > receive_ns.saturating_add(s.max_future_ns) {
+        return Err(Rejection::Timestamp {
+            topic: topic.to_owned(),
+            reason: format!(
+                "{:.3} s ahead of the receive time (limit {} s)",
+                (publish_time_ns - receive_ns) as f64 * 1e-9,
+                s.max_future_ns / 1_000_000_000
+            ),
+        });
+    }
+    Ok(Incoming {
+        topic: topic.to_owned(),
+        encoding: Encoding::Ros2(std::sync::Arc::clone(channel)),
+        payload,
+        log_time_ns: receive_ns,
+        publish_time_ns,
+        seq: att.and_then(|a| u64::try_from(a.sequence).ok()),
+        publisher: att.map(|a| a.gid),
         latch_key,
         is_image,
     })

@@ -4,7 +4,8 @@
 //! This crate owns the recorder's settings ([`config`]), the validation of
 //! incoming samples ([`ingest`]), the byte-bounded queue between the Zenoh
 //! callbacks and the writer ([`queue`]), the scene files with their chunk
-//! and fsync timers ([`writer`]), crash recovery ([`recover`]), the status
+//! and fsync timers ([`writer`]), crash recovery ([`recover`]), ROS 2
+//! sources over rmw_zenoh and zenoh-bridge-ros2dds ([`ros2`]), the status
 //! ([`status`]), logging that never stalls ingest ([`logging`]) and the
 //! daemon that ties them together ([`daemon`]). It
 //! depends on `donkit-schemas` for every convention and must not depend on
@@ -32,6 +33,7 @@ pub mod logging;
 pub mod mcapw;
 pub mod queue;
 pub mod recover;
+pub mod ros2;
 pub mod status;
 pub mod writer;
 pub mod zconf;

@@ -164,7 +164,14 @@ struct OpenChunkMeta {
 
 impl<W: Write> ParallelWriter<W> {
     /// Start a file: magic and header.
-    pub fn new(w: W, codec: Codec, chunk_size: usize, threads: usize, library: &str) -> io::Result<Self> {
+    pub fn new(
+        w: W,
+        codec: Codec,
+        chunk_size: usize,
+        threads: usize,
+        profile: &str,
+        library: &str,
+    ) -> io::Result<Self> {
         let (tx, rx) = mpsc::channel::<Job>();
         let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
         let workers = (0..threads.max(1))
@@ -179,7 +186,7 @@ impl<W: Write> ParallelWriter<W> {
             })
             .collect::<io::Result<Vec<_>>>()?;
         let mut header = Vec::new();
-        put_str(&mut header, "");
+        put_str(&mut header, profile);
         put_str(&mut header, library);
         let mut s = Self {
             w: Some(w),
@@ -237,13 +244,20 @@ impl<W: Write> ParallelWriter<W> {
     }
 
     /// Register a channel (written in the data section right away).
-    pub fn add_channel(&mut self, id: u16, schema_id: u16, topic: &str, encoding: &str) -> io::Result<()> {
+    pub fn add_channel(
+        &mut self,
+        id: u16,
+        schema_id: u16,
+        topic: &str,
+        encoding: &str,
+        metadata: &BTreeMap<String, String>,
+    ) -> io::Result<()> {
         let mut b = Vec::new();
         b.extend_from_slice(&id.to_le_bytes());
         b.extend_from_slice(&schema_id.to_le_bytes());
         put_str(&mut b, topic);
         put_str(&mut b, encoding);
-        put_map(&mut b, &BTreeMap::new());
+        put_map(&mut b, metadata);
         let r = record(0x04, &b);
         self.emit(&r)?;
         self.channels.insert(id, r);
@@ -514,13 +528,13 @@ mod tests {
     use super::*;
 
     fn write(codec: Codec, threads: usize) -> Vec<u8> {
-        let mut w = ParallelWriter::new(Vec::new(), codec, 4096, threads, "test").unwrap();
+        let mut w = ParallelWriter::new(Vec::new(), codec, 4096, threads, "", "test").unwrap();
         let mut meta = BTreeMap::new();
         meta.insert("id".to_owned(), "s".to_owned());
         w.write_metadata("scene", &meta).unwrap();
         w.add_schema(1, "foxglove.RawImage", "protobuf", b"\x0a\x00").unwrap();
-        w.add_channel(1, 1, "/a", "protobuf").unwrap();
-        w.add_channel(2, 0, "/b", "json").unwrap();
+        w.add_channel(1, 1, "/a", "protobuf", &BTreeMap::new()).unwrap();
+        w.add_channel(2, 0, "/b", "json", &BTreeMap::new()).unwrap();
         for i in 0..500u64 {
             let data = vec![(i % 251) as u8; 100 + (i as usize % 50)];
             w.write_message(1 + (i % 2) as u16, i as u32, 1_000 + i, 2_000 + i, &data).unwrap();

@@ -45,6 +45,8 @@ pub struct FileOptions {
     pub chunk_size_bytes: u64,
     /// Compressor threads.
     pub threads: usize,
+    /// MCAP header profile (`ros2` when ROS 2 sources are recorded, as rosbag2 writes; else empty).
+    pub profile: &'static str,
 }
 
 /// File name of part `part` of scene `id`: `<id>_<part:03>.mcap`.
@@ -149,6 +151,7 @@ impl SceneFile {
             opts.codec,
             usize::try_from(opts.chunk_size_bytes).unwrap_or(usize::MAX),
             opts.threads,
+            opts.profile,
             library,
         )
         .map_err(io)?;
@@ -187,7 +190,25 @@ impl SceneFile {
         }
         let part = self.part_path.clone();
         let io = move |source| WriteError::Io { path: part.clone(), source };
+        let mut metadata = BTreeMap::new();
         let (schema_id, msg_enc) = match enc {
+            Encoding::Ros2(c) => {
+                let id = if let Some(id) = self.schemas.get(&c.ty) {
+                    *id
+                } else {
+                    let id = self.schemas.len() as u16 + 1;
+                    self.writer
+                        .add_schema(id, &c.ty, donkit_schemas::ros2::SCHEMA_ROS2MSG, c.definition.as_bytes())
+                        .map_err(&io)?;
+                    self.schemas.insert(c.ty.clone(), id);
+                    id
+                };
+                metadata.insert("offered_qos_profiles".to_owned(), c.qos_yaml.clone());
+                if let Some(h) = &c.type_hash {
+                    metadata.insert("topic_type_hash".to_owned(), h.clone());
+                }
+                (id, donkit_schemas::ros2::MCAP_CDR.to_owned())
+            }
             Encoding::Foxglove(kind) => {
                 let s = kind.schema();
                 let id = if let Some(id) = self.schemas.get(s.name) {
@@ -205,7 +226,7 @@ impl SceneFile {
         };
         let id = self.next_id;
         self.next_id = self.next_id.wrapping_add(1);
-        self.writer.add_channel(id, schema_id, topic, &msg_enc).map_err(&io)?;
+        self.writer.add_channel(id, schema_id, topic, &msg_enc, &metadata).map_err(&io)?;
         let list = self.channels.entry(topic.to_owned()).or_default();
         list.push((enc.clone(), id, 0));
         Ok(list.len() - 1)

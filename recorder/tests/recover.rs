@@ -20,6 +20,7 @@ fn msg(i: u64) -> Incoming {
         log_time_ns: 2_000 + i,
         publish_time_ns: 1_000 + i,
         seq: None,
+        publisher: None,
         latch_key: None,
         is_image: false,
     }
@@ -33,7 +34,7 @@ fn cut_anywhere_keeps_exactly_the_complete_chunks() {
         let mut f = SceneFile::create(
             dir.path(),
             &rec,
-            FileOptions { codec: compression, chunk_size_bytes: 1 << 20, threads: 2 },
+            FileOptions { codec: compression, chunk_size_bytes: 1 << 20, threads: 2, profile: "" },
             "test",
         )
         .unwrap();

@@ -134,6 +134,32 @@ fn dependencies(text: &str, pkg: &str) -> Vec<String> {
     out
 }
 
+/// Write the dependencies of `t` (text `text`) not yet written, depth first, in field order.
+fn visit(
+    t: &str,
+    text: &str,
+    written: &mut Vec<String>,
+    out: &mut String,
+    text_of: &dyn Fn(&str, &str) -> Result<String, MsgDefError>,
+) -> Result<(), MsgDefError> {
+    let pkg = t.split('/').next().unwrap_or("");
+    for dep in dependencies(text, pkg) {
+        if written.contains(&dep) {
+            continue;
+        }
+        let dt = text_of(&dep, t)?;
+        written.push(dep.clone());
+        out.push_str(&"=".repeat(80));
+        out.push_str("\nMSG: ");
+        out.push_str(&dep);
+        out.push('\n');
+        out.push_str(dt.trim_end());
+        out.push('\n');
+        visit(&dep, &dt, written, out, text_of)?;
+    }
+    Ok(())
+}
+
 /// The full definition of `ty` (`pkg/msg/Type`), with `lookup` giving the
 /// `.msg` text of a `pkg/Type` that [`BUILTIN`] does not have.
 pub fn definition(ty: &str, lookup: &dyn Fn(&str) -> Option<String>) -> Result<String, MsgDefError> {
@@ -148,31 +174,6 @@ pub fn definition(ty: &str, lookup: &dyn Fn(&str) -> Option<String>) -> Result<S
     let mut out = root_text.trim_end().to_owned();
     out.push('\n');
     let mut written = vec![root.clone()];
-    // Depth first, in field order.
-    fn visit(
-        t: &str,
-        text: &str,
-        written: &mut Vec<String>,
-        out: &mut String,
-        text_of: &dyn Fn(&str, &str) -> Result<String, MsgDefError>,
-    ) -> Result<(), MsgDefError> {
-        let pkg = t.split('/').next().unwrap_or("");
-        for dep in dependencies(text, pkg) {
-            if written.contains(&dep) {
-                continue;
-            }
-            let dt = text_of(&dep, t)?;
-            written.push(dep.clone());
-            out.push_str(&"=".repeat(80));
-            out.push_str("\nMSG: ");
-            out.push_str(&dep);
-            out.push('\n');
-            out.push_str(dt.trim_end());
-            out.push('\n');
-            visit(&dep, &dt, written, out, text_of)?;
-        }
-        Ok(())
-    }
     visit(&root, &root_text, &mut written, &mut out, &text_of)?;
     Ok(out)
 }
