@@ -17,7 +17,7 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 
 def main():
@@ -49,6 +49,10 @@ def main():
                 assert len(decoded.data) == decoded.step * decoded.height, channel.topic
     ts = get_typestore(Stores.ROS2_JAZZY)
     with Reader(path) as r:
+        for conn in r.connections:
+            if conn.msgtype not in ts.types:
+                # A type of the cell's own (its definition came from the recorder's msg_path).
+                ts.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
         for conn, _t, raw in r.messages():
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             assert msg is not None

@@ -179,6 +179,7 @@ def main():
     ap.add_argument("--style", choices=["rmw", "bridge"], required=True)
     ap.add_argument("--listen", required=True)
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--custom-known", action="store_true", help="the recorder has my_msgs/msg/Custom.msg")
     a = ap.parse_args()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -225,8 +226,10 @@ def main():
     bad["truncated"] = 1
     cell.publish(COLOR, image(ns, "rgb8", 64, 48, bytes(64 * 47 * 3)), good=False)  # step × height > data
     bad["step"] = 1
-    cell.publish("/camera/camera/extrinsics", b"\x00\x01\x00\x00\x01\x00\x00\x00", good=False)
-    bad["no_definition"] = 1
+    # my_msgs/msg/Custom is `uint32 value`: recorded only when the recorder has its .msg.
+    cell.publish("/camera/camera/extrinsics", b"\x00\x01\x00\x00\x07\x00\x00\x00", good=a.custom_known)
+    if not a.custom_known:
+        bad["no_definition"] = 1
     be = image(ns + 1, "rgb8", 64, 48, rng.integers(0, 255, 64 * 48 * 3, dtype=np.uint8).tobytes(), le=False)
     cell.publish(COLOR, be)  # big-endian CDR: decoded and recorded
     time.sleep(0.5)

@@ -3,8 +3,10 @@
 //! `application/protobuf;<schema>` encodings, congestion control *block*
 //! for images, *drop* and a higher priority for the robot pose, sequence
 //! numbers as attachments, static transforms re-published periodically so
-//! a recorder that starts later still gets them).
+//! a recorder that starts later still gets them), or as the cell's ROS 2
+//! drivers do through rmw_zenoh or zenoh-bridge-ros2dds ([`CellPublisher::open_ros2`]).
 
+use donkit_recorder::ros2::Ros2Style;
 use donkit_schemas::msg::MessageKind;
 use donkit_schemas::topics;
 use donkit_sim::cell::{Payload, SimMessage, SimScene};
@@ -70,18 +72,124 @@ struct Stream {
     seq: u64,
 }
 
+/// A ROS 2 topic as its driver publishes it.
+struct Ros2Stream {
+    publisher: Ros2Publisher,
+    seq: i64,
+    gid: [u8; 16],
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+enum Ros2Publisher {
+    Plain(zenoh::pubsub::Publisher<'static>),
+    /// Transient local (`/tf_static`): a cache for late joiners.
+    Cached(zenoh_ext::AdvancedPublisher<'static>),
+}
+
 /// A Zenoh publisher of simulated messages.
 pub struct CellPublisher {
     session: zenoh::Session,
     prefix: String,
     streams: HashMap<String, Stream>,
+    /// Publish as ROS 2 drivers do (rmw_zenoh or the bridge) instead of our conventions.
+    ros2: Option<Ros2Style>,
+    ros2_streams: HashMap<String, Ros2Stream>,
 }
 
 impl CellPublisher {
     /// Open a session.
     pub fn open(config: zenoh::Config, prefix: &str) -> Result<Self, PublishError> {
         let session = zenoh::open(config).wait().map_err(zerr("open session"))?;
-        Ok(Self { session, prefix: prefix.to_owned(), streams: HashMap::new() })
+        Ok(Self {
+            session,
+            prefix: prefix.to_owned(),
+            streams: HashMap::new(),
+            ros2: None,
+            ros2_streams: HashMap::new(),
+        })
+    }
+
+    /// Open a session that publishes the cameras and transforms as their
+    /// ROS 2 drivers do through `style` (see [`crate::ros2cell`]); the bin
+    /// camera's trigger stays in our conventions under `prefix`. Timestamping
+    /// is enabled, as rmw_zenoh configures it (cached publishers need it).
+    pub fn open_ros2(mut config: zenoh::Config, prefix: &str, style: Ros2Style) -> Result<Self, PublishError> {
+        config.insert_json5("timestamping/enabled", "true").map_err(zerr("timestamping/enabled"))?;
+        let mut p = Self::open(config, prefix)?;
+        p.ros2 = Some(style);
+        Ok(p)
+    }
+
+    fn ros2_stream(
+        &mut self,
+        style: Ros2Style,
+        topic: &str,
+        ty: donkit_schemas::ros2::Ros2Type,
+        wait: Duration,
+    ) -> Result<&mut Ros2Stream, PublishError> {
+        use donkit_schemas::ros2::msgdef::type_hash;
+        use donkit_schemas::ros2::rmw::{BridgeToken, EntityKind, RmwKey, RmwToken};
+        use zenoh_ext::{AdvancedPublisherBuilderExt as _, CacheConfig};
+        if !self.ros2_streams.contains_key(topic) {
+            let hash = type_hash(ty.name()).unwrap_or("RIHS01_unknown").to_owned();
+            let latched = topic == topics::TF_STATIC;
+            let zid = self.session.zid().to_string();
+            let (key, token) = match style {
+                Ros2Style::RmwZenoh => {
+                    let key =
+                        RmwKey { domain: 0, topic: topic.to_owned(), ty: ty.name().to_owned(), hash: hash.clone() }
+                            .to_key();
+                    let node = if topic.starts_with("/tf") { "robot_state_publisher" } else { "camera" };
+                    let qos = if latched { "1:1:1,1:,:,:,," } else { "1:2:1,10:,:,:,," };
+                    let t = RmwToken {
+                        kind: EntityKind::Publisher,
+                        domain: 0,
+                        topic: topic.to_owned(),
+                        ty: ty.name().to_owned(),
+                        hash,
+                        qos: qos.to_owned(),
+                    };
+                    (key, t.to_key(&zid, node, self.ros2_streams.len() as u64 + 1))
+                }
+                Ros2Style::Bridge => {
+                    let key = topic.trim_start_matches('/').to_owned();
+                    let t = BridgeToken { key: key.clone(), ty: ty.name().to_owned(), qos: String::new() };
+                    (key, t.to_key(&zid))
+                }
+            };
+            let is_tf = topic == topics::TF;
+            let publisher = if latched {
+                let p = self
+                    .session
+                    .declare_publisher(key.clone())
+                    .cache(CacheConfig::default().max_samples(1))
+                    .publisher_detection()
+                    .wait()
+                    .map_err(zerr(format!("declare cached publisher {key}")))?;
+                Ros2Publisher::Cached(p)
+            } else {
+                let p = self
+                    .session
+                    .declare_publisher(key.clone())
+                    .congestion_control(if is_tf { CongestionControl::Drop } else { CongestionControl::Block })
+                    .priority(if is_tf { Priority::InteractiveHigh } else { Priority::DataLow })
+                    .wait()
+                    .map_err(zerr(format!("declare publisher {key}")))?;
+                Ros2Publisher::Plain(p)
+            };
+            let token =
+                self.session.liveliness().declare_token(token).wait().map_err(zerr(format!("token of {topic}")))?;
+            if let Ros2Publisher::Plain(p) = &publisher {
+                let t0 = Instant::now();
+                while t0.elapsed() < wait && !p.matching_status().wait().is_ok_and(|s| s.matching()) {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+            let gid = *blake3::hash(topic.as_bytes()).as_bytes();
+            let gid: [u8; 16] = gid[..16].try_into().expect("16 bytes");
+            self.ros2_streams.insert(topic.to_owned(), Ros2Stream { publisher, seq: 0, gid, _token: token });
+        }
+        Ok(self.ros2_streams.get_mut(topic).expect("inserted above"))
     }
 
     /// The session.
@@ -126,8 +234,40 @@ impl CellPublisher {
         Ok(self.streams.get_mut(topic).expect("inserted above"))
     }
 
-    /// Publish one message with its sequence number attached.
+    /// Publish one message with its sequence number attached (in ROS 2
+    /// mode: as its driver would, with rmw_zenoh's attachment).
     pub fn publish(&mut self, m: &SimMessage, wait: Duration) -> Result<(), PublishError> {
+        if let Some(style) = self.ros2 {
+            if let Some((topic, ty, cdr)) = crate::ros2cell::convert(m) {
+                let s = self.ros2_stream(style, &topic, ty, wait)?;
+                s.seq += 1;
+                let att = (style == Ros2Style::RmwZenoh).then(|| {
+                    donkit_schemas::ros2::rmw::Attachment {
+                        sequence: s.seq,
+                        source_timestamp_ns: i64::try_from(donkit_recorder::daemon::now_ns()).unwrap_or(i64::MAX),
+                        gid: s.gid,
+                    }
+                    .to_bytes()
+                });
+                let put = match &s.publisher {
+                    Ros2Publisher::Plain(p) => {
+                        let b = p.put(cdr);
+                        match att {
+                            Some(a) => b.attachment(a).wait(),
+                            None => b.wait(),
+                        }
+                    }
+                    Ros2Publisher::Cached(p) => {
+                        let b = p.put(cdr);
+                        match att {
+                            Some(a) => b.attachment(a).wait(),
+                            None => b.wait(),
+                        }
+                    }
+                };
+                return put.map_err(zerr(format!("put {topic}")));
+            }
+        }
         let s = self.stream(&m.topic, m.payload, wait)?;
         let seq = s.seq;
         s.seq += 1;
@@ -163,7 +303,8 @@ impl CellPublisher {
                 }
             }
             if m.topic == topics::TF_STATIC {
-                last_static = Some(m.clone());
+                // ROS 2 drivers publish it once, through a cache for late joiners.
+                last_static = self.ros2.is_none().then(|| m.clone());
             } else if last_latch.elapsed() >= opts.latch_period {
                 if let Some(s) = &last_static {
                     self.publish(s, opts.wait_for_subscriber)?;
@@ -180,6 +321,7 @@ impl CellPublisher {
     /// Close the session.
     pub fn close(self) {
         drop(self.streams);
+        drop(self.ros2_streams);
         let _ = self.session.close().wait();
     }
 }

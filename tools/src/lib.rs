@@ -16,5 +16,6 @@ pub mod eval;
 pub mod heatmap;
 pub mod inspect;
 pub mod plot;
+pub mod ros2cell;
 pub mod simcli;
 pub mod verify;

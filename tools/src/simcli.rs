@@ -113,3 +113,21 @@ pub fn control(
         anyhow::ensure!(t0.elapsed() < std::time::Duration::from_secs(20), "no recorder answers on {key}");
     }
 }
+
+/// The ROS 2 styles on the command line (`--ros2 rmw-zenoh|bridge`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Ros2Arg {
+    /// rmw_zenoh keys, attachments and liveliness tokens.
+    RmwZenoh,
+    /// zenoh-bridge-ros2dds keys and tokens.
+    Bridge,
+}
+
+impl From<Ros2Arg> for donkit_recorder::ros2::Ros2Style {
+    fn from(a: Ros2Arg) -> Self {
+        match a {
+            Ros2Arg::RmwZenoh => Self::RmwZenoh,
+            Ros2Arg::Bridge => Self::Bridge,
+        }
+    }
+}

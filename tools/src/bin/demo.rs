@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::Parser;
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::Recorder;
+use donkit_recorder::ros2::{Ros2Settings, Ros2Source, Ros2Style};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_sim::cell::{CellSettings, SimScene};
 use donkit_tools::cell::{CellPublisher, PublishOptions};
@@ -42,6 +43,10 @@ struct Cli {
     /// k-fold splits over the wrist scenes.
     #[arg(long, default_value_t = 8)]
     folds: u32,
+    /// Run the cell as ROS 2 drivers would publish it (realsense-ros, zivid-ros, a robot driver)
+    /// through `rmw-zenoh` or `bridge` (zenoh-bridge-ros2dds), and the recorder as a ROS 2 recorder.
+    #[arg(long, value_name = "STYLE")]
+    ros2: Option<simcli::Ros2Arg>,
 }
 
 fn control(session: &zenoh::Session, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
@@ -59,14 +64,30 @@ fn run() -> anyhow::Result<ExitCode> {
 
     // The recorder listens on a free loopback port; the cell connects to it.
     let port = free_port();
+    let style = cli.ros2.map(Ros2Style::from);
+    let ros2 = Ros2Settings {
+        msg_path: Vec::new(),
+        source: style
+            .map(|style| Ros2Source { style, domain: 0, namespace: String::new(), topics: vec!["**".into()] })
+            .into_iter()
+            .collect(),
+    };
     let cfg = RecorderConfig {
         name: "demo".into(),
         output_dir: rec_dir.clone(),
         status_interval_ms: 0,
+        ros2,
         ..RecorderConfig::default()
     };
     let recorder = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None)?)?;
-    let mut cell = CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None)?, "cell")?;
+    let cell_config = SessionSpec::loopback_peer(None, &[port]).build(None)?;
+    let mut cell = match style {
+        Some(s) => CellPublisher::open_ros2(cell_config, "cell", s)?,
+        None => CellPublisher::open(cell_config, "cell")?,
+    };
+    if let Some(s) = style {
+        println!("publishing as ROS 2 drivers through {s:?} (realsense-ros, zivid-ros and robot driver topics, CDR)");
+    }
     let opts = PublishOptions { speed: cli.speed, ..PublishOptions::default() };
     println!("simulated cell -> zenoh (tcp/127.0.0.1:{port}) -> recorder -> {}", rec_dir.display());
     let mut published = 0u64;

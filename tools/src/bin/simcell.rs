@@ -75,6 +75,10 @@ enum Cmd {
         /// Name of a recorder to drive (start/stop one scene per simulated scene).
         #[arg(long)]
         recorder: Option<String>,
+        /// Publish as the cell's ROS 2 drivers do (realsense-ros, zivid-ros, a robot driver)
+        /// through rmw_zenoh or zenoh-bridge-ros2dds, with that style's keys and liveliness tokens.
+        #[arg(long, value_name = "STYLE")]
+        ros2: Option<simcli::Ros2Arg>,
         #[command(flatten)]
         scenes: SceneArgs,
     },
@@ -110,7 +114,7 @@ fn run() -> anyhow::Result<ExitCode> {
                 println!("{id}: {n} messages, {bytes} bytes");
             }
         }
-        Cmd::Publish { zenoh_config, connect, listen, prefix, speed, live_clock, recorder, scenes } => {
+        Cmd::Publish { zenoh_config, connect, listen, prefix, speed, live_clock, recorder, ros2, scenes } => {
             use donkit_recorder::zconf::SessionSpec;
             let listen = if listen.is_empty() && connect.is_empty() && zenoh_config.is_none() {
                 vec!["tcp/127.0.0.1:7447".to_owned()]
@@ -118,7 +122,11 @@ fn run() -> anyhow::Result<ExitCode> {
                 listen
             };
             let spec = SessionSpec { mode: Some("peer".into()), listen, connect, no_multicast: zenoh_config.is_none() };
-            let mut cell = donkit_tools::cell::CellPublisher::open(spec.build(zenoh_config.as_deref())?, &prefix)?;
+            let config = spec.build(zenoh_config.as_deref())?;
+            let mut cell = match ros2 {
+                Some(style) => donkit_tools::cell::CellPublisher::open_ros2(config, &prefix, style.into())?,
+                None => donkit_tools::cell::CellPublisher::open(config, &prefix)?,
+            };
             let opts = donkit_tools::cell::PublishOptions { speed, live_clock, ..Default::default() };
             let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
             let settings = settings(&scenes);
