@@ -4,7 +4,8 @@
 //! same bytes with the same sync cadence in the same run.
 //!
 //! A level "holds" when, over the whole window, the recorder wrote every
-//! offered message and dropped none.
+//! offered message and dropped none. `--payload rmw-zenoh|bridge` offers the
+//! same images as ROS 2 CDR the way those middlewares publish them.
 
 use anyhow::Context;
 use clap::Parser;
@@ -42,6 +43,101 @@ struct Cli {
     /// Directory for the recordings (removed afterwards).
     #[arg(long, default_value = "/tmp/donkit-bench")]
     dir: PathBuf,
+    /// Payloads: `foxglove` (protobuf under `cell/…`), `rmw-zenoh` or `bridge`
+    /// (ROS 2 CDR with that style's keys, liveliness tokens and, for rmw_zenoh, attachments).
+    #[arg(long, default_value = "foxglove")]
+    payload: String,
+}
+
+/// How the benchmark's cameras publish.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum PayloadKind {
+    Foxglove,
+    Ros2(donkit_recorder::ros2::Ros2Style),
+}
+
+fn parse_payload(s: &str) -> anyhow::Result<PayloadKind> {
+    use donkit_recorder::ros2::Ros2Style;
+    Ok(match s {
+        "foxglove" => PayloadKind::Foxglove,
+        "rmw-zenoh" => PayloadKind::Ros2(Ros2Style::RmwZenoh),
+        "bridge" => PayloadKind::Ros2(Ros2Style::Bridge),
+        _ => anyhow::bail!("--payload `{s}`: expected foxglove, rmw-zenoh or bridge"),
+    })
+}
+
+/// One camera stream's publisher and what it needs to look like its driver.
+struct CamPub {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    _token: Option<zenoh::liveliness::LivelinessToken>,
+    seq: i64,
+}
+
+impl CamPub {
+    fn declare(session: &zenoh::Session, kind: PayloadKind, cam: u32, stream: &str) -> anyhow::Result<Self> {
+        use donkit_recorder::ros2::Ros2Style;
+        use donkit_schemas::ros2::rmw::{BridgeToken, EntityKind, RmwKey, RmwToken};
+        let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+        let ty = donkit_schemas::ros2::Ros2Type::Image.name();
+        let hash = donkit_schemas::ros2::msgdef::type_hash(ty).unwrap_or_default().to_owned();
+        let topic = format!("/cam{cam}/{stream}/image_raw");
+        let zid = session.zid().to_string();
+        let (key, token) = match kind {
+            PayloadKind::Foxglove => (format!("cell/cam{cam}/{stream}/image"), None),
+            PayloadKind::Ros2(Ros2Style::RmwZenoh) => {
+                let t = RmwToken {
+                    kind: EntityKind::Publisher,
+                    domain: 0,
+                    topic: topic.clone(),
+                    ty: ty.into(),
+                    hash: hash.clone(),
+                    qos: "1:2:1,10:,:,:,,".into(),
+                };
+                (
+                    RmwKey { domain: 0, topic: topic.clone(), ty: ty.into(), hash }.to_key(),
+                    Some(t.to_key(&zid, "camera", u64::from(cam) * 2 + u64::from(stream == "depth"))),
+                )
+            }
+            PayloadKind::Ros2(Ros2Style::Bridge) => {
+                let key = topic.trim_start_matches('/').to_owned();
+                let t = BridgeToken { key: key.clone(), ty: ty.into(), qos: String::new() };
+                (key, Some(t.to_key(&zid)))
+            }
+        };
+        let mut b = session.declare_publisher(key).congestion_control(zenoh::qos::CongestionControl::Block);
+        if kind == PayloadKind::Foxglove {
+            b = b.encoding(MessageKind::RawImage.zenoh_encoding());
+        }
+        let publisher = b.wait().map_err(zerr)?;
+        let token = match token {
+            Some(t) => Some(session.liveliness().declare_token(t).wait().map_err(zerr)?),
+            None => None,
+        };
+        Ok(Self { publisher, _token: token, seq: 0 })
+    }
+
+    fn put(&mut self, kind: PayloadKind, img: &RawImage, gid: u8) -> anyhow::Result<usize> {
+        use donkit_recorder::ros2::Ros2Style;
+        let bytes = match kind {
+            PayloadKind::Foxglove => msg::encode(img),
+            PayloadKind::Ros2(_) => donkit_schemas::ros2::encode_image(img),
+        };
+        let n = bytes.len();
+        self.seq += 1;
+        let put = self.publisher.put(bytes);
+        let put = if kind == PayloadKind::Ros2(Ros2Style::RmwZenoh) {
+            let a = donkit_schemas::ros2::rmw::Attachment {
+                sequence: self.seq,
+                source_timestamp_ns: i64::try_from(donkit_recorder::daemon::now_ns()).unwrap_or(0),
+                gid: [gid; 16],
+            };
+            put.attachment(a.to_bytes())
+        } else {
+            put
+        };
+        put.wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(n)
+    }
 }
 
 struct Level {
@@ -147,7 +243,7 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         format!(
             "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nlz4_acceleration = {}\nstatus_interval_ms = 0\n",
             cli.compression, cli.overflow, cli.lz4_acceleration
-        ) + &cli.extra.join("\n") + "\n",
+        ) + &cli.extra.join("\n") + "\n" + &ros2_section(parse_payload(&cli.payload)?),
     )?;
     let mut child = Command::new(recorder)
         .args(["run", "--scene", "bench", "--config"])
@@ -163,24 +259,25 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
     let session = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let kind = parse_payload(&cli.payload)?;
     let mut pubs = Vec::new();
     for c in 0..level.cameras {
-        let mk = |kind: &str| {
-            session
-                .declare_publisher(format!("cell/cam{c}/{kind}/image"))
-                .encoding(MessageKind::RawImage.zenoh_encoding())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("{e}"))
-        };
-        pubs.push((mk("color")?, mk("depth")?, frames(level.width, level.height, c)));
+        pubs.push((
+            CamPub::declare(&session, kind, c, "color")?,
+            CamPub::declare(&session, kind, c, "depth")?,
+            frames(level.width, level.height, c),
+        ));
     }
     let t0 = Instant::now();
-    while !pubs.iter().all(|p| p.0.matching_status().wait().is_ok_and(|s| s.matching())) {
+    while !pubs
+        .iter()
+        .all(|p| [&p.0, &p.1].iter().all(|q| q.publisher.matching_status().wait().is_ok_and(|s| s.matching())))
+    {
         anyhow::ensure!(t0.elapsed() < Duration::from_secs(20), "recorder did not subscribe");
         std::thread::sleep(Duration::from_millis(20));
     }
-    // Encode payloads ahead of time so the publisher measures the recorder, not prost.
+    // Payload templates are made ahead of time; each put encodes one message
+    // (protobuf or CDR) with its own stamp, as a driver does.
     let period = Duration::from_secs_f64(1.0 / level.fps);
     let mut offered_bytes = 0u64;
     let mut offered = 0u64;
@@ -192,15 +289,13 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
             std::thread::sleep(rest);
         }
         let stamp = donkit_recorder::daemon::now_ns();
-        for (pc, pd, fr) in &pubs {
+        for (i, (pc, pd, fr)) in pubs.iter_mut().enumerate() {
             let (c, d) = &fr[(k % fr.len() as u64) as usize];
             let ts = Some(donkit_schemas::timestamp_from_ns(stamp));
-            let cb = msg::encode(&RawImage { timestamp: ts, ..c.clone() });
-            let db = msg::encode(&RawImage { timestamp: ts, ..d.clone() });
-            offered_bytes += (cb.len() + db.len()) as u64;
+            let gid = u8::try_from(i).unwrap_or(u8::MAX);
+            offered_bytes += pc.put(kind, &RawImage { timestamp: ts, ..c.clone() }, gid * 2)? as u64;
+            offered_bytes += pd.put(kind, &RawImage { timestamp: ts, ..d.clone() }, gid * 2 + 1)? as u64;
             offered += 2;
-            pc.put(cb).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
-            pd.put(db).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         k += 1;
     }
@@ -240,6 +335,17 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         peak_queue_mb,
         rss_mb,
     })
+}
+
+/// The recorder's `[[ros2.source]]` for a ROS 2 payload.
+fn ros2_section(kind: PayloadKind) -> String {
+    match kind {
+        PayloadKind::Foxglove => String::new(),
+        PayloadKind::Ros2(donkit_recorder::ros2::Ros2Style::RmwZenoh) => {
+            "[[ros2.source]]\nstyle = \"rmw_zenoh\"\n".into()
+        }
+        PayloadKind::Ros2(donkit_recorder::ros2::Ros2Style::Bridge) => "[[ros2.source]]\nstyle = \"bridge\"\n".into(),
+    }
 }
 
 fn unsafe_free_sigterm(pid: u32) {
