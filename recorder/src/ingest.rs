@@ -140,6 +140,33 @@ fn ts_ns(topic: &str, ts: Option<&msg::Timestamp>, allow_zero: bool) -> Result<u
     Ok(ns)
 }
 
+/// publish_time of a message stamped `stamp` (0: none) on `topic`: the
+/// stamp plus the topic's clock offset, or the receive time for messages
+/// without a stamp of their own (raw bytes, JSON without `stamp_ns`);
+/// refused when it lies too far ahead of the receive time.
+fn publish_time(s: &IngestSettings, topic: &str, stamp: u64, is_static: bool, receive_ns: u64) -> Result<u64, Rejection> {
+    let offset = s.clock_offset_ns.get(topic).copied().unwrap_or(0);
+    let publish_time_ns = if stamp == 0 && !is_static {
+        receive_ns
+    } else {
+        stamp.checked_add_signed(offset).ok_or_else(|| Rejection::Timestamp {
+            topic: topic.to_owned(),
+            reason: format!("stamp {stamp} ns with clock offset {offset} ns is out of range"),
+        })?
+    };
+    if publish_time_ns > receive_ns.saturating_add(s.max_future_ns) {
+        return Err(Rejection::Timestamp {
+            topic: topic.to_owned(),
+            reason: format!(
+                "{:.3} s ahead of the receive time (limit {} s)",
+                (publish_time_ns - receive_ns) as f64 * 1e-9,
+                s.max_future_ns / 1_000_000_000
+            ),
+        });
+    }
+    Ok(publish_time_ns)
+}
+
 /// Validate one sample and make it recordable.
 pub fn ingest(
     s: &IngestSettings,
@@ -245,26 +272,7 @@ pub fn ingest(
         }
         PayloadEncoding::Other { encoding } => (Encoding::Raw(encoding), 0),
     };
-    let offset = s.clock_offset_ns.get(&topic).copied().unwrap_or(0);
-    let publish_time_ns = if stamp == 0 && !is_static {
-        // No timestamp of its own (raw bytes, JSON without stamp_ns): the receive time.
-        receive_ns
-    } else {
-        stamp.checked_add_signed(offset).ok_or_else(|| Rejection::Timestamp {
-            topic: topic.clone(),
-            reason: format!("stamp {stamp} ns with clock offset {offset} ns is out of range"),
-        })?
-    };
-    if publish_time_ns > receive_ns.saturating_add(s.max_future_ns) {
-        return Err(Rejection::Timestamp {
-            topic,
-            reason: format!(
-                "{:.3} s ahead of the receive time (limit {} s)",
-                (publish_time_ns - receive_ns) as f64 * 1e-9,
-                s.max_future_ns / 1_000_000_000
-            ),
-        });
-    }
+    let publish_time_ns = publish_time(s, &topic, stamp, is_static, receive_ns)?;
     Ok(Incoming {
         topic,
         encoding,
@@ -366,28 +374,10 @@ pub fn ingest_ros2(
         }
     };
     let att = attachment.and_then(|a| ros2::rmw::Attachment::parse(a).ok());
-    let offset = s.clock_offset_ns.get(topic).copied().unwrap_or(0);
     // publish_time: the source timestamp of the attachment (rosbag2's send
     // time), else the message's own stamp, else the receive time.
     let own = att.and_then(|a| u64::try_from(a.source_timestamp_ns).ok()).filter(|&t| t > 0).unwrap_or(stamp);
-    let publish_time_ns = if own == 0 && !is_static {
-        receive_ns
-    } else {
-        own.checked_add_signed(offset).ok_or_else(|| Rejection::Timestamp {
-            topic: topic.to_owned(),
-            reason: format!("stamp {own} ns with clock offset {offset} ns is out of range"),
-        })?
-    };
-    if publish_time_ns > receive_ns.saturating_add(s.max_future_ns) {
-        return Err(Rejection::Timestamp {
-            topic: topic.to_owned(),
-            reason: format!(
-                "{:.3} s ahead of the receive time (limit {} s)",
-                (publish_time_ns - receive_ns) as f64 * 1e-9,
-                s.max_future_ns / 1_000_000_000
-            ),
-        });
-    }
+    let publish_time_ns = publish_time(s, topic, own, is_static, receive_ns)?;
     Ok(Incoming {
         topic: topic.to_owned(),
         encoding: Encoding::Ros2(std::sync::Arc::clone(channel)),
