@@ -144,7 +144,13 @@ fn ts_ns(topic: &str, ts: Option<&msg::Timestamp>, allow_zero: bool) -> Result<u
 /// stamp plus the topic's clock offset, or the receive time for messages
 /// without a stamp of their own (raw bytes, JSON without `stamp_ns`);
 /// refused when it lies too far ahead of the receive time.
-fn publish_time(s: &IngestSettings, topic: &str, stamp: u64, is_static: bool, receive_ns: u64) -> Result<u64, Rejection> {
+fn publish_time(
+    s: &IngestSettings,
+    topic: &str,
+    stamp: u64,
+    is_static: bool,
+    receive_ns: u64,
+) -> Result<u64, Rejection> {
     let offset = s.clock_offset_ns.get(topic).copied().unwrap_or(0);
     let publish_time_ns = if stamp == 0 && !is_static {
         receive_ns
