@@ -130,3 +130,67 @@ pub fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     }
     m
 }
+
+/// Scoring of table rows against the simulated cell's exact truth (shared by
+/// the tables tests of our recordings and of ROS 2 bags).
+pub mod truth {
+    use donkit_sim::cell::SimScene;
+    use donkit_sim::scene::ID_FIRST_OBJECT;
+
+    /// Errors of table rows against the truth, and how many leak or miss objects.
+    #[derive(Debug, Default)]
+    pub struct Score {
+        /// Pixel errors of the matches that are visible in B.
+        pub errs: Vec<f64>,
+        /// Matches whose true point is occluded in B.
+        pub leaks: usize,
+        /// Keypoints of A that are not on an object.
+        pub off_object: usize,
+        /// Matches scored.
+        pub n: usize,
+    }
+
+    impl Score {
+        /// The `f` quantile of the errors.
+        ///
+        /// # Panics
+        /// With no errors.
+        #[must_use]
+        pub fn q(&self, f: f64) -> f64 {
+            let mut e = self.errs.clone();
+            e.sort_by(f64::total_cmp);
+            e[((e.len() - 1) as f64 * f) as usize]
+        }
+    }
+
+    /// Score one row: keypoints `uv_a` in frame `fa` against their matches
+    /// `uv_b` in frame `fb` (NaN = not visible), through the true poses and
+    /// the camera's lens model; `objects` also counts keypoints off objects.
+    ///
+    /// # Panics
+    /// If a true point is behind camera B.
+    pub fn score_row(sim: &SimScene, fa: u32, fb: u32, uv_a: &[f64], uv_b: &[f64], s: &mut Score, objects: bool) {
+        let (ta, tb) = (sim.truth(fa), sim.truth(fb));
+        let w = ta.frame.width as usize;
+        let b_from_world = tb.world_from_camera.inverse();
+        for (a, b) in uv_a.chunks(2).zip(uv_b.chunks(2)) {
+            if b[0].is_nan() {
+                continue;
+            }
+            s.n += 1;
+            let i = a[1] as usize * w + a[0] as usize;
+            if objects && ta.frame.object_id[i] < ID_FIRST_OBJECT {
+                s.off_object += 1;
+            }
+            let p = ta.frame.world_xyz[i];
+            let pb = b_from_world.transform_point(p);
+            let [ub, vb] = tb.intrinsics.project(pb).unwrap();
+            let j = (vb.round() as usize).min(tb.frame.height as usize - 1) * w + (ub.round() as usize).min(w - 1);
+            if (tb.frame.depth_m[j] - pb[2]).abs() > 0.01 {
+                s.leaks += 1;
+            } else {
+                s.errs.push(((b[0] - ub).powi(2) + (b[1] - vb).powi(2)).sqrt());
+            }
+        }
+    }
+}

@@ -19,7 +19,7 @@ use donkit_schemas::ros2::{self, CdrWriter};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
-use donkit_sim::scene::ID_FIRST_OBJECT;
+use donkit_tests::truth::{score_row, Score};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -75,36 +75,13 @@ fn tables(path: &Path) -> BTreeMap<String, Array> {
     parse_npz(&std::fs::read(path).unwrap()).unwrap().into_iter().collect()
 }
 
-/// Errors against the truth through the lens model: (errors, leaks, off objects, n).
-fn score(sim: &SimScene, t: &BTreeMap<String, Array>, k: usize) -> (Vec<f64>, usize, usize, usize) {
+/// Score a match table of `k` keypoints per row against the truth.
+fn score(sim: &SimScene, t: &BTreeMap<String, Array>, k: usize, s: &mut Score) {
     let (fa, fb, uva, uvb) = (t["frame_a"].to_f64(), t["frame_b"].to_f64(), t["uv_a"].to_f64(), t["uv_b"].to_f64());
-    let (mut errs, mut leaks, mut off, mut n) = (Vec::new(), 0, 0, 0);
     for p in 0..fa.len() {
-        let (ta, tb) = (sim.truth(fa[p] as u32), sim.truth(fb[p] as u32));
-        let w = ta.frame.width as usize;
-        let b_from_world = tb.world_from_camera.inverse();
-        for j in 0..k {
-            let (a, b) = (&uva[(p * k + j) * 2..(p * k + j) * 2 + 2], &uvb[(p * k + j) * 2..(p * k + j) * 2 + 2]);
-            if b[0].is_nan() {
-                continue;
-            }
-            n += 1;
-            let i = a[1] as usize * w + a[0] as usize;
-            if ta.frame.object_id[i] < ID_FIRST_OBJECT {
-                off += 1;
-            }
-            let pb = b_from_world.transform_point(ta.frame.world_xyz[i]);
-            let [ub, vb] = tb.intrinsics.project(pb).unwrap();
-            let jj = (vb.round() as usize).min(tb.frame.height as usize - 1) * w + (ub.round() as usize).min(w - 1);
-            if (tb.frame.depth_m[jj] - pb[2]).abs() > 0.01 {
-                leaks += 1;
-            } else {
-                errs.push(((b[0] - ub).powi(2) + (b[1] - vb).powi(2)).sqrt());
-            }
-        }
+        let row = p * k * 2..(p + 1) * k * 2;
+        score_row(sim, fa[p] as u32, fb[p] as u32, &uva[row.clone()], &uvb[row], s, true);
     }
-    errs.sort_by(f64::total_cmp);
-    (errs, leaks, off, n)
 }
 
 #[test]
@@ -163,23 +140,27 @@ fn rosbags_bags_preprocess_like_our_recordings_and_pass_the_truth_checks() {
     assert_eq!(std::fs::read(out_b.join("folds.json")).unwrap(), std::fs::read(out_n.join("folds.json")).unwrap());
 
     // Exact truth through the lens model, over the eight fold scenes.
-    let (mut errs, mut leaks, mut off, mut n) = (Vec::new(), 0, 0, 0);
+    let mut sc = Score::default();
     for sim in &sims[..8] {
-        let (e, l, o, k) = score(sim, &tables(&out_b.join(format!("matches/{}.npz", sim.spec.id))), 100);
-        eprintln!("  {}: off objects {:.2} %", sim.spec.id, 100.0 * o as f64 / k as f64);
-        errs.extend(e);
-        (leaks, off, n) = (leaks + l, off + o, n + k);
+        let before = (sc.n, sc.off_object);
+        score(sim, &tables(&out_b.join(format!("matches/{}.npz", sim.spec.id))), 100, &mut sc);
+        let off = 100.0 * (sc.off_object - before.1) as f64 / (sc.n - before.0) as f64;
+        eprintln!("  {}: off objects {off:.2} %", sim.spec.id);
     }
-    errs.sort_by(f64::total_cmp);
-    let (med, p99) = (errs[errs.len() / 2], errs[(errs.len() - 1) * 99 / 100]);
+    let (med, p99, n) = (sc.q(0.5), sc.q(0.99), sc.n);
     eprintln!(
         "rosbags bags, distorted lenses: {n} keypoints, median {med:.3} px, p99 {p99:.3} px, leak {:.3} %, off objects {:.3} %",
-        100.0 * leaks as f64 / n as f64,
-        100.0 * off as f64 / n as f64
+        100.0 * sc.leaks as f64 / n as f64,
+        100.0 * sc.off_object as f64 / n as f64
     );
     assert_eq!(n, 8 * 20 * 100);
     assert!(med <= 0.25 && p99 <= 1.0, "median {med}, p99 {p99}");
-    assert!((leaks as f64) < 0.005 * n as f64 && (off as f64) <= 0.01 * n as f64, "leaks {leaks}, off {off}");
+    assert!(
+        (sc.leaks as f64) < 0.005 * n as f64 && (sc.off_object as f64) <= 0.01 * n as f64,
+        "leaks {}, off {}",
+        sc.leaks,
+        sc.off_object
+    );
 
     // The distortion matters: the same tables scored by a pinhole without it are off.
     let mut pinhole = c.clone();

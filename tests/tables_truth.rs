@@ -15,7 +15,7 @@ use donkit_schemas::meta::{InvarianceAxis, SceneRole};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
-use donkit_sim::scene::ID_FIRST_OBJECT;
+use donkit_tests::truth::{score_row, Score};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -49,48 +49,6 @@ fn settings() -> ShardSettings {
 
 fn tables(path: &Path) -> BTreeMap<String, Array> {
     parse_npz(&std::fs::read(path).unwrap()).unwrap().into_iter().collect()
-}
-
-/// Errors of table rows against the truth, and how many leak or miss objects.
-struct Score {
-    errs: Vec<f64>,
-    leaks: usize,
-    off_object: usize,
-    n: usize,
-}
-
-impl Score {
-    fn q(&self, f: f64) -> f64 {
-        let mut e = self.errs.clone();
-        e.sort_by(f64::total_cmp);
-        e[((e.len() - 1) as f64 * f) as usize]
-    }
-}
-
-#[allow(clippy::too_many_arguments, reason = "one row of a table")]
-fn score_row(sim: &SimScene, fa: u32, fb: u32, uv_a: &[f64], uv_b: &[f64], s: &mut Score, objects: bool) {
-    let (ta, tb) = (sim.truth(fa), sim.truth(fb));
-    let w = ta.frame.width as usize;
-    let b_from_world = tb.world_from_camera.inverse();
-    for (a, b) in uv_a.chunks(2).zip(uv_b.chunks(2)) {
-        if b[0].is_nan() {
-            continue;
-        }
-        s.n += 1;
-        let i = a[1] as usize * w + a[0] as usize;
-        if objects && ta.frame.object_id[i] < ID_FIRST_OBJECT {
-            s.off_object += 1;
-        }
-        let p = ta.frame.world_xyz[i];
-        let pb = b_from_world.transform_point(p);
-        let [ub, vb] = tb.intrinsics.project(pb).unwrap();
-        let j = (vb.round() as usize).min(tb.frame.height as usize - 1) * w + (ub.round() as usize).min(w - 1);
-        if (tb.frame.depth_m[j] - pb[2]).abs() > 0.01 {
-            s.leaks += 1;
-        } else {
-            s.errs.push(((b[0] - ub).powi(2) + (b[1] - vb).powi(2)).sqrt());
-        }
-    }
 }
 
 #[test]
