@@ -582,3 +582,100 @@ mod tests {
         assert_eq!(Ros2Type::from_name("sensor_msgs/msg/PointCloud2"), None);
     }
 }
+
+#[cfg(test)]
+mod mutation_tests {
+    use super::*;
+
+    /// A tiny deterministic generator (xorshift64*), so the cases are the same on every run.
+    struct Gen(u64);
+    impl Gen {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        }
+        fn below(&mut self, n: usize) -> usize {
+            (self.next() % n.max(1) as u64) as usize
+        }
+    }
+
+    fn seeds() -> Vec<Vec<u8>> {
+        let img = RawImage {
+            timestamp: Some(crate::msg::Timestamp::new(5, 6)),
+            frame_id: "cam".into(),
+            width: 4,
+            height: 3,
+            encoding: "rgb8".into(),
+            step: 12,
+            data: vec![9u8; 36].into(),
+        };
+        let cal = crate::calib::Intrinsics::new(4, 3, 4.0, 4.0, 1.5, 1.0)
+            .with_distortion(crate::calib::Distortion::PlumbBob([0.1, 0.0, 0.0, 0.0, 0.0]))
+            .to_calibration("cam", 7);
+        let t = crate::geom::Pose::IDENTITY.to_frame_transform("world", "base", 8);
+        let c = CompressedImage {
+            timestamp: Some(crate::msg::Timestamp::new(1, 2)),
+            frame_id: "f".into(),
+            format: "png".into(),
+            data: vec![137, 80, 78, 71].into(),
+        };
+        vec![
+            encode_image(&img),
+            encode_camera_info(&cal),
+            encode_tf(&FrameTransforms { transforms: vec![t.clone(), t] }),
+            encode_compressed_image(&c),
+        ]
+    }
+
+    /// Seeded mutations of real payloads (truncations, bit flips, zeroed
+    /// runs, lying length fields): every decoder returns, and what it
+    /// accepts is consistent with the buffer.
+    #[test]
+    fn mutated_payloads_never_panic_or_over_allocate() {
+        let mut g = Gen(0x00d0_4b17_2026_1215);
+        let mut accepted = 0;
+        for case in 0..20_000 {
+            let seeds = seeds();
+            let mut b = seeds[case % seeds.len()].clone();
+            match g.below(4) {
+                0 => b.truncate(g.below(b.len())),
+                1 => {
+                    for _ in 0..=g.below(4) {
+                        let i = g.below(b.len());
+                        b[i] ^= 1 << g.below(8);
+                    }
+                }
+                2 => {
+                    let i = g.below(b.len());
+                    let n = g.below(16).min(b.len() - i);
+                    b[i..i + n].fill(0);
+                }
+                _ => {
+                    // A length field (any aligned u32 after the header) that lies.
+                    let i = 4 + 4 * g.below((b.len() - 4) / 4);
+                    let v = [u32::MAX, u32::MAX / 2, 1 << 20, 0][g.below(4)];
+                    if i + 4 <= b.len() {
+                        b[i..i + 4].copy_from_slice(&v.to_le_bytes());
+                    }
+                }
+            }
+            if let Ok(m) = decode_image(&b) {
+                assert!(m.data.len() < b.len());
+                accepted += 1;
+            }
+            if let Ok(m) = decode_camera_info(&b) {
+                assert_eq!((m.k.len(), m.r.len(), m.p.len()), (9, 9, 12));
+                assert!(m.d.len() * 8 < b.len());
+            }
+            if let Ok(m) = decode_tf(&b) {
+                assert!(m.transforms.len() * 72 <= b.len());
+            }
+            if let Ok(m) = decode_compressed_image(&b) {
+                assert!(m.data.len() < b.len());
+            }
+        }
+        assert!(accepted > 0, "some mutations (e.g. of pixel bytes) still decode");
+    }
+}
