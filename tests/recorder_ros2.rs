@@ -93,7 +93,9 @@ fn record(style: &str, ros2_style: Ros2Style, custom_msg: bool) {
     } else {
         assert!(rej(extrinsics, "no_definition") >= 1, "{:?}", status.topics.get(extrinsics));
         assert!(check["topics"].get(extrinsics).is_none());
-        assert!(status.last_error.as_deref().is_some_and(|e| e.contains("my_msgs/Custom")), "{:?}", status.last_error);
+        let why = status.not_recorded.get(extrinsics).map(String::as_str).unwrap_or_default();
+        assert!(why.contains("my_msgs/Custom") && why.contains("msg_path"), "{:?}", status.not_recorded);
+        assert_eq!(status.errors, 0, "a topic without a definition is not an error of the recording");
     }
     eprintln!(
         "{style}: {} topics recorded, status rejections on {COLOR}: {:?}",

@@ -804,8 +804,12 @@ impl Shared {
         {
             let mut st = self.status();
             *st.topic(topic).rejected.entry(label.to_owned()).or_default() += 1;
-            st.errors += 1;
-            st.last_error = Some(format!("{topic}: {reason}"));
+            if label == "no_definition" {
+                st.not_recorded.insert(topic.to_owned(), reason.to_owned());
+            } else {
+                st.errors += 1;
+                st.last_error = Some(format!("{topic}: {reason}"));
+            }
         }
         if let Verdict::Log { suppressed } = self.log_limit.check(topic, label, now_ns()) {
             tracing::warn!(topic, reason, suppressed, "ROS 2 topic not recorded");

@@ -77,6 +77,11 @@ pub struct Status {
     pub recovered: Vec<String>,
     /// The last error, if any.
     pub last_error: Option<String>,
+    /// Discovered ROS 2 topics that are not recorded, with the reason (a
+    /// type without a message definition, typically `/rosout` without
+    /// `msg_path`). Not errors: the rest of the cell records.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub not_recorded: BTreeMap<String, String>,
     /// Number of errors.
     pub errors: u64,
     /// Messages per second written over the last status interval.
