@@ -326,6 +326,28 @@ fn bad_bags_are_clear_errors_naming_file_and_topic() {
     let e = expect_error(&lite, &out, &s);
     assert!(e.contains("lite/metadata.yaml") && e.contains("ros2 bag convert"), "{e}");
 
+    // Two bags recorded with the same `-o` name in different places.
+    for run in ["run1", "run2"] {
+        let mut b = Bag::new(&dir.path().join(run), "bag");
+        b.write("/color/image_color", ros2::Ros2Type::Image, 1, &image_cdr(1, "z", "rgb8", 4, 3, 3, &rgb));
+        b.finish();
+    }
+    let e = go(&[dir.path().join("run1"), dir.path().join("run2")], &out, &s).unwrap_err();
+    assert!(e.contains("scene `bag` part 0 would also come from") && e.contains("--scenes"), "{e}");
+    assert!(!out.join("manifest.json").exists());
+
+    // A bag compressed by rosbag2 itself (per message).
+    let mut b = Bag::new(dir.path(), "zipped");
+    b.write("/color/image_color", ros2::Ros2Type::Image, 1, &image_cdr(1, "z", "rgb8", 4, 3, 3, &rgb));
+    let zipped = b.finish();
+    std::fs::write(
+        zipped.join("metadata.yaml"),
+        "rosbag2_bagfile_information:\n  compression_format: zstd\n  compression_mode: MESSAGE\n  storage_identifier: mcap\n",
+    )
+    .unwrap();
+    let e = expect_error(&zipped, &out, &s);
+    assert!(e.contains("zipped/metadata.yaml") && e.contains("compression_mode MESSAGE"), "{e}");
+
     // A scene map entry that matches no input.
     let map = dir.path().join("map.toml");
     std::fs::write(&map, "[[scene]]\ninput = \"no-such-bag\"\nrole = \"holdout\"\n").unwrap();

@@ -140,12 +140,20 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
     // The few keys we need, without a YAML library: `storage_identifier: X`
     // and the list under `relative_file_paths:`.
     let mut storage = None;
+    let mut compression = (String::new(), String::new());
     let mut files = Vec::new();
     let mut in_list = false;
+    let value = |v: &str| v.trim().trim_matches(['"', '\'']).to_owned();
     for line in text.lines() {
         let t = line.trim();
         if let Some(v) = t.strip_prefix("storage_identifier:") {
-            storage = Some(v.trim().trim_matches(['"', '\'']).to_owned());
+            storage = Some(value(v));
+        }
+        if let Some(v) = t.strip_prefix("compression_mode:") {
+            compression.0 = value(v);
+        }
+        if let Some(v) = t.strip_prefix("compression_format:") {
+            compression.1 = value(v);
         }
         if t.starts_with("relative_file_paths:") {
             in_list = true;
@@ -166,6 +174,13 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
                 "storage `{other}` is not read; convert the bag with `ros2 bag convert` to storage `mcap`"
             )))
         }
+    }
+    if !compression.0.is_empty() && !compression.0.eq_ignore_ascii_case("none") {
+        return Err(bag_err(format!(
+            "the bag is compressed by rosbag2 (compression_mode {}, format {}); write an uncompressed copy with \
+             `ros2 bag convert` (MCAP's own chunk compression is read as it is)",
+            compression.0, compression.1
+        )));
     }
     let mut paths: Vec<PathBuf> = files.iter().map(|f| dir.join(f)).collect();
     if paths.is_empty() {
@@ -380,6 +395,20 @@ pub fn discover(
         }
         for n in &streams.notes {
             warnings.push(Warning { file: files[0].rel.clone(), message: n.clone() });
+        }
+        // Two inputs without a scene record that imply the same scene and part
+        // (two bags both recorded with `-o bag`) must not merge silently.
+        for w in files.windows(2) {
+            if !w[0].has_record && !w[1].has_record && w[0].record.part == w[1].record.part {
+                return Err(InputError::Scene {
+                    path: w[1].path.clone(),
+                    reason: format!(
+                        "scene `{id}` part {} would also come from {}: name the inputs apart with --scenes",
+                        w[0].record.part, w[0].rel
+                    ),
+                }
+                .into());
+            }
         }
         let kind = files[0].record.kind;
         if let Some(f) = files.iter().find(|f| f.record.kind != kind) {

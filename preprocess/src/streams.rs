@@ -99,30 +99,8 @@ impl StreamMap {
         let topics: BTreeSet<&str> = topics.into_iter().collect();
         let mut roles = BTreeMap::new();
         let mut notes = Vec::new();
-        let named_camera = || {
-            named.camera.clone().unwrap_or_else(|| {
-                named.color.as_deref().and_then(driver_role).map_or_else(
-                    || {
-                        named
-                            .color
-                            .as_deref()
-                            .map_or("camera".into(), |c| camera_of(c.rsplit_once('/').map_or("", |(p, _)| p)))
-                    },
-                    |(_, cam)| cam,
-                )
-            })
-        };
         for &t in &topics {
-            let explicit = if named.color.as_deref() == Some(t) {
-                Some(StreamRole::ColorImage { camera: named_camera() })
-            } else if named.depth.as_deref() == Some(t) {
-                Some(StreamRole::DepthImage { camera: named_camera() })
-            } else if named.camera_info.as_deref() == Some(t) {
-                Some(StreamRole::ColorInfo { camera: named_camera() })
-            } else {
-                None
-            };
-            let role = explicit.unwrap_or_else(|| {
+            let role = (|| {
                 let ours = StreamRole::of_topic(t);
                 if ours != StreamRole::Other {
                     return ours;
@@ -143,8 +121,50 @@ impl StreamMap {
                     Some((Kind::DepthInfo, camera)) => StreamRole::DepthInfo { camera },
                     None => StreamRole::Other,
                 }
-            });
+            })();
             roles.insert(t.to_owned(), role);
+        }
+        // Named topics win; their camera is `--camera-name`, else the
+        // namespace of the named colour topic, else the one colour camera
+        // the other rules found, so calibration, colour and depth of one
+        // camera always share its name.
+        let named_camera = named.camera.clone().unwrap_or_else(|| {
+            let found: BTreeSet<String> = roles
+                .iter()
+                .filter(|(t, _)| named.color.as_deref() != Some(t.as_str()))
+                .filter_map(|(_, r)| match r {
+                    StreamRole::ColorImage { camera } => Some(camera.clone()),
+                    _ => None,
+                })
+                .collect();
+            match (&named.color, found.len()) {
+                (Some(c), _) => {
+                    driver_role(c).map_or_else(|| camera_of(c.rsplit_once('/').map_or("", |(p, _)| p)), |(_, cam)| cam)
+                }
+                (None, 1) => found.into_iter().next().expect("one"),
+                (None, _) => "camera".to_owned(),
+            }
+        });
+        for (t, make) in [
+            (&named.color, StreamRole::ColorImage { camera: named_camera.clone() }),
+            (&named.depth, StreamRole::DepthImage { camera: named_camera.clone() }),
+            (&named.camera_info, StreamRole::ColorInfo { camera: named_camera.clone() }),
+        ] {
+            if let Some(t) = t {
+                if topics.contains(t.as_str()) {
+                    roles.insert(t.clone(), make);
+                }
+            }
+        }
+        // A named colour topic replaces the colour a rule found for the same camera.
+        if named.color.as_ref().is_some_and(|c| topics.contains(c.as_str())) {
+            for (t, r) in &mut roles {
+                if named.color.as_deref() != Some(t.as_str())
+                    && matches!(r, StreamRole::ColorImage { camera } if *camera == named_camera)
+                {
+                    *r = StreamRole::Other;
+                }
+            }
         }
         // An explicitly named topic missing from the scene is worth a note.
         for (what, t) in [("colour", &named.color), ("depth", &named.depth), ("calibration", &named.camera_info)] {
@@ -281,5 +301,10 @@ mod tests {
         assert_eq!(m.role("/cam0/info"), StreamRole::ColorInfo { camera: cam("cam0") });
         let m = StreamMap::resolve(["/x"], &named);
         assert_eq!(m.notes.len(), 3);
+        // Only the calibration named: it joins the camera the colour rule found.
+        let only_info = TopicSettings { camera_info: Some("/cam0/info".into()), ..TopicSettings::default() };
+        let m = StreamMap::resolve(["/cam0/color/image_raw", "/cam0/info"], &only_info);
+        assert_eq!(m.role("/cam0/color/image_raw"), StreamRole::ColorImage { camera: cam("cam0") });
+        assert_eq!(m.role("/cam0/info"), StreamRole::ColorInfo { camera: cam("cam0") });
     }
 }

@@ -745,14 +745,14 @@ impl Ros2Runtime {
                             Ok(Some(token)) => Some(Found::Rmw { source: i, token }),
                             Ok(None) => None,
                             Err(e) => {
-                                sh2.note_ros2_problem(k, "bad_token", &e.to_string());
+                                sh2.log_token_problem(&e.to_string());
                                 None
                             }
                         },
                         Ros2Style::Bridge => match BridgeToken::parse(k) {
                             Ok(token) => Some(Found::Bridge { source: i, token }),
                             Err(e) => {
-                                sh2.note_ros2_problem(k, "bad_token", &e.to_string());
+                                sh2.log_token_problem(&e.to_string());
                                 None
                             }
                         },
@@ -798,6 +798,15 @@ impl Ros2Runtime {
 }
 
 impl Shared {
+    /// A liveliness token we cannot read (another middleware version, an
+    /// entity we do not know): not about a topic we record, so only logged,
+    /// at a bounded rate.
+    fn log_token_problem(&self, reason: &str) {
+        if let Verdict::Log { suppressed } = self.log_limit.check("(liveliness)", "bad_token", now_ns()) {
+            tracing::warn!(reason, suppressed, "liveliness token passed over");
+        }
+    }
+
     /// A ROS 2 problem that is not a message: counted under the topic (or
     /// token) and logged at a bounded rate.
     fn note_ros2_problem(&self, topic: &str, label: &'static str, reason: &str) {
@@ -868,11 +877,9 @@ fn discovery_loop(
                 if !crate::ros2::wanted(&src.topics, &topic) {
                     continue;
                 }
-                // The bridge's QoS field is not rmw's: topics that ROS latches are transient local.
-                let transient =
-                    topic.ends_with("/tf_static") || topic == "/tf_static" || topic.ends_with("camera_info");
+                let qos = crate::ros2::parse_bridge_qos(&token.qos, &topic);
                 let hash = donkit_schemas::ros2::msgdef::type_hash(&token.ty).map(str::to_owned);
-                (token.key.clone(), topic, token.ty, hash, (true, transient, if transient { 1 } else { 10 }), None)
+                (token.key.clone(), topic, token.ty, hash, qos, None)
             }
         };
         if !seen.insert(key.clone()) {

@@ -141,7 +141,7 @@ fn ts_ns(topic: &str, ts: Option<&msg::Timestamp>, allow_zero: bool) -> Result<u
 }
 
 /// publish_time of a message stamped `stamp` (0: none) on `topic`: the
-/// stamp plus the topic's clock offset, or the receive time for messages
+/// stamp plus the topic's clock offset (for a `sensor_stamp`), or the receive time for messages
 /// without a stamp of their own (raw bytes, JSON without `stamp_ns`);
 /// refused when it lies too far ahead of the receive time.
 fn publish_time(
@@ -150,8 +150,9 @@ fn publish_time(
     stamp: u64,
     is_static: bool,
     receive_ns: u64,
+    sensor_stamp: bool,
 ) -> Result<u64, Rejection> {
-    let offset = s.clock_offset_ns.get(topic).copied().unwrap_or(0);
+    let offset = if sensor_stamp { s.clock_offset_ns.get(topic).copied().unwrap_or(0) } else { 0 };
     let publish_time_ns = if stamp == 0 && !is_static {
         receive_ns
     } else {
@@ -278,7 +279,7 @@ pub fn ingest(
         }
         PayloadEncoding::Other { encoding } => (Encoding::Raw(encoding), 0),
     };
-    let publish_time_ns = publish_time(s, &topic, stamp, is_static, receive_ns)?;
+    let publish_time_ns = publish_time(s, &topic, stamp, is_static, receive_ns, true)?;
     Ok(Incoming {
         topic,
         encoding,
@@ -382,8 +383,12 @@ pub fn ingest_ros2(
     let att = attachment.and_then(|a| ros2::rmw::Attachment::parse(a).ok());
     // publish_time: the source timestamp of the attachment (rosbag2's send
     // time), else the message's own stamp, else the receive time.
-    let own = att.and_then(|a| u64::try_from(a.source_timestamp_ns).ok()).filter(|&t| t > 0).unwrap_or(stamp);
-    let publish_time_ns = publish_time(s, topic, own, is_static, receive_ns)?;
+    // The per-topic clock offset corrects sensor stamps, not the middleware's send time.
+    let sent = att.and_then(|a| u64::try_from(a.source_timestamp_ns).ok()).filter(|&t| t > 0);
+    let publish_time_ns = match sent {
+        Some(t) => publish_time(s, topic, t, is_static, receive_ns, false)?,
+        None => publish_time(s, topic, stamp, is_static, receive_ns, true)?,
+    };
     Ok(Incoming {
         topic: topic.to_owned(),
         encoding: Encoding::Ros2(std::sync::Arc::clone(channel)),

@@ -101,6 +101,24 @@ pub fn parse_rmw_qos(q: &str) -> (bool, bool, u32) {
     (rel != "2", dur == "1", depth)
 }
 
+/// (reliable, transient local, depth) of a zenoh-bridge-ros2dds QoS field
+/// `<keyless>:<reliability>:<durability>:<history>,<depth>[:<user data>]`
+/// (DDS enums: reliability 0 best effort, 1 reliable; durability 1 transient
+/// local; empty fields are the defaults). Without one, the topics ROS latches
+/// (`/tf_static`) are taken as transient local.
+#[must_use]
+pub fn parse_bridge_qos(q: &str, topic: &str) -> (bool, bool, u32) {
+    if q.is_empty() {
+        let latched = topic == "/tf_static" || topic.ends_with("/tf_static");
+        return (true, latched, if latched { 1 } else { 10 });
+    }
+    let f: Vec<&str> = q.split(':').collect();
+    let reliable = f.get(1).is_none_or(|r| *r != "0");
+    let transient = f.get(2) == Some(&"1");
+    let depth = f.get(3).and_then(|h| h.split(',').nth(1)).and_then(|d| d.parse().ok()).unwrap_or(1);
+    (reliable, transient, depth)
+}
+
 /// Message definitions by type: the ones we carry, then `msg_path`; each
 /// put together once.
 #[derive(Debug, Default)]
@@ -147,6 +165,9 @@ mod tests {
         assert_eq!(parse_rmw_qos("1:1:1,1:,:,:,,"), (true, true, 1));
         assert_eq!(parse_rmw_qos("2:2:1,5:,:,:,,"), (false, false, 5));
         assert_eq!(parse_rmw_qos(""), (true, false, 42));
+        assert_eq!(parse_bridge_qos(":1:1:0,1", "/robot_description"), (true, true, 1));
+        assert_eq!(parse_bridge_qos(":0::0,5", "/camera/camera/color/camera_info"), (false, false, 5));
+        assert_eq!(parse_bridge_qos("", "/tf_static"), (true, true, 1));
         let y = qos_yaml(true, true, 1);
         assert!(
             y.starts_with("- history: keep_last\n  depth: 1\n  reliability: reliable\n  durability: transient_local")

@@ -159,6 +159,15 @@ impl Distortion {
         ([xd, yd], [[j00, j01], [j10, j11]])
     }
 
+    /// True where the lens model does not fold over at a point with
+    /// Jacobian `j`: orientation kept and each axis still increasing. The
+    /// one test of validity for both directions (projection and undistortion).
+    #[must_use]
+    pub fn unfolded(j: &[[f64; 2]; 2]) -> bool {
+        let [[a, b], [c, d]] = *j;
+        a * d - b * c > 0.0 && a > 0.0 && d > 0.0
+    }
+
     /// Distorted normalised coordinates of (x, y).
     #[must_use]
     pub fn distort(&self, x: f64, y: f64) -> [f64; 2] {
@@ -178,7 +187,7 @@ impl Distortion {
             let ([fx, fy], [[a, b], [c, d]]) = self.distort_with_jacobian(x, y);
             let (ex, ey) = (fx - xd, fy - yd);
             if ex.abs() < 1e-14 && ey.abs() < 1e-14 {
-                return (a * d - b * c > 0.0).then_some([x, y]);
+                return Self::unfolded(&[[a, b], [c, d]]).then_some([x, y]);
             }
             let det = a * d - b * c;
             if !det.is_finite() || det.abs() < 1e-12 {
@@ -291,8 +300,8 @@ impl Intrinsics {
         let [x, y] = if self.distortion.is_none() {
             [x, y]
         } else {
-            let ([xd, yd], [[a, b], [c, d]]) = self.distortion.distort_with_jacobian(x, y);
-            if a * d - b * c <= 0.0 || a <= 0.0 || d <= 0.0 {
+            let ([xd, yd], j) = self.distortion.distort_with_jacobian(x, y);
+            if !Distortion::unfolded(&j) {
                 return None;
             }
             [xd, yd]

@@ -5,9 +5,8 @@
 //!
 //! A CDR buffer starts with a 4-byte encapsulation header (`00 01 00 00`
 //! for little-endian XCDR1); alignment is counted from the end of that
-//! header. Plain XCDR1 in either byte order and plain XCDR2 (64-bit values
-//! aligned to 4) are decoded; parameter lists and delimited XCDR2 are
-//! refused with the encapsulation id. Every length is checked against the
+//! header. Plain XCDR1 in either byte order is decoded; parameter lists and
+//! every XCDR2 variant are refused with the encapsulation id. Every length is checked against the
 //! buffer before anything is allocated, and errors name the field and the
 //! byte offset in the payload.
 
@@ -73,7 +72,7 @@ pub enum CdrError {
         len: usize,
     },
     /// An encapsulation we do not decode.
-    #[error("CDR encapsulation header {header:02x?} ({what}) is not decoded (expected plain CDR: 00 01 little-endian, 00 00 big-endian, or plain XCDR2 00 07 / 00 06)")]
+    #[error("CDR encapsulation header {header:02x?} ({what}) is not decoded (expected plain XCDR1: 00 01 little-endian or 00 00 big-endian, what ROS 2 middlewares and rosbag2 write)")]
     Encapsulation {
         /// The first two bytes.
         header: [u8; 2],
@@ -140,8 +139,10 @@ impl<'a> Reader<'a> {
         let (big_endian, max_align) = match header {
             [0, 0] => (true, 8),
             [0, 1] => (false, 8),
-            [0, 6] => (true, 4),
-            [0, 7] => (false, 4),
+            // XCDR2 puts DHEADERs before sequences of structs (and before
+            // appendable structs): refused rather than mis-read. Neither
+            // rmw_zenoh nor rosbag2 writes it.
+            [0, 6 | 7] => return Err(CdrError::Encapsulation { header, what: "XCDR2" }),
             [0, 2 | 3] => return Err(CdrError::Encapsulation { header, what: "parameter-list CDR" }),
             [0, 8 | 9] => return Err(CdrError::Encapsulation { header, what: "delimited XCDR2" }),
             [0, 10 | 11] => return Err(CdrError::Encapsulation { header, what: "parameter-list XCDR2" }),
@@ -548,6 +549,8 @@ mod tests {
         let mut pl = good.clone();
         pl[1] = 3;
         assert!(matches!(decode_image(&pl), Err(CdrError::Encapsulation { .. })));
+        pl[1] = 7;
+        assert!(matches!(decode_image(&pl), Err(CdrError::Encapsulation { what: "XCDR2", .. })));
         assert!(matches!(decode_image(&good[..3]), Err(CdrError::NoHeader { len: 3 })));
         // A lying sequence length allocates nothing and says so.
         let mut lie = good.clone();

@@ -83,11 +83,15 @@ const PRIMITIVES: [&str; 17] = [
     "uint64", "string", "wstring", "float", "double",
 ];
 
-/// `pkg/Type` of `pkg/msg/Type` or `pkg/Type`.
+/// `pkg/Type` of `pkg/msg/Type` or `pkg/Type` (`pkg/action/Type` and
+/// `pkg/srv/Type` stay as they are).
 pub fn short_name(ty: &str) -> Result<String, MsgDefError> {
     let parts: Vec<&str> = ty.split('/').collect();
     match parts.as_slice() {
         [pkg, "msg", t] | [pkg, t] if !pkg.is_empty() && !t.is_empty() => Ok(format!("{pkg}/{t}")),
+        // Messages generated from actions and services (feedback, goal status)
+        // have no .msg file of their own: named in full, and found by no lookup.
+        [pkg, "action" | "srv", t] if !pkg.is_empty() && !t.is_empty() => Ok(ty.to_owned()),
         _ => Err(MsgDefError::BadName { ty: ty.to_owned() }),
     }
 }

@@ -35,16 +35,18 @@ pub enum RmwError {
     },
 }
 
-/// `sensor_msgs::msg::dds_::Image_` → `sensor_msgs/msg/Image`.
+/// `sensor_msgs::msg::dds_::Image_` → `sensor_msgs/msg/Image` (also the
+/// `action` and `srv` interfaces: an action server's feedback topic is
+/// `control_msgs::action::dds_::FollowJointTrajectory_FeedbackMessage_`).
 #[must_use]
 pub fn demangle_type(dds: &str) -> Option<String> {
     let mut parts = dds.split("::");
-    let (pkg, msg, dds_, ty) = (parts.next()?, parts.next()?, parts.next()?, parts.next()?);
-    if parts.next().is_some() || msg != "msg" || dds_ != "dds_" || pkg.is_empty() {
+    let (pkg, kind, dds_, ty) = (parts.next()?, parts.next()?, parts.next()?, parts.next()?);
+    if parts.next().is_some() || !matches!(kind, "msg" | "action" | "srv") || dds_ != "dds_" || pkg.is_empty() {
         return None;
     }
     let ty = ty.strip_suffix('_').filter(|t| !t.is_empty())?;
-    Some(format!("{pkg}/msg/{ty}"))
+    Some(format!("{pkg}/{kind}/{ty}"))
 }
 
 /// `sensor_msgs/msg/Image` → `sensor_msgs::msg::dds_::Image_`.
@@ -52,7 +54,8 @@ pub fn demangle_type(dds: &str) -> Option<String> {
 pub fn mangle_type(ty: &str) -> String {
     let parts: Vec<&str> = ty.split('/').collect();
     match parts.as_slice() {
-        [pkg, "msg", t] | [pkg, t] => format!("{pkg}::msg::dds_::{t}_"),
+        [pkg, kind, t] => format!("{pkg}::{kind}::dds_::{t}_"),
+        [pkg, t] => format!("{pkg}::msg::dds_::{t}_"),
         _ => ty.replace('/', "::"),
     }
 }
@@ -317,6 +320,9 @@ mod tests {
         assert_eq!(RmwKey::parse(&format!("3/tf/tf2_msgs::msg::dds_::TFMessage_/{HASH}")).unwrap().topic, "/tf");
         assert!(RmwKey::parse("0/tf/tf2_msgs/x").is_err());
         assert!(RmwKey::parse("x/tf/tf2_msgs::msg::dds_::TFMessage_/h").is_err());
+        let fb = "control_msgs::action::dds_::FollowJointTrajectory_FeedbackMessage_";
+        assert_eq!(demangle_type(fb).as_deref(), Some("control_msgs/action/FollowJointTrajectory_FeedbackMessage"));
+        assert_eq!(mangle_type("control_msgs/action/FollowJointTrajectory_FeedbackMessage"), fb);
         assert_eq!(rmw_subscription_key(0, Some("/tf_static")), "0/tf_static/*/*");
     }
 
