@@ -134,8 +134,19 @@ pub fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 /// Scoring of table rows against the simulated cell's exact truth (shared by
 /// the tables tests of our recordings and of ROS 2 bags).
 pub mod truth {
+    use donkit_preprocess::npy::{parse_npz, Array};
     use donkit_sim::cell::SimScene;
     use donkit_sim::scene::ID_FIRST_OBJECT;
+    use std::collections::BTreeMap;
+
+    /// The arrays of a table file (`matches/…npz`, `geometric/…npz`) by name.
+    ///
+    /// # Panics
+    /// If the file is missing or not an npz.
+    #[must_use]
+    pub fn tables(path: &std::path::Path) -> BTreeMap<String, Array> {
+        parse_npz(&std::fs::read(path).unwrap()).unwrap().into_iter().collect()
+    }
 
     /// Errors of table rows against the truth, and how many leak or miss objects.
     #[derive(Debug, Default)]

@@ -10,7 +10,7 @@
 //! manifest written.
 
 use donkit_preprocess::dataset::{run, Manifest, RunOptions};
-use donkit_preprocess::npy::{parse_npz, Array};
+use donkit_preprocess::npy::Array;
 use donkit_preprocess::scene::SceneMap;
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::{Distortion, Intrinsics};
@@ -19,7 +19,7 @@ use donkit_schemas::ros2::{self, CdrWriter};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
-use donkit_tests::truth::{score_row, Score};
+use donkit_tests::truth::{score_row, tables, Score};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -69,10 +69,6 @@ fn settings() -> ShardSettings {
 fn go(inputs: &[PathBuf], out: &Path, s: &ShardSettings) -> Result<Manifest, String> {
     run(&RunOptions { inputs: inputs.to_vec(), output: out.to_owned(), settings: s.clone(), progress: false })
         .map_err(|e| e.to_string())
-}
-
-fn tables(path: &Path) -> BTreeMap<String, Array> {
-    parse_npz(&std::fs::read(path).unwrap()).unwrap().into_iter().collect()
 }
 
 /// Score a match table of `k` keypoints per row against the truth.

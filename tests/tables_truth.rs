@@ -7,7 +7,6 @@
 //! ones.
 
 use donkit_preprocess::dataset::{run, scan_all, RunOptions};
-use donkit_preprocess::npy::{parse_npz, Array};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
@@ -15,9 +14,7 @@ use donkit_schemas::meta::{InvarianceAxis, SceneRole};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
-use donkit_tests::truth::{score_row, Score};
-use std::collections::BTreeMap;
-use std::path::Path;
+use donkit_tests::truth::{score_row, tables, Score};
 
 fn cell() -> CellSettings {
     let mut s = CellSettings::default();
@@ -45,10 +42,6 @@ fn settings() -> ShardSettings {
     s.tables.geometric_correspondences = 500;
     s.tables.fixed_base_keypoints = 300;
     s
-}
-
-fn tables(path: &Path) -> BTreeMap<String, Array> {
-    parse_npz(&std::fs::read(path).unwrap()).unwrap().into_iter().collect()
 }
 
 #[test]
