@@ -8,6 +8,11 @@
 //! not depend on the producer in `preprocess`; the producer's own tables,
 //! when it writes non-empty ones, are evaluated too.
 
+use donkit_dataset_tools::eval::baseline::PatchSettings;
+use donkit_dataset_tools::eval::data::MatchTable;
+use donkit_dataset_tools::eval::{
+    evaluate, write_patch_descriptors, write_plots, EvalOptions, Evaluation, Selection, Source,
+};
 use donkit_preprocess::dataset::{run, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
@@ -15,9 +20,6 @@ use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_sim::scene::ID_FIRST_OBJECT;
-use donkit_tools::eval::baseline::PatchSettings;
-use donkit_tools::eval::data::MatchTable;
-use donkit_tools::eval::{evaluate, write_patch_descriptors, write_plots, EvalOptions, Evaluation, Selection, Source};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -227,7 +229,7 @@ fn patch_baseline_lies_between_ground_truth_and_random() {
     for (id, bytes) in &produced {
         let path = out.path().join(format!("matches/{id}.npz"));
         match bytes {
-            Some(b) if MatchTable::parse(b, &path).is_ok_and(|t| t.pairs() > 0) => {
+            Some(b) if MatchTable::from_npz(b).is_ok_and(|t| t.pairs() > 0) => {
                 std::fs::write(&path, b).unwrap();
                 any = true;
             }

@@ -4,8 +4,10 @@
 //! the views `preprocess --render-views` writes for the same seed, and the
 //! contact sheet of the documented size with the dots where they belong.
 
+use donkit_dataset_tools::inspect::{draw, inspect, point_color, InspectOptions, SHEET_GAP};
+use donkit_format::npy::parse_npy;
+use donkit_format::tar::TarReader;
 use donkit_preprocess::dataset::{run, RunOptions};
-use donkit_preprocess::npy::parse_npy;
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::msg::{self, CompressedImage, MessageKind};
@@ -13,8 +15,6 @@ use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_tests::{read_mcap, run_python};
-use donkit_tools::inspect::{draw, inspect, point_color, InspectOptions, SHEET_GAP};
-use donkit_tools::verify::TarReader;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -188,8 +188,8 @@ fn mcap_annotations_are_the_stored_correspondences_and_the_sheet_has_its_size() 
     for dir in ["geometric", "matches"] {
         let rel = format!("{dir}/seq-a.npz");
         assert!(listed(&rel), "a sequence scene has {rel}");
-        let arrays: BTreeMap<String, donkit_preprocess::npy::Array> =
-            donkit_preprocess::npy::parse_npz(&std::fs::read(plain.path().join(&rel)).unwrap())
+        let arrays: BTreeMap<String, donkit_format::npy::Array> =
+            donkit_format::npy::parse_npz(&std::fs::read(plain.path().join(&rel)).unwrap())
                 .unwrap()
                 .into_iter()
                 .collect();

@@ -134,7 +134,7 @@ pub fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 /// Scoring of table rows against the simulated cell's exact truth (shared by
 /// the tables tests of our recordings and of ROS 2 bags).
 pub mod truth {
-    use donkit_preprocess::npy::{parse_npz, Array};
+    use donkit_format::npy::{parse_npz, Array};
     use donkit_sim::cell::SimScene;
     use donkit_sim::scene::ID_FIRST_OBJECT;
     use std::collections::BTreeMap;

@@ -146,7 +146,7 @@ fn correspondences_match_the_rendered_views() {
     let tar = std::fs::read(out.path().join("shards/seq-a-000000.tar")).unwrap();
     let m = members(&tar);
     let (w, h, orig) = decode_png(&m["seq-a-000001.rgb.png"]);
-    let corr = donkit_preprocess::npy::parse_npy(&m["seq-a-000001.corr.npy"]).unwrap().to_f64();
+    let corr = donkit_format::npy::parse_npy(&m["seq-a-000001.corr.npy"]).unwrap().to_f64();
     let at = |img: &[u8], iw: u32, u: f64, v: f64| -> [f64; 3] {
         let (x, y) = (u.round() as usize, v.round() as usize);
         let i = (y * iw as usize + x) * 3;

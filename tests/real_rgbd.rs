@@ -4,8 +4,8 @@
 //! recordings in our conventions (recording.md): colours at ground-truth
 //! matches agree far better than at shuffled pairs.
 
+use donkit_format::npy::{parse_npz, Array};
 use donkit_preprocess::dataset::{run, RunOptions};
-use donkit_preprocess::npy::{parse_npz, Array};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::{Pose, Quat};

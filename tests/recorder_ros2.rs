@@ -192,8 +192,8 @@ fn a_ros2_cell_gives_the_same_tables_as_our_conventions() {
         for name in ["matches/orbit.npz", "geometric/orbit.npz"] {
             assert!(ours[name] == theirs[name], "{style:?}: {name} differs from the Foxglove-payload run");
         }
-        let m: std::collections::BTreeMap<String, donkit_preprocess::npy::Array> =
-            donkit_preprocess::npy::parse_npz(&theirs["matches/orbit.npz"]).unwrap().into_iter().collect();
+        let m: std::collections::BTreeMap<String, donkit_format::npy::Array> =
+            donkit_format::npy::parse_npz(&theirs["matches/orbit.npz"]).unwrap().into_iter().collect();
         assert_eq!(m["uv_a"].shape, [20, 200, 2], "{style:?}: a full match table");
         let frames: serde_json::Value = serde_json::from_slice(&theirs["frames/orbit.json"]).unwrap();
         assert_eq!(frames["frames"].as_array().unwrap().len(), 10);

@@ -36,7 +36,7 @@ fn recorder_cfg(dir: &Path) -> RecorderConfig {
 }
 
 fn fast() -> PublishOptions {
-    PublishOptions { speed: 0.0, latch_period: Duration::from_secs(3600), ..PublishOptions::default() }
+    PublishOptions { speed: 0.0, latch_period: Duration::from_hours(1), ..PublishOptions::default() }
 }
 
 /// Wait until the recorder has handled `n` messages (recorded + duplicates).

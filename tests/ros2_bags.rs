@@ -9,9 +9,9 @@
 //! conventions. Bad bags are clear errors naming file and topic, with no
 //! manifest written.
 
+use donkit_format::npy::Array;
 use donkit_preprocess::dataset::{run, Manifest, RunOptions};
-use donkit_preprocess::npy::Array;
-use donkit_preprocess::scene::SceneMap;
+use donkit_preprocess::scene::load_scene_map;
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::{Distortion, Intrinsics};
 use donkit_schemas::meta::{InvarianceAxis, SceneRole};
@@ -110,7 +110,7 @@ fn rosbags_bags_preprocess_like_our_recordings_and_pass_the_truth_checks() {
     .unwrap();
     let s = settings();
     let mut sb = s.clone();
-    sb.scene_map = Some(SceneMap::load(&map).unwrap());
+    sb.scene_map = Some(load_scene_map(&map).unwrap());
     let out_b = dir.path().join("out-bags");
     let mb = go(std::slice::from_ref(&bags), &out_b, &sb).unwrap();
     let out_n = dir.path().join("out-native");
@@ -118,12 +118,15 @@ fn rosbags_bags_preprocess_like_our_recordings_and_pass_the_truth_checks() {
 
     // Same scenes, kinds, roles and frame counts; the stills' duplicate found.
     let summary = |m: &Manifest| -> Vec<(String, String, String, u64, u64)> {
-        m.scenes.iter().map(|e| (e.id.clone(), e.kind.clone(), e.role.clone(), e.frames, e.duplicates)).collect()
+        m.scenes
+            .iter()
+            .map(|e| (e.id.clone(), e.kind.as_str().to_owned(), e.role.as_str().to_owned(), e.frames, e.duplicates))
+            .collect()
     };
     assert_eq!(summary(&mb), summary(&mn));
     let stills = mb.scenes.iter().find(|e| e.id == "bin-stills").unwrap();
     assert_eq!((stills.kind.as_str(), stills.frames, stills.duplicates), ("stills", 4, 1));
-    assert!(mb.scenes.iter().filter(|e| e.kind == "sequence").count() == 9);
+    assert!(mb.scenes.iter().filter(|e| e.kind == donkit_schemas::meta::SceneKind::Sequence).count() == 9);
 
     // The tables are the same bytes, whatever the payload family.
     let mut compared = 0;
@@ -348,7 +351,7 @@ fn bad_bags_are_clear_errors_naming_file_and_topic() {
     let map = dir.path().join("map.toml");
     std::fs::write(&map, "[[scene]]\ninput = \"no-such-bag\"\nrole = \"holdout\"\n").unwrap();
     let mut sm = named.clone();
-    sm.scene_map = Some(SceneMap::load(&map).unwrap());
+    sm.scene_map = Some(load_scene_map(&map).unwrap());
     let e = expect_error(&odd, &out, &sm);
     assert!(e.contains("`no-such-bag` match no input"), "{e}");
 }

@@ -3,14 +3,15 @@
 //! missing shard, a scene in two roles of a fold, an array of the wrong
 //! shape) reported against the right file with a non-zero exit status.
 
+use donkit_dataset_tools::verify::{verify, Report};
+use donkit_format::npy::{parse_npy, Array};
+use donkit_format::tar::TarReader;
 use donkit_preprocess::dataset::{run, RunOptions};
-use donkit_preprocess::npy::{parse_npy, Array};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
-use donkit_tools::verify::{verify, Report, TarReader};
 use std::path::Path;
 
 const PAIRS: u32 = 2;
@@ -196,9 +197,9 @@ fn clean_dataset_verifies_and_each_damage_is_reported_where_it_is() {
             } else {
                 m.data
             };
-            donkit_preprocess::tar::append(&mut t, &m.name, &data).unwrap();
+            donkit_format::tar::append(&mut t, &m.name, &data).unwrap();
         }
-        donkit_preprocess::tar::finish(&mut t).unwrap();
+        donkit_format::tar::finish(&mut t).unwrap();
         std::fs::write(&p, t).unwrap();
         rehash(root, shard);
     });

@@ -84,6 +84,17 @@ pub enum PreprocessError {
         /// What is wrong.
         reason: String,
     },
+    /// A shard member could not be written.
+    #[error("writing {path}: {source}")]
+    Shard {
+        /// The shard (its final name).
+        path: PathBuf,
+        /// What failed.
+        source: donkit_format::tar::TarError,
+    },
+    /// Settings out of range.
+    #[error("settings: {0}")]
+    InvalidSettings(#[from] donkit_format::settings::SettingsError),
     /// Merging partitions failed.
     #[error("merge: {path}: {reason}")]
     Merge {

@@ -40,31 +40,7 @@ pub struct View<'a> {
     pub depth: &'a Depth,
 }
 
-/// The depth tolerance `tol(Z) = t0 + k·Z²` (structured-light error grows with Z²).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Tolerance {
-    /// Constant part, metres.
-    pub t0_m: f64,
-    /// Quadratic coefficient, 1/metres.
-    pub k_per_m: f64,
-}
-
-impl Default for Tolerance {
-    fn default() -> Self {
-        // Exact simulated depth quantised to millimetres needs a few mm; a
-        // RealSense at 1 m is off by ~1 cm (set k accordingly).
-        Self { t0_m: 0.004, k_per_m: 0.002 }
-    }
-}
-
-impl Tolerance {
-    /// The tolerance at depth `z_m`.
-    #[inline]
-    #[must_use]
-    pub fn at(&self, z_m: f64) -> f64 {
-        self.t0_m + self.k_per_m * z_m * z_m
-    }
-}
+pub use donkit_format::settings::Tolerance;
 
 /// The outcome of projecting one pixel of A into B.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,15 +3,18 @@
 //! index, the manifest — and (with `--folds`) geometric correspondences,
 //! ground-truth match tables and the k-fold splits.
 //!
-//! This crate owns the dataset format (`docs/DATASET_FORMAT.md`): the
-//! augmentation geometry ([`aug`], [`geom`], [`render`]), its portable
-//! generator ([`rng`]), streaming MCAP reading ([`mcapread`]), the two
-//! payload families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic
-//! roles of our conventions and the ROS 2 drivers ([`streams`]), scene
-//! grouping of recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`]), the transform tree
-//! ([`tf`]), `.npy`/`.npz` and tar encodings ([`npy`], [`tar`]) and the
-//! pipeline ([`dataset`]). It must never link zenoh (it runs on training
-//! machines and batch nodes; checked by `cargo tree` in CI).
+//! This crate writes the dataset format; the format itself (names, JSON
+//! documents, `.npy`/`.npz`, tar, every setting) is defined once in
+//! `donkit-format`, which the readers share. Here live the augmentation
+//! geometry ([`aug`], [`geom`], [`render`]), its portable generator
+//! ([`rng`]), streaming MCAP reading ([`mcapread`]), the two payload
+//! families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic roles of
+//! our conventions and the ROS 2 drivers ([`streams`]), scene grouping of
+//! recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`],
+//! [`scanned`]), the transform tree ([`tf`]), the plan ([`plan`]), the
+//! tables ([`tables`], [`geometric`], [`support`]) and the pipeline
+//! ([`dataset`]). It must never link zenoh (it runs on training machines
+//! and batch nodes; checked by `cargo tree` in CI).
 //!
 //! ```
 //! use donkit_preprocess::aug::{sample_pair, AugSettings};
@@ -33,15 +36,15 @@ pub mod geom;
 pub mod geometric;
 pub mod mcapread;
 pub mod msgs;
-pub mod npy;
 pub mod plan;
+pub mod progress;
 pub mod render;
 pub mod rng;
 pub mod scan;
+pub mod scanned;
 pub mod scene;
 pub mod settings;
 pub mod streams;
 pub mod support;
 pub mod tables;
-pub mod tar;
 pub mod tf;

@@ -171,7 +171,7 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
         s.folds = a.folds;
     }
     if let Some(p) = &a.scenes {
-        s.scene_map = Some(donkit_preprocess::scene::SceneMap::load(p)?);
+        s.scene_map = Some(donkit_preprocess::scene::load_scene_map(p)?);
     }
     for (field, flag) in [
         (&mut s.topics.color, &a.color_topic),
@@ -279,7 +279,7 @@ fn summary(m: &Manifest, output: &std::path::Path, json: bool, t0: std::time::In
             println!(
                 "{:<14} {:>9} {:>7} {:>6} {:>8} {:>7} {:>6} {:>6} {:>6}{}",
                 e.id,
-                e.kind,
+                e.kind.as_str(),
                 e.frames,
                 e.duplicates,
                 e.pairs,

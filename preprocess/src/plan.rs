@@ -9,14 +9,15 @@
 //! I/N` runs can each execute their share of the units and a `merge` gets
 //! the same bytes as a single run.
 
-use crate::dataset::{shard_name, ScannedScene};
 use crate::error::{InputError, PreprocessError};
 use crate::folds::{make_folds, Fold};
+use crate::scanned::ScannedScene;
 use crate::settings::ShardSettings;
 use crate::tables::GeoFrame;
+use donkit_format::folds::{FoldEntry, FoldsDoc, RoleFiles};
+use donkit_format::layout::{geometric_table, match_table, shard_name};
 use donkit_schemas::geom::Pose;
 use donkit_schemas::meta::{SceneKind, SceneRole};
-use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// One unit of work.
@@ -61,30 +62,7 @@ pub struct ScenePlan {
     pub units: Vec<UnitKind>,
 }
 
-/// How the folds were split.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SplitBy {
-    /// Scenes with role `fold`.
-    Scenes,
-    /// Bin configurations of a stills-only dataset.
-    Configs,
-    /// Frames of a stills-only dataset without enough configurations.
-    Frames,
-}
-
-/// A fold group of a stills-only dataset.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct StillsGroup {
-    /// Its name in folds.json (`<scene>#g<g>`).
-    pub name: String,
-    /// Scene.
-    pub scene: String,
-    /// Configurations in the group (empty when split by frames).
-    pub configs: Vec<String>,
-    /// Frame indices.
-    pub frames: Vec<usize>,
-}
+pub use donkit_format::folds::{SplitBy, StillsGroup};
 
 /// The whole plan.
 #[derive(Debug, Clone)]
@@ -263,7 +241,7 @@ pub fn make_plan(scanned: &[ScannedScene], s: &ShardSettings) -> Result<Plan, Pr
 /// `folds.json`: per fold the ids of each role and the shard and table
 /// files each role needs.
 #[must_use]
-pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool) -> Option<serde_json::Value> {
+pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool) -> Option<FoldsDoc> {
     let folds = plan.folds.as_ref()?;
     // Item (scene id, or stills group name) → its shards and tables.
     let mut files: BTreeMap<String, [Vec<String>; 3]> = BTreeMap::new();
@@ -271,9 +249,9 @@ pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool)
         let id = sc.scene.id.to_string();
         let (mut tables, mut geo) = (Vec::new(), Vec::new());
         if p.units.contains(&UnitKind::Tables) {
-            tables.push(format!("matches/{id}.npz"));
+            tables.push(match_table(&id));
             if geometric {
-                geo.push(format!("geometric/{id}.npz"));
+                geo.push(geometric_table(&id));
             }
         }
         let mine: Vec<&crate::plan::StillsGroup> = plan.groups.iter().filter(|g| g.scene == id).collect();
@@ -292,23 +270,22 @@ pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool)
     let of = |ids: &[String], which: usize| -> Vec<String> {
         ids.iter().flat_map(|i| files.get(i).map(|f| f[which].clone()).unwrap_or_default()).collect()
     };
-    let list: Vec<serde_json::Value> = folds
+    let roles = |f: &Fold, which: usize| RoleFiles {
+        train: of(&f.train, which),
+        val: of(&f.val, which),
+        test: of(&f.test, which),
+    };
+    let folds = folds
         .iter()
-        .map(|f| {
-            serde_json::json!({
-                "fold": f.fold,
-                "train": f.train,
-                "val": f.val,
-                "test": f.test,
-                "shards": { "train": of(&f.train, 0), "val": of(&f.val, 0), "test": of(&f.test, 0) },
-                "matches": { "train": of(&f.train, 1), "val": of(&f.val, 1), "test": of(&f.test, 1) },
-                "geometric": { "train": of(&f.train, 2), "val": of(&f.val, 2), "test": of(&f.test, 2) },
-            })
+        .map(|f| FoldEntry {
+            fold: f.fold,
+            train: f.train.clone(),
+            val: f.val.clone(),
+            test: f.test.clone(),
+            shards: roles(f, 0),
+            matches: roles(f, 1),
+            geometric: roles(f, 2),
         })
         .collect();
-    let mut doc = serde_json::json!({ "k": k, "split": plan.split, "folds": list });
-    if !plan.groups.is_empty() {
-        doc["groups"] = serde_json::to_value(&plan.groups).expect("JSON");
-    }
-    Some(doc)
+    Some(FoldsDoc { k, split: plan.split, folds, groups: plan.groups.clone() })
 }

@@ -16,16 +16,7 @@ pub use fast::{render_view_fast, Kernel, ViewRenderer};
 
 use crate::aug::{Jitter, ViewGeometry};
 
-/// How rendered views are PNG-encoded (a setting: CPU against disk).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ViewPng {
-    /// fdeflate's fastest compression with the Sub filter (≈ 0.3 of the raw size).
-    #[default]
-    Fast,
-    /// No compression (stored deflate blocks): ≈ 4× cheaper to encode, ≈ 3× larger.
-    Stored,
-}
+pub use donkit_format::settings::ViewPng;
 
 /// PNG of a rendered view (rgb8): the image crate's fastest compression
 /// (fdeflate) with the Sub filter, the same settings as the frames' own

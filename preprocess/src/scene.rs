@@ -49,76 +49,21 @@ pub struct Scene {
     pub streams: StreamMap,
 }
 
-/// Something worth telling the user that does not stop the run.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Warning {
-    /// The file.
-    pub file: String,
-    /// What.
-    pub message: String,
-}
+pub use donkit_format::manifest::Warning;
 
 /// The rosbag2 metadata file that makes a directory a bag.
 pub const BAG_METADATA: &str = "metadata.yaml";
 
-/// One entry of a scene map file.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SceneMapEntry {
-    /// The input: a bag directory's name, or a file's path relative to its
-    /// input (as the manifest lists it), or its name without `.mcap`.
-    pub input: String,
-    /// Scene id.
-    pub id: Option<String>,
-    /// `sequence` or `stills`.
-    pub kind: Option<String>,
-    /// `fold`, `invariance:<twist|zoom|tilt>`, `novel` or `holdout`.
-    pub role: Option<String>,
-}
+pub use donkit_format::settings::{SceneMap, SceneMapEntry};
 
-/// A scene map: `[[scene]]` tables of [`SceneMapEntry`] in TOML.
-#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SceneMap {
-    /// The entries.
-    #[serde(default, rename = "scene")]
-    pub scenes: Vec<SceneMapEntry>,
-    /// Where it was read from (for errors).
-    #[serde(skip)]
-    pub path: PathBuf,
-}
-
-impl SceneMap {
-    /// Read and check a scene map file.
-    pub fn load(path: &Path) -> Result<Self, PreprocessError> {
-        let bad =
-            |reason: String| PreprocessError::Settings { reason: format!("scene map {}: {reason}", path.display()) };
-        let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-        let mut m: Self = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
-        path.clone_into(&mut m.path);
-        let mut seen = BTreeSet::new();
-        for e in &m.scenes {
-            if !seen.insert(e.input.clone()) {
-                return Err(bad(format!("input `{}` is listed twice", e.input)));
-            }
-            if let Some(id) = &e.id {
-                SceneId::parse(id).map_err(|err| bad(format!("input `{}`: id: {err}", e.input)))?;
-            }
-            if let Some(k) = &e.kind {
-                SceneKind::parse(k)
-                    .ok_or_else(|| bad(format!("input `{}`: kind `{k}` (expected sequence or stills)", e.input)))?;
-            }
-            if let Some(r) = &e.role {
-                SceneRole::parse(r).ok_or_else(|| {
-                    bad(format!(
-                        "input `{}`: role `{r}` (expected fold, invariance:<twist|zoom|tilt>, novel or holdout)",
-                        e.input
-                    ))
-                })?;
-            }
-        }
-        Ok(m)
-    }
+/// Read and check a scene map file (`--scenes FILE`, TOML).
+pub fn load_scene_map(path: &Path) -> Result<SceneMap, PreprocessError> {
+    let bad = |reason: String| PreprocessError::Settings { reason: format!("scene map {}: {reason}", path.display()) };
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let mut m: SceneMap = toml::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    path.clone_into(&mut m.path);
+    m.check().map_err(|e| bad(e.reason))?;
+    Ok(m)
 }
 
 /// Topic → its encoding and schema, as errors describe them.

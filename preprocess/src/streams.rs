@@ -15,31 +15,9 @@
 //! its raw sibling is absent, so a frame is never taken twice.
 
 use donkit_schemas::topics::StreamRole;
-use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 
-/// Topics named by the user (one camera), for drivers whose names we do
-/// not know.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TopicSettings {
-    /// The colour image topic.
-    pub color: Option<String>,
-    /// The registered depth topic.
-    pub depth: Option<String>,
-    /// The colour calibration topic.
-    pub camera_info: Option<String>,
-    /// The camera's name in the dataset (default: the namespace of the colour topic).
-    pub camera: Option<String>,
-}
-
-impl TopicSettings {
-    /// True when nothing is named.
-    #[must_use]
-    pub fn is_empty(&self) -> bool {
-        self == &Self::default()
-    }
-}
+pub use donkit_format::settings::TopicSettings;
 
 /// ROS 2 driver suffixes: (suffix, role kind).
 const DRIVER_SUFFIXES: [(&str, Kind); 9] = [

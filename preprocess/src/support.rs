@@ -6,25 +6,8 @@
 use crate::rng::PairRng;
 use donkit_schemas::geom::{cross, dot, normalize, sub};
 
-/// A plane `n·x + d = 0` with unit normal `n` pointing towards the cameras.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Plane {
-    /// Unit normal.
-    pub n: [f64; 3],
-    /// Offset.
-    pub d: f64,
-    /// Inliers of the fit.
-    pub inliers: usize,
-}
-
-impl Plane {
-    /// Signed height of `p` above the plane (positive towards the cameras).
-    #[inline]
-    #[must_use]
-    pub fn height(&self, p: [f64; 3]) -> f64 {
-        dot(self.n, p) + self.d
-    }
-}
+pub use donkit_format::manifest::{Plane, Support, Wall};
+pub use donkit_format::settings::SupportSettings;
 
 /// RANSAC over `points` (world frame): `iters` random triples, inliers
 /// within `threshold_m`, then a least-squares refit on the inliers. The
@@ -89,91 +72,6 @@ pub fn ransac_plane(
     }
     let inliers = points.iter().filter(|p| (dot(n, **p) + d).abs() <= threshold_m).count();
     Some(Plane { n, d, inliers })
-}
-
-/// A large vertical structure standing on the support plane that bounds
-/// everything above it (a bin wall): points within the band of its plane
-/// are not objects, whatever their height.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Wall {
-    /// Unit normal (horizontal).
-    pub n: [f64; 3],
-    /// Offset.
-    pub d: f64,
-    /// Horizontal direction along the wall.
-    pub axis: [f64; 3],
-    /// Extent along `axis` (metres): the longest run of its inliers without a gap.
-    pub range_m: [f64; 2],
-    /// Inliers.
-    pub inliers: usize,
-}
-
-/// Settings of the support model.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SupportSettings {
-    /// Object = more than this above the support plane (metres; thin
-    /// objects such as gloves or labels need less).
-    pub object_height_m: f64,
-    /// RANSAC inlier distance of the support plane and walls, metres.
-    pub plane_threshold_m: f64,
-    /// RANSAC iterations.
-    pub ransac_iters: u32,
-    /// Frames of the scene sampled for the fit (evenly spaced).
-    pub frames: usize,
-    /// Pixel stride of the back-projected sample.
-    pub stride_px: u32,
-    /// A vertical plane is a wall when its inliers extend at least this far (metres).
-    pub wall_min_extent_m: f64,
-    /// Points this close to a wall are part of it (its thickness and rim), metres.
-    pub wall_band_m: f64,
-    /// A wall's inliers leave no gap longer than this along it, metres.
-    pub wall_max_gap_m: f64,
-    /// At most this many walls.
-    pub max_walls: usize,
-}
-
-impl Default for SupportSettings {
-    fn default() -> Self {
-        Self {
-            object_height_m: 0.01,
-            plane_threshold_m: 0.005,
-            ransac_iters: 400,
-            frames: 16,
-            stride_px: 8,
-            wall_min_extent_m: 0.25,
-            wall_band_m: 0.025,
-            wall_max_gap_m: 0.03,
-            max_walls: 8,
-        }
-    }
-}
-
-/// The support model of a scene: the dominant plane and the walls on it.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Support {
-    /// The dominant support plane (table or bin floor).
-    pub floor: Plane,
-    /// Vertical structures that are not objects.
-    pub walls: Vec<Wall>,
-    /// The object threshold, metres.
-    pub object_height_m: f64,
-    /// Wall band, metres.
-    pub wall_band_m: f64,
-}
-
-impl Support {
-    /// Is the world point `p` on an object (above the floor by the
-    /// threshold and not part of a wall)?
-    #[must_use]
-    pub fn is_object(&self, p: [f64; 3]) -> bool {
-        if self.floor.height(p) <= self.object_height_m {
-            return false;
-        }
-        // A wall bounds the heap, so its whole line is excluded (past its
-        // ends lies the outside of the bin).
-        !self.walls.iter().any(|w| (dot(w.n, p) + w.d).abs() <= self.wall_band_m)
-    }
 }
 
 /// Fit the support model to world points: RANSAC for the floor, then

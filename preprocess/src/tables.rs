@@ -12,67 +12,16 @@
 //! (seed, scene, purpose, candidate), never from scheduling.
 
 use crate::geometric::{b_from_a, fits_plane, project, Depth, Projection, Tolerance, View};
-use crate::npy::{to_npz, Array};
 use crate::rng::PairRng;
 use crate::support::{fit_support, Support, SupportSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::{dot, Pose};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-/// Settings of the tables (all of them go into the manifest).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TableSettings {
-    /// Depth agreement tolerance `t0 + k·Z²`.
-    pub tolerance: Tolerance,
-    /// Support plane and object test.
-    pub support: SupportSettings,
-    /// Geometric training pairs per scene (0: none).
-    pub geometric_pairs: usize,
-    /// Correspondences per geometric pair.
-    pub geometric_correspondences: usize,
-    /// Pairs of a match table.
-    pub match_pairs: usize,
-    /// Keypoints per pair of a match table.
-    pub match_keypoints: usize,
-    /// Keypoints of the fixed-base mode (invariance recordings).
-    pub fixed_base_keypoints: usize,
-    /// Position of A among the scene's usable frames in the fixed-base mode.
-    pub fixed_base_frame: usize,
-    /// A pair moves enough when its baseline is at least this (metres) …
-    pub min_baseline_m: f64,
-    /// … or its relative rotation at least this (degrees).
-    pub min_rotation_deg: f64,
-    /// A geometric pair needs this fraction of A's depth pixels visible in B.
-    pub min_overlap: f64,
-    /// Candidates drawn per wanted pair before giving up (shortfall).
-    pub candidates_per_pair: usize,
-    /// Candidates per batch (bounds the depth images in memory: 2 per candidate).
-    pub batch: usize,
-}
-
-impl Default for TableSettings {
-    fn default() -> Self {
-        Self {
-            tolerance: Tolerance::default(),
-            support: SupportSettings::default(),
-            geometric_pairs: 1000,
-            geometric_correspondences: 2048,
-            match_pairs: 1000,
-            match_keypoints: 200,
-            fixed_base_keypoints: 1000,
-            fixed_base_frame: 0,
-            min_baseline_m: 0.03,
-            min_rotation_deg: 5.0,
-            min_overlap: 0.3,
-            candidates_per_pair: 20,
-            batch: 16,
-        }
-    }
-}
+pub use donkit_format::manifest::TableCounts;
+pub use donkit_format::settings::TableSettings;
 
 /// Loads the depth of usable frames (by position in the frame list), in
 /// the order asked; the caller decides where depth comes from (a scratch
@@ -200,100 +149,15 @@ pub fn scene_support<E>(
     Ok(fit_support(&pts, s, c, &mut key(seed, scene, "support", 0)))
 }
 
-/// What a table run did (for the manifest).
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct TableCounts {
-    /// Pairs written.
-    pub pairs: u64,
-    /// Candidates tried.
-    pub candidates: u64,
-    /// Candidates that did not move enough.
-    pub too_little_motion: u64,
-    /// Candidates with too little overlap or too few keypoints.
-    pub too_little_overlap: u64,
-    /// Candidates that repeated a pair already drawn (skipped).
-    pub repeats: u64,
-    /// Pairs missing from the wanted number.
-    pub shortfall: u64,
-}
+pub use donkit_format::tables::{GeometricTable, MatchTable};
 
-/// Geometric training pairs (`geometric/<scene>.npz`).
+/// A table and what making it did (for the manifest).
 #[derive(Debug, Clone, Default)]
-pub struct GeometricTable {
-    /// Correspondences per pair (row length).
-    pub n: usize,
-    /// Frame A per pair.
-    pub frame_a: Vec<i32>,
-    /// Frame B per pair.
-    pub frame_b: Vec<i32>,
-    /// (M, N, 2), NaN past `count`.
-    pub uv_a: Vec<f32>,
-    /// (M, N, 2), NaN past `count`.
-    pub uv_b: Vec<f32>,
-    /// Valid rows per pair.
-    pub count: Vec<i32>,
+pub struct TableRun<T> {
+    /// The table.
+    pub table: T,
     /// What the run did.
     pub counts: TableCounts,
-}
-
-impl GeometricTable {
-    /// The `.npz` bytes (fixed zip timestamps).
-    #[must_use]
-    pub fn to_npz(&self) -> Vec<u8> {
-        let m = self.frame_a.len();
-        to_npz(&[
-            ("frame_a", &Array::i32(&[m], &self.frame_a)),
-            ("frame_b", &Array::i32(&[m], &self.frame_b)),
-            ("uv_a", &Array::f32(&[m, self.n, 2], &self.uv_a)),
-            ("uv_b", &Array::f32(&[m, self.n, 2], &self.uv_b)),
-            ("count", &Array::i32(&[m], &self.count)),
-        ])
-    }
-}
-
-/// A ground-truth match table (`matches/<scene>.npz`).
-#[derive(Debug, Clone, Default)]
-pub struct MatchTable {
-    /// Keypoints per pair.
-    pub k: usize,
-    /// Frame A per pair.
-    pub frame_a: Vec<i32>,
-    /// Frame B per pair.
-    pub frame_b: Vec<i32>,
-    /// (M, K, 2), integer-valued.
-    pub uv_a: Vec<f32>,
-    /// (M, K, 2); NaN where not valid.
-    pub uv_b: Vec<f32>,
-    /// (M, K) metres.
-    pub z_a: Vec<f32>,
-    /// (M, K) metres (predicted in B); NaN where not valid.
-    pub z_b: Vec<f32>,
-    /// (M, K).
-    pub valid: Vec<bool>,
-    /// (M, 3): twist_deg, tilt_deg, zoom.
-    pub motion: Vec<f64>,
-    /// Fixed-base mode.
-    pub fixed_base: bool,
-    /// What the run did.
-    pub counts: TableCounts,
-}
-
-impl MatchTable {
-    /// The `.npz` bytes (fixed zip timestamps).
-    #[must_use]
-    pub fn to_npz(&self) -> Vec<u8> {
-        let m = self.frame_a.len();
-        to_npz(&[
-            ("frame_a", &Array::i32(&[m], &self.frame_a)),
-            ("frame_b", &Array::i32(&[m], &self.frame_b)),
-            ("uv_a", &Array::f32(&[m, self.k, 2], &self.uv_a)),
-            ("uv_b", &Array::f32(&[m, self.k, 2], &self.uv_b)),
-            ("z_a", &Array::f32(&[m, self.k], &self.z_a)),
-            ("z_b", &Array::f32(&[m, self.k], &self.z_b)),
-            ("valid", &Array::bool(&[m, self.k], &self.valid)),
-            ("motion", &Array::f64(&[m, 3], &self.motion)),
-        ])
-    }
 }
 
 /// One accepted candidate: its rows.
@@ -444,7 +308,7 @@ pub fn geometric_pairs<E: Send>(
     frames: &[GeoFrame],
     load: &mut DepthLoader<'_, E>,
     s: &TableSettings,
-) -> Result<GeometricTable, E> {
+) -> Result<TableRun<GeometricTable>, E> {
     let n = s.geometric_correspondences;
     let tol = s.tolerance;
     let work = |a: &View<'_>, b: &View<'_>, rng: &mut PairRng| -> Option<Rows> {
@@ -472,7 +336,7 @@ pub fn geometric_pairs<E: Send>(
     };
     let (rows, counts) =
         run_candidates(s.geometric_pairs, s, draw_pair(frames.len(), seed, scene, "geometric"), frames, load, &work)?;
-    let mut t = GeometricTable { n, counts, ..GeometricTable::default() };
+    let mut t = GeometricTable { correspondences: n, ..GeometricTable::default() };
     for r in rows {
         t.frame_a.push(frames[r.a].frame_index as i32);
         t.frame_b.push(frames[r.b].frame_index as i32);
@@ -483,7 +347,7 @@ pub fn geometric_pairs<E: Send>(
             t.uv_b.extend(pb);
         }
     }
-    Ok(t)
+    Ok(TableRun { table: t, counts })
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -502,7 +366,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn push_pair(t: &mut MatchTable, fa: &GeoFrame, fb: &GeoFrame, r: &Rows, valid: &[bool]) {
     t.frame_a.push(fa.frame_index as i32);
     t.frame_b.push(fb.frame_index as i32);
-    for (j, &ok) in valid.iter().enumerate().take(t.k) {
+    for (j, &ok) in valid.iter().enumerate().take(t.keypoints) {
         t.uv_a.extend(r.uv_a[j]);
         t.uv_b.extend(r.uv_b[j]);
         t.z_a.push(r.z_a[j]);
@@ -510,8 +374,9 @@ fn push_pair(t: &mut MatchTable, fa: &GeoFrame, fb: &GeoFrame, r: &Rows, valid: 
         t.valid.push(ok);
     }
     let (twist, tilt) = twist_tilt_deg(&fa.world_from_camera, &fb.world_from_camera);
-    let zoom = median((0..t.k).filter(|&j| valid[j]).map(|j| f64::from(r.z_a[j]) / f64::from(r.z_b[j])).collect());
-    t.motion.extend([twist, tilt, zoom]);
+    let zoom =
+        median((0..t.keypoints).filter(|&j| valid[j]).map(|j| f64::from(r.z_a[j]) / f64::from(r.z_b[j])).collect());
+    t.motion.push([twist, tilt, zoom]);
 }
 
 /// The match table of a scene: `match_pairs` pairs (A ≠ B, enough motion),
@@ -524,7 +389,7 @@ pub fn match_table<E: Send>(
     support: &Support,
     load: &mut DepthLoader<'_, E>,
     s: &TableSettings,
-) -> Result<MatchTable, E> {
+) -> Result<TableRun<MatchTable>, E> {
     let k = s.match_keypoints;
     let tol = s.tolerance;
     let work = |a: &View<'_>, b: &View<'_>, rng: &mut PairRng| -> Option<Rows> {
@@ -556,12 +421,12 @@ pub fn match_table<E: Send>(
     };
     let (rows, counts) =
         run_candidates(s.match_pairs, s, draw_pair(frames.len(), seed, scene, "matches"), frames, load, &work)?;
-    let mut t = MatchTable { k, counts, ..MatchTable::default() };
+    let mut t = MatchTable { keypoints: k, ..MatchTable::default() };
     let valid = vec![true; k];
     for r in &rows {
         push_pair(&mut t, &frames[r.a], &frames[r.b], r, &valid);
     }
-    Ok(t)
+    Ok(TableRun { table: t, counts })
 }
 
 /// The fixed-base table of an invariance recording: A = usable frame
@@ -575,13 +440,14 @@ pub fn fixed_base_table<E: Send>(
     support: &Support,
     load: &mut DepthLoader<'_, E>,
     s: &TableSettings,
-) -> Result<MatchTable, E> {
+) -> Result<TableRun<MatchTable>, E> {
     let k = s.fixed_base_keypoints;
-    let mut t = MatchTable { k, fixed_base: true, ..MatchTable::default() };
+    let mut t = MatchTable { keypoints: k, ..MatchTable::default() };
+    let mut counts = TableCounts::default();
     let ai = s.fixed_base_frame;
     if ai >= frames.len() {
-        t.counts.shortfall = frames.len().saturating_sub(1) as u64;
-        return Ok(t);
+        counts.shortfall = frames.len().saturating_sub(1) as u64;
+        return Ok(TableRun { table: t, counts });
     }
     let da = load(&[ai])?.pop().expect("one depth image");
     let fa = &frames[ai];
@@ -594,8 +460,8 @@ pub fn fixed_base_table<E: Send>(
     });
     if keypoints.len() < k {
         // Not enough object pixels in A: an empty table, reported.
-        t.counts.shortfall = frames.len().saturating_sub(1) as u64;
-        return Ok(t);
+        counts.shortfall = frames.len().saturating_sub(1) as u64;
+        return Ok(TableRun { table: t, counts });
     }
     let others: Vec<usize> = (0..frames.len()).filter(|&i| i != ai).collect();
     for chunk in others.chunks(s.batch.max(1)) {
@@ -626,12 +492,12 @@ pub fn fixed_base_table<E: Send>(
             })
             .collect();
         for (r, valid) in rows {
-            t.counts.candidates += 1;
+            counts.candidates += 1;
             push_pair(&mut t, fa, &frames[r.b], &r, &valid);
         }
     }
-    t.counts.pairs = t.frame_a.len() as u64;
-    Ok(t)
+    counts.pairs = t.frame_a.len() as u64;
+    Ok(TableRun { table: t, counts })
 }
 
 #[cfg(test)]

@@ -195,7 +195,7 @@ mod tests {
     struct Stuck;
     impl std::io::Write for Stuck {
         fn write(&mut self, _: &[u8]) -> std::io::Result<usize> {
-            std::thread::sleep(std::time::Duration::from_secs(3600));
+            std::thread::sleep(std::time::Duration::from_hours(1));
             Ok(0)
         }
         fn flush(&mut self) -> std::io::Result<()> {

@@ -32,7 +32,8 @@ impl WriteError {
     #[must_use]
     pub fn is_disk_full(&self) -> bool {
         let Self::Io { source, .. } = self;
-        source.raw_os_error() == Some(libc::ENOSPC) || source.kind() == std::io::ErrorKind::StorageFull
+        // std maps ENOSPC (and Windows' ERROR_DISK_FULL) to `StorageFull`.
+        source.kind() == std::io::ErrorKind::StorageFull
     }
 }
 

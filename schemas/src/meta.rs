@@ -185,6 +185,23 @@ impl SceneRole {
     }
 }
 
+impl serde::Serialize for SceneRole {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for SceneRole {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        Self::parse(&s).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "role `{s}` (expected fold, invariance:<twist|zoom|tilt>, novel or holdout)"
+            ))
+        })
+    }
+}
+
 /// The `scene` metadata record, written right after the MCAP header.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SceneRecord {

@@ -1,9 +1,12 @@
-//! The project's tools: the simulated cell's command line, and (as the
-//! issues land) the end-to-end demo, evaluation, inspection, verification
-//! and grasp heatmaps.
+//! The simulated cell as the recorder sees it: the publisher of the
+//! simulated scenes on Zenoh, in our conventions ([`cell`]) and in the two
+//! ROS 2 styles ([`ros2cell`]), the `simcell` command line ([`simcli`]),
+//! and the end-to-end demo and recorder benchmark built on them.
 //!
-//! This crate may link everything (zenoh included); the libraries it drives
-//! keep their own boundaries (`preprocess` and `schemas` never link zenoh).
+//! This crate links zenoh and belongs to the cell and to development
+//! machines. What runs on a training machine lives in
+//! `donkit-dataset-tools`, which must not depend on this crate (checked
+//! by `cargo tree` in CI).
 //!
 //! ```
 //! use donkit_tools::simcli::scenes_from_counts;
@@ -12,10 +15,5 @@
 //! ```
 
 pub mod cell;
-pub mod eval;
-pub mod heatmap;
-pub mod inspect;
-pub mod plot;
 pub mod ros2cell;
 pub mod simcli;
-pub mod verify;

@@ -667,7 +667,7 @@ mod tests {
                 [
                     ((x * 0.21).sin() * 100.0 + 128.0) as u8,
                     ((y * 0.13).cos() * 100.0 + 120.0) as u8,
-                    if ((i % w) / 7 + (i / w) / 5) % 2 == 0 { 200 } else { 40 },
+                    if ((i % w) / 7 + (i / w) / 5).is_multiple_of(2) { 200 } else { 40 },
                 ]
             })
             .collect()

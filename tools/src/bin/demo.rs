@@ -105,7 +105,7 @@ fn run() -> anyhow::Result<ExitCode> {
             let s = recorder.status();
             s.total(|t| t.recorded + t.duplicates + t.dropped) < published
         } {
-            anyhow::ensure!(t.elapsed() < Duration::from_secs(60), "recorder fell behind: {:?}", recorder.status());
+            anyhow::ensure!(t.elapsed() < Duration::from_mins(1), "recorder fell behind: {:?}", recorder.status());
             std::thread::sleep(Duration::from_millis(20));
         }
         control(cell.session(), &serde_json::json!({"cmd": "stop"}))?;

@@ -1,0 +1,320 @@
+//! `manifest.json`: what a run read, wrote and counted. Written last,
+//! atomically; what it does not list does not exist.
+
+use crate::json::JsonError;
+use donkit_schemas::geom::dot;
+use donkit_schemas::meta::{SceneKind, SceneRole};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The `format` of a dataset manifest.
+pub const FORMAT: &str = "donkit-dataset";
+
+/// Dataset format version: bumped on any change of layout, names, dtypes
+/// or meaning of the outputs (dataset.md and docs/DATASET_FORMAT.md).
+/// Readers refuse another version with an error that says which.
+pub const FORMAT_VERSION: u32 = 2;
+
+/// A manifest that cannot be read.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ManifestError {
+    /// Not JSON of the manifest's shape.
+    #[error("{0}")]
+    Json(#[from] JsonError),
+    /// Another kind of file.
+    #[error("`format` is {found:?}, not \"donkit-dataset\": not a dataset manifest")]
+    NotADataset {
+        /// What the file says.
+        found: String,
+    },
+    /// Written by a newer version of the format than this reader knows.
+    #[error("dataset format version {found} is newer than this reader's {FORMAT_VERSION}: upgrade donkit to read it")]
+    Newer {
+        /// The version in the file.
+        found: u32,
+    },
+    /// Written by an older version of the format.
+    #[error(
+        "dataset format version {found} is older than this reader's {FORMAT_VERSION}: run `preprocess shard` again"
+    )]
+    Older {
+        /// The version in the file.
+        found: u32,
+    },
+}
+
+/// Something worth telling the user that does not stop the run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Warning {
+    /// The file.
+    pub file: String,
+    /// What.
+    pub message: String,
+}
+
+/// What a table run did (for the manifest).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TableCounts {
+    /// Pairs written.
+    pub pairs: u64,
+    /// Candidates tried.
+    pub candidates: u64,
+    /// Candidates that did not move enough.
+    pub too_little_motion: u64,
+    /// Candidates with too little overlap or too few keypoints.
+    pub too_little_overlap: u64,
+    /// Candidates that repeated a pair already drawn (skipped).
+    pub repeats: u64,
+    /// Pairs missing from the wanted number.
+    pub shortfall: u64,
+}
+
+/// A plane `n·x + d = 0` with unit normal `n` pointing towards the cameras.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Plane {
+    /// Unit normal.
+    pub n: [f64; 3],
+    /// Offset.
+    pub d: f64,
+    /// Inliers of the fit.
+    pub inliers: usize,
+}
+
+impl Plane {
+    /// Signed height of `p` above the plane (positive towards the cameras).
+    #[inline]
+    #[must_use]
+    pub fn height(&self, p: [f64; 3]) -> f64 {
+        dot(self.n, p) + self.d
+    }
+}
+
+/// A large vertical structure standing on the support plane that bounds
+/// everything above it (a bin wall): points within the band of its plane
+/// are not objects, whatever their height.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Wall {
+    /// Unit normal (horizontal).
+    pub n: [f64; 3],
+    /// Offset.
+    pub d: f64,
+    /// Horizontal direction along the wall.
+    pub axis: [f64; 3],
+    /// Extent along `axis` (metres): the longest run of its inliers without a gap.
+    pub range_m: [f64; 2],
+    /// Inliers.
+    pub inliers: usize,
+}
+
+/// The support model of a scene: the dominant plane and the walls on it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Support {
+    /// The dominant support plane (table or bin floor).
+    pub floor: Plane,
+    /// Vertical structures that are not objects.
+    pub walls: Vec<Wall>,
+    /// The object threshold, metres.
+    pub object_height_m: f64,
+    /// Wall band, metres.
+    pub wall_band_m: f64,
+}
+
+impl Support {
+    /// Is the world point `p` on an object (above the floor by the
+    /// threshold and not part of a wall)?
+    #[must_use]
+    pub fn is_object(&self, p: [f64; 3]) -> bool {
+        if self.floor.height(p) <= self.object_height_m {
+            return false;
+        }
+        // A wall bounds the heap, so its whole line is excluded (past its
+        // ends lies the outside of the bin).
+        !self.walls.iter().any(|w| (dot(w.n, p) + w.d).abs() <= self.wall_band_m)
+    }
+}
+
+/// One output file as the manifest lists it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OutputFile {
+    /// Path relative to the output directory.
+    pub path: String,
+    /// Size in bytes.
+    pub size: u64,
+    /// blake3, hex.
+    pub blake3: String,
+}
+
+/// One input file as the manifest lists it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InputEntry {
+    /// Portable name.
+    pub file: String,
+    /// Size.
+    pub size: u64,
+    /// blake3, hex.
+    pub blake3: String,
+    /// Scene id.
+    pub scene: String,
+}
+
+/// Per-scene counts and outputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SceneEntry {
+    /// Id.
+    pub id: String,
+    /// `sequence` or `stills`.
+    pub kind: SceneKind,
+    /// `fold`, `invariance:<axis>`, `novel` or `holdout`.
+    pub role: SceneRole,
+    /// Input files in part order.
+    pub files: Vec<String>,
+    /// Hash of everything the scene's outputs depend on.
+    pub fingerprint: String,
+    /// Unique frames.
+    pub frames: u64,
+    /// Exact duplicates removed within the scene.
+    pub duplicates: u64,
+    /// Pairs written.
+    pub pairs: u64,
+    /// Pairs with fewer correspondences than asked.
+    pub shortfalls: u64,
+    /// Frames without a resolvable pose, by reason.
+    pub no_pose: BTreeMap<String, u64>,
+    /// Colour frames without registered depth.
+    pub no_depth: u64,
+    /// Frames usable by the geometric tables (depth, pose, calibration).
+    #[serde(default)]
+    pub table_frames: u64,
+    /// Frames left out of the tables, by reason (sequences).
+    #[serde(default)]
+    pub left_out: BTreeMap<String, u64>,
+    /// Shards of the scene (relative paths).
+    pub shards: Vec<String>,
+    /// Every output of the scene.
+    pub outputs: Vec<OutputFile>,
+    /// The units of work of the scene and what each produced.
+    #[serde(default)]
+    pub units: Vec<UnitRecord>,
+    /// Reused from the previous run.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reused: bool,
+}
+
+/// What one unit of work produced (kept for reuse and for merging partitions).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UnitRecord {
+    /// `shard-NNNNNN`, `frames` or `tables`.
+    pub unit: String,
+    /// Its files.
+    pub outputs: Vec<OutputFile>,
+    /// Synthetic pairs written (shards).
+    #[serde(default)]
+    pub pairs: u64,
+    /// Pairs with fewer correspondences than asked (shards).
+    #[serde(default)]
+    pub shortfalls: u64,
+    /// What the geometric pairs run did (tables).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometric: Option<TableCounts>,
+    /// What the match table run did (tables).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub matches: Option<TableCounts>,
+    /// The support model found for the match table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub support: Option<Support>,
+}
+
+/// The manifest (`manifest.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// `donkit-dataset`.
+    pub format: String,
+    /// Format version.
+    pub format_version: u32,
+    /// Tool and version.
+    pub tool: String,
+    /// The settings.
+    pub settings: crate::settings::ShardSettings,
+    /// The seed (also in the settings).
+    pub seed: u64,
+    /// Pairs per frame used.
+    pub pairs_per_frame: u32,
+    /// Inputs.
+    pub inputs: Vec<InputEntry>,
+    /// Scenes.
+    pub scenes: Vec<SceneEntry>,
+    /// Every output file except the manifest itself.
+    pub outputs: Vec<OutputFile>,
+    /// Totals.
+    pub counts: BTreeMap<String, u64>,
+    /// Frame hashes present in more than one scene (they leak across folds).
+    pub cross_scene_duplicates: BTreeMap<String, Vec<String>>,
+    /// Warnings.
+    pub warnings: Vec<Warning>,
+}
+
+impl UnitRecord {
+    /// A unit's record with its outputs and no counts.
+    #[must_use]
+    pub fn new(unit: String, outputs: Vec<OutputFile>) -> Self {
+        Self { unit, outputs, pairs: 0, shortfalls: 0, geometric: None, matches: None, support: None }
+    }
+}
+
+impl Manifest {
+    /// Parse and check `manifest.json`: the format and its version are
+    /// checked first, so a newer version's manifest gives that error and
+    /// not a field error.
+    pub fn from_json(b: &[u8]) -> Result<Self, ManifestError> {
+        #[derive(Deserialize)]
+        struct Probe {
+            format: String,
+            format_version: u32,
+        }
+        let p: Probe = crate::json::from_slice(b)?;
+        if p.format != FORMAT {
+            return Err(ManifestError::NotADataset { found: p.format });
+        }
+        match p.format_version {
+            v if v > FORMAT_VERSION => return Err(ManifestError::Newer { found: v }),
+            v if v < FORMAT_VERSION => return Err(ManifestError::Older { found: v }),
+            _ => {}
+        }
+        Ok(crate::json::from_slice(b)?)
+    }
+
+    /// The manifest's bytes (pretty, fields in declaration order).
+    #[must_use]
+    pub fn to_json(&self) -> Vec<u8> {
+        crate::json::to_vec_pretty(self)
+    }
+
+    /// A count by name (0 when absent).
+    #[must_use]
+    pub fn count(&self, name: &str) -> u64 {
+        self.counts.get(name).copied().unwrap_or(0)
+    }
+
+    /// The scene entry of `id`.
+    #[must_use]
+    pub fn scene(&self, id: &str) -> Option<&SceneEntry> {
+        self.scenes.iter().find(|e| e.id == id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn version_is_checked_before_the_fields() {
+        let newer = br#"{"format": "donkit-dataset", "format_version": 3, "something": "else"}"#;
+        assert_eq!(Manifest::from_json(newer).unwrap_err(), ManifestError::Newer { found: 3 });
+        let e = Manifest::from_json(br#"{"format": "donkit-dataset", "format_version": 1}"#).unwrap_err();
+        assert!(e.to_string().contains("older"), "{e}");
+        let e = Manifest::from_json(br#"{"format": "x", "format_version": 2}"#).unwrap_err();
+        assert!(e.to_string().contains("not a dataset manifest"), "{e}");
+        let e = Manifest::from_json(br#"{"format": "donkit-dataset", "format_version": 2}"#).unwrap_err();
+        assert!(matches!(e, ManifestError::Json(JsonError { line: 1, .. })), "{e}");
+    }
+}

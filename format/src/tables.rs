@@ -1,0 +1,205 @@
+//! `geometric/<scene>.npz` and `matches/<scene>.npz`: the arrays, their
+//! dtypes and shapes (geometry.md), one definition for writer and readers.
+
+use crate::npy::{to_npz, Array, Dtype, NpyError, Npz};
+
+/// Geometric training pairs: M pairs × N correspondences.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GeometricTable {
+    /// Correspondences per pair, N.
+    pub correspondences: usize,
+    /// Frame A per pair, (M,).
+    pub frame_a: Vec<i32>,
+    /// Frame B per pair, (M,).
+    pub frame_b: Vec<i32>,
+    /// (M, N, 2) idx pixels in A, NaN past `count`.
+    pub uv_a: Vec<f32>,
+    /// (M, N, 2) idx pixels in B, NaN past `count`.
+    pub uv_b: Vec<f32>,
+    /// Valid rows per pair, (M,).
+    pub count: Vec<i32>,
+}
+
+impl GeometricTable {
+    /// Pairs, M.
+    #[must_use]
+    pub fn pairs(&self) -> usize {
+        self.frame_a.len()
+    }
+
+    /// The `.npz` bytes (arrays in dataset.md order).
+    #[must_use]
+    pub fn to_npz(&self) -> Vec<u8> {
+        let (m, n) = (self.pairs(), self.correspondences);
+        to_npz(&[
+            ("frame_a", &Array::i32(&[m], &self.frame_a)),
+            ("frame_b", &Array::i32(&[m], &self.frame_b)),
+            ("uv_a", &Array::f32(&[m, n, 2], &self.uv_a)),
+            ("uv_b", &Array::f32(&[m, n, 2], &self.uv_b)),
+            ("count", &Array::i32(&[m], &self.count)),
+        ])
+    }
+
+    /// Parse `.npz` bytes: every array present with its dtype and shape.
+    pub fn from_npz(b: &[u8]) -> Result<Self, NpyError> {
+        let z = Npz::parse(b)?;
+        let frame_a = z.require("frame_a", Dtype::I32)?;
+        let [m] = frame_a.shape[..] else {
+            return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
+        };
+        let uv_a = z.require("uv_a", Dtype::F32)?;
+        let n = match uv_a.shape[..] {
+            [mm, n, 2] if mm == m => n,
+            _ => {
+                return Err(NpyError {
+                    offset: 0,
+                    reason: format!("`uv_a` has shape {:?}, want ({m}, N, 2)", uv_a.shape),
+                })
+            }
+        };
+        let f32s = |name: &str| -> Result<Vec<f32>, NpyError> {
+            Ok(z.require_shape(name, Dtype::F32, &[m, n, 2])?.as_f32().unwrap_or_default())
+        };
+        let i32s = |name: &str| -> Result<Vec<i32>, NpyError> {
+            Ok(z.require_shape(name, Dtype::I32, &[m])?.as_i32().unwrap_or_default())
+        };
+        Ok(Self {
+            correspondences: n,
+            frame_a: i32s("frame_a")?,
+            frame_b: i32s("frame_b")?,
+            uv_a: f32s("uv_a")?,
+            uv_b: f32s("uv_b")?,
+            count: i32s("count")?,
+        })
+    }
+}
+
+/// A ground-truth match table: M pairs × K keypoints.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MatchTable {
+    /// Keypoints per pair, K.
+    pub keypoints: usize,
+    /// Frame index of A per pair, (M,).
+    pub frame_a: Vec<i32>,
+    /// Frame index of B per pair, (M,).
+    pub frame_b: Vec<i32>,
+    /// (M, K, 2) keypoints in A, idx convention (integer-valued).
+    pub uv_a: Vec<f32>,
+    /// (M, K, 2) matches in B, idx convention; NaN where not valid.
+    pub uv_b: Vec<f32>,
+    /// (M, K) depth in A, metres.
+    pub z_a: Vec<f32>,
+    /// (M, K) depth predicted in B, metres; NaN where not valid.
+    pub z_b: Vec<f32>,
+    /// (M, K) validity.
+    pub valid: Vec<bool>,
+    /// (M, 3) `twist_deg`, `tilt_deg`, `zoom`.
+    pub motion: Vec<[f64; 3]>,
+}
+
+impl MatchTable {
+    /// Pairs, M.
+    #[must_use]
+    pub fn pairs(&self) -> usize {
+        self.frame_a.len()
+    }
+
+    /// The `.npz` bytes (arrays in dataset.md order).
+    #[must_use]
+    pub fn to_npz(&self) -> Vec<u8> {
+        let (m, k) = (self.pairs(), self.keypoints);
+        let motion: Vec<f64> = self.motion.iter().flatten().copied().collect();
+        to_npz(&[
+            ("frame_a", &Array::i32(&[m], &self.frame_a)),
+            ("frame_b", &Array::i32(&[m], &self.frame_b)),
+            ("uv_a", &Array::f32(&[m, k, 2], &self.uv_a)),
+            ("uv_b", &Array::f32(&[m, k, 2], &self.uv_b)),
+            ("z_a", &Array::f32(&[m, k], &self.z_a)),
+            ("z_b", &Array::f32(&[m, k], &self.z_b)),
+            ("valid", &Array::bool(&[m, k], &self.valid)),
+            ("motion", &Array::f64(&[m, 3], &motion)),
+        ])
+    }
+
+    /// Parse `.npz` bytes: every array present with its dtype and shape.
+    pub fn from_npz(b: &[u8]) -> Result<Self, NpyError> {
+        let z = Npz::parse(b)?;
+        let frame_a = z.require("frame_a", Dtype::I32)?;
+        let [m] = frame_a.shape[..] else {
+            return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
+        };
+        let uv_a = z.require("uv_a", Dtype::F32)?;
+        let k = match uv_a.shape[..] {
+            [mm, k, 2] if mm == m => k,
+            _ => {
+                return Err(NpyError {
+                    offset: 0,
+                    reason: format!("`uv_a` has shape {:?}, want ({m}, K, 2)", uv_a.shape),
+                })
+            }
+        };
+        let get = |name: &str, dtype: Dtype, shape: &[usize]| z.require_shape(name, dtype, shape);
+        let f32s = |a: &Array| a.as_f32().unwrap_or_default();
+        let motion = get("motion", Dtype::F64, &[m, 3])?.as_f64().unwrap_or_default();
+        Ok(Self {
+            keypoints: k,
+            frame_a: frame_a.as_i32().unwrap_or_default(),
+            frame_b: get("frame_b", Dtype::I32, &[m])?.as_i32().unwrap_or_default(),
+            uv_a: f32s(uv_a),
+            uv_b: f32s(get("uv_b", Dtype::F32, &[m, k, 2])?),
+            z_a: f32s(get("z_a", Dtype::F32, &[m, k])?),
+            z_b: f32s(get("z_b", Dtype::F32, &[m, k])?),
+            valid: get("valid", Dtype::Bool, &[m, k])?.as_bool().unwrap_or_default(),
+            motion: motion.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table() -> MatchTable {
+        MatchTable {
+            keypoints: 2,
+            frame_a: vec![0, 2],
+            frame_b: vec![1, 0],
+            uv_a: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0],
+            uv_b: vec![1.5, 2.5, 3.5, 4.5, 5.5, 6.5, 7.5, 8.5],
+            z_a: vec![0.5; 4],
+            z_b: vec![0.6; 4],
+            valid: vec![true, false, true, true],
+            motion: vec![[10.0, 5.0, 1.1], [-30.0, 12.0, 0.9]],
+        }
+    }
+
+    #[test]
+    fn tables_round_trip_and_bad_shapes_are_named() {
+        let t = table();
+        assert_eq!(MatchTable::from_npz(&t.to_npz()).unwrap(), t);
+        let m = 2;
+        let bad = to_npz(&[
+            ("frame_a", &Array::i32(&[m], &t.frame_a)),
+            ("frame_b", &Array::i32(&[m], &t.frame_b)),
+            ("uv_a", &Array::f32(&[m, 2, 2], &t.uv_a)),
+            ("uv_b", &Array::f32(&[m, 2, 2], &t.uv_b)),
+            ("z_a", &Array::f32(&[m, 2], &t.z_a)),
+            ("z_b", &Array::f32(&[m, 2], &t.z_b)),
+            ("valid", &Array::bool(&[4], &t.valid)),
+            ("motion", &Array::f64(&[m, 3], &[0.0; 6])),
+        ]);
+        let e = MatchTable::from_npz(&bad).unwrap_err().to_string();
+        assert!(e.contains("`valid`"), "{e}");
+        let g = GeometricTable {
+            correspondences: 1,
+            frame_a: vec![3],
+            frame_b: vec![4],
+            uv_a: vec![1.0, 2.0],
+            uv_b: vec![f32::NAN, f32::NAN],
+            count: vec![0],
+        };
+        let back = GeometricTable::from_npz(&g.to_npz()).unwrap();
+        assert_eq!((back.frame_a, back.count, back.correspondences), (vec![3], vec![0], 1));
+        assert!(back.uv_b[0].is_nan());
+    }
+}

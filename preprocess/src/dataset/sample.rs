@@ -1,0 +1,184 @@
+//! One sample (one frame): its colour, depth, `meta.json`, the synthetic
+//! pairs (`corr.npy`, `vfo.npy`, `aug.json`) and, with `--render-views`,
+//! the rendered views.
+
+use crate::aug::{sample_pair, Pair};
+use crate::rng::PairRng;
+use crate::scan::{Calib, ColorStore, FrameRec};
+use crate::settings::ShardSettings;
+use donkit_format::layout::{member, member_name, sample_key, view_member};
+use donkit_format::npy::{Array, Dtype};
+use donkit_format::params::PairParams;
+use donkit_format::sample::{aug_to_json, SampleMeta};
+use donkit_schemas::image::{DepthUnit, RawImageView};
+
+/// Why a frame's messages cannot become a sample.
+#[derive(Debug, thiserror::Error)]
+pub enum SampleError {
+    /// A message that does not decode or validate.
+    #[error("{what}: {reason}")]
+    Message {
+        /// Which message (colour, depth).
+        what: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Registered depth of another size than the colour image.
+    #[error("registered depth is {depth_w}x{depth_h} but the colour image is {width}x{height}")]
+    DepthSize {
+        /// Depth width.
+        depth_w: u32,
+        /// Depth height.
+        depth_h: u32,
+        /// Colour width.
+        width: u32,
+        /// Colour height.
+        height: u32,
+    },
+}
+
+fn bad(what: &'static str) -> impl Fn(String) -> SampleError {
+    move |reason| SampleError::Message { what, reason }
+}
+
+/// A sample's members, in order, and its pair counts.
+pub struct BuiltSample {
+    /// Member names and bytes, in writing order.
+    pub members: Vec<(String, Vec<u8>)>,
+    /// Pairs.
+    pub pairs: u64,
+    /// Pairs with fewer correspondences than asked.
+    pub shortfalls: u64,
+}
+
+/// What a sample is built from.
+pub struct FrameInput<'a> {
+    /// Scene id.
+    pub scene: &'a str,
+    /// Frame index.
+    pub index: usize,
+    /// The frame's scan record.
+    pub rec: &'a FrameRec,
+    /// Its colour message.
+    pub color: Vec<u8>,
+    /// Its registered depth message.
+    pub depth: Option<Vec<u8>>,
+    /// The calibration in force.
+    pub calib: Option<&'a Calib>,
+    /// Its input file, relative.
+    pub source_file: &'a str,
+}
+
+/// Build the sample of one frame with `p` pairs.
+pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<BuiltSample, SampleError> {
+    let rec = fi.rec;
+    let key = sample_key(fi.scene, fi.index);
+    let mut members = Vec::new();
+    // Colour: compressed bytes pass through; raw pixels become PNG.
+    let (rgb_name, rgb_bytes, pixels): (&str, Vec<u8>, Option<Vec<u8>>) = match rec.store {
+        ColorStore::Raw => {
+            let img = crate::msgs::raw_image(rec.codec, &fi.color).map_err(bad("colour"))?;
+            let v = RawImageView::new(&img).map_err(|e| bad("colour")(e.to_string()))?;
+            let rgb = v.to_rgb8();
+            (member::RGB_PNG, crate::render::encode_view_png(v.width, v.height, &rgb), Some(rgb))
+        }
+        ColorStore::Compressed(fmt) => {
+            let img = crate::msgs::compressed_image(rec.codec, &fi.color).map_err(bad("colour"))?;
+            let name = if fmt.extension() == "png" { member::RGB_PNG } else { member::RGB_JPG };
+            let pixels = if s.render_views {
+                let dynimg =
+                    image::load_from_memory(&img.data).map_err(|e| bad("colour")(format!("undecodable image: {e}")))?;
+                Some(dynimg.to_rgb8().into_raw())
+            } else {
+                None
+            };
+            (name, img.data.to_vec(), pixels)
+        }
+    };
+    members.push((member_name(&key, rgb_name), rgb_bytes));
+    let mut depth_unit = None;
+    if let Some(d) = &fi.depth {
+        let codec = rec.depth.map_or(rec.codec, |d| d.codec);
+        let img = crate::msgs::raw_image(codec, d).map_err(bad("depth"))?;
+        let dv =
+            RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad("depth")(e.to_string()))?;
+        if dv.width() != rec.width || dv.height() != rec.height {
+            return Err(SampleError::DepthSize {
+                depth_w: dv.width(),
+                depth_h: dv.height(),
+                width: rec.width,
+                height: rec.height,
+            });
+        }
+        let dtype = match dv.unit {
+            DepthUnit::Millimetres => Dtype::U16,
+            DepthUnit::Metres => Dtype::F32,
+        };
+        depth_unit = Some(dv.unit.as_str());
+        let a = Array::raw(dtype, &[rec.height as usize, rec.width as usize], dv.packed_native());
+        members.push((member_name(&key, member::DEPTH), a.to_npy()));
+    }
+    let meta = SampleMeta {
+        scene: fi.scene.to_owned(),
+        frame_index: fi.index,
+        key: key.clone(),
+        hash: blake3::Hash::from(rec.hash).to_hex().to_string(),
+        stamp_ns: rec.stamp_ns,
+        source_file: fi.source_file.to_owned(),
+        log_time_ns: rec.log_time_ns,
+        topic: rec.topic.clone(),
+        camera: rec.camera.clone(),
+        frame_id: rec.frame_id.clone(),
+        width: rec.width,
+        height: rec.height,
+        k: fi.calib.map(|c| c.k.to_vec()),
+        d: fi.calib.map(|c| c.d.clone()),
+        world_from_camera: rec.world_from_camera.map(|m| m.iter().flatten().copied().collect()),
+        depth_unit: depth_unit.map(str::to_owned),
+        config: rec.config.clone(),
+    };
+    members.push((member_name(&key, member::META), meta.to_json()));
+    // Pairs.
+    let n = s.correspondences;
+    let mut corr = vec![f32::NAN; p as usize * n * 6];
+    let mut vfo = Vec::with_capacity(p as usize * 18);
+    let mut aug = Vec::with_capacity(p as usize);
+    let mut shortfalls = 0;
+    let mut rendered = Vec::new();
+    // One renderer per frame (its level-of-detail atlas), shared by the P pairs.
+    let renderer = if s.render_views {
+        pixels.as_ref().map(|px| crate::render::ViewRenderer::new(rec.width, rec.height, px))
+    } else {
+        None
+    };
+    let mut view_buf = Vec::new();
+    for i in 0..p {
+        let mut rng = PairRng::new(s.seed, fi.scene, &rec.hash, i);
+        let pair: Pair = sample_pair(&mut rng, &s.aug, rec.width, rec.height, n, s.view_tries);
+        let count = pair.corr.rows.len();
+        if count < n {
+            shortfalls += 1;
+        }
+        for (j, r) in pair.corr.rows.iter().enumerate() {
+            corr[(i as usize * n + j) * 6..(i as usize * n + j) * 6 + 6].copy_from_slice(r);
+        }
+        for g in [&pair.geom1, &pair.geom2] {
+            vfo.extend(g.view_from_orig_idx().iter().flatten().copied());
+        }
+        aug.push(PairParams { view1: pair.view1.clone(), view2: pair.view2.clone(), count, tries: pair.corr.tries });
+        if let Some(r) = &renderer {
+            for (second, v, g) in [(false, &pair.view1, &pair.geom1), (true, &pair.view2, &pair.geom2)] {
+                // One warp of the composed matrix; the jitter (in float, with the
+                // original's contrast mean) on each warped sample: docs/DATASET_FORMAT.md.
+                r.render_into(&v.jitter, g, &mut view_buf);
+                let png = crate::render::encode_view_png_with(g.output[0], g.output[1], &view_buf, s.view_png);
+                rendered.push((member_name(&key, &view_member(i as usize, second)), png));
+            }
+        }
+    }
+    members.push((member_name(&key, member::CORR), Array::f32(&[p as usize, n, 6], &corr).to_npy()));
+    members.push((member_name(&key, member::VFO), Array::f64(&[p as usize, 2, 3, 3], &vfo).to_npy()));
+    members.push((member_name(&key, member::AUG), aug_to_json(&aug)));
+    members.extend(rendered);
+    Ok(BuiltSample { members, pairs: u64::from(p), shortfalls })
+}

@@ -1,0 +1,52 @@
+//! The tables unit: `geometric/<scene>.npz` and `matches/<scene>.npz`
+//! from one pass over the scene's depth.
+
+use super::manifest::write_atomic;
+use super::spill::DepthSpill;
+use crate::error::PreprocessError;
+use crate::plan::{ScenePlan, UnitKind};
+use crate::scanned::ScannedScene;
+use crate::settings::ShardSettings;
+use crate::tables::{MatchTable, TableCounts, TableRun};
+use donkit_format::layout::{geometric_table, match_table};
+use donkit_format::manifest::UnitRecord;
+use std::path::Path;
+
+/// Write the geometric pairs and the match table of a scene.
+pub fn write_tables(
+    out: &Path,
+    sc: &ScannedScene,
+    plan: &ScenePlan,
+    s: &ShardSettings,
+) -> Result<UnitRecord, PreprocessError> {
+    let id = sc.scene.id.as_str();
+    let mut spill = DepthSpill::build(out, sc, plan)?;
+    let mut load = |geo_pos: &[usize]| spill.load(geo_pos);
+    let t = &s.tables;
+    let mut outputs = Vec::new();
+    let mut geometric = None;
+    if t.geometric_pairs > 0 {
+        let g = crate::tables::geometric_pairs(s.seed, id, &plan.geo, &mut load, t)?;
+        outputs.push(write_atomic(out, &geometric_table(id), &g.table.to_npz())?);
+        geometric = Some(g.counts);
+    }
+    let support = crate::tables::scene_support(s.seed, id, &plan.geo, &mut load, &t.support)?;
+    let table = match &support {
+        Some(sup) if plan.fixed_base => crate::tables::fixed_base_table(s.seed, id, &plan.geo, sup, &mut load, t)?,
+        Some(sup) => crate::tables::match_table(s.seed, id, &plan.geo, sup, &mut load, t)?,
+        None => TableRun {
+            table: MatchTable {
+                keypoints: if plan.fixed_base { t.fixed_base_keypoints } else { t.match_keypoints },
+                ..MatchTable::default()
+            },
+            counts: TableCounts { shortfall: t.match_pairs as u64, ..TableCounts::default() },
+        },
+    };
+    outputs.push(write_atomic(out, &match_table(id), &table.table.to_npz())?);
+    Ok(UnitRecord {
+        geometric,
+        matches: Some(table.counts),
+        support,
+        ..UnitRecord::new(UnitKind::Tables.name(), outputs)
+    })
+}

@@ -1,0 +1,183 @@
+//! `evaluate`: the method's table (mean, median, q75/q90/q95, PCK, AUC)
+//! for a dataset's ground-truth match tables, overall, per fold, per scene
+//! and per camera-motion bin; terminal table, JSON and PNG plots.
+
+use anyhow::Context;
+use clap::Parser;
+use donkit_dataset_tools::eval::baseline::PatchSettings;
+use donkit_dataset_tools::eval::metrics::{parse_edges, MotionBins};
+use donkit_dataset_tools::eval::{self, EvalOptions, Role, Selection, Source};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Evaluate predicted correspondences against a dataset's ground-truth match tables",
+    long_about = "Evaluate predicted correspondences against a dataset's ground-truth match tables \
+(DATASET/matches/<scene>.npz) with the method's metrics: per keypoint the pixel distance between \
+the prediction and (u_b, v_b); mean, median, 75/90/95 % quantiles, PCK@3/5/10/25/50 and the AUC of \
+PCK@1..100; overall, per fold, per scene and per twist/tilt/zoom bin.\n\n\
+Exactly one source of predictions:\n\
+  --pred DIR       DIR/<scene>.npy float32 (M, K, 2), aligned with the table; DIR/fold<f>/<scene>.npy \
+wins for fold f (per-fold models)\n\
+  --desc DIR       DIR/<key>.npy descriptor images H x W x D, float16 or float32 (DIR/fold<f>/<key>.npy \
+wins for fold f); the prediction is B's pixel with the nearest descriptor (L2, ties to the lowest \
+row-major index)\n\
+  --baseline patch normalised RGB patch descriptors computed from the frames (no network needed)\n\
+  --random SEED    uniformly random pixels of B\n\
+  --truth          the ground truth itself (all errors 0; a self-check)\n\n\
+Scenes: with DATASET/folds.json, every fold's test scenes (--val: validation scenes; --fold: only \
+those folds); else every matches/*.npz; --scene picks tables by scene id."
+)]
+struct Cli {
+    /// Dataset root (what `preprocess shard` wrote).
+    dataset: PathBuf,
+    /// Predicted locations: `DIR/[fold<f>/]<scene>.npy`, float32 (M, K, 2).
+    #[arg(long, value_name = "DIR")]
+    pred: Option<PathBuf>,
+    /// Descriptor images: `DIR/[fold<f>/]<key>.npy`, H×W×D float16/float32.
+    #[arg(long, value_name = "DIR")]
+    desc: Option<PathBuf>,
+    /// A built-in baseline: `patch` (normalised RGB patches).
+    #[arg(long, value_name = "NAME")]
+    baseline: Option<String>,
+    /// Random predictions with this seed.
+    #[arg(long, value_name = "SEED")]
+    random: Option<u64>,
+    /// Predictions = ground truth (self-check: every error is 0).
+    #[arg(long)]
+    truth: bool,
+    /// Patch baseline: patch radius r ((2r+1)² pixels).
+    #[arg(long, default_value_t = 2)]
+    patch_radius: usize,
+    /// Patch baseline: sampling strides, one scale each.
+    #[arg(long, default_value = "1,2", value_delimiter = ',')]
+    patch_strides: Vec<usize>,
+    /// Only these folds (repeatable).
+    #[arg(long)]
+    fold: Vec<u32>,
+    /// Evaluate the folds' validation scenes instead of their test scenes.
+    #[arg(long)]
+    val: bool,
+    /// Evaluate these scenes' tables, outside any fold (repeatable).
+    #[arg(long)]
+    scene: Vec<String>,
+    /// Round (u_b, v_b) to integer pixels, for figures comparable with the method's.
+    #[arg(long)]
+    round: bool,
+    /// |twist| bin edges, degrees.
+    #[arg(long, value_name = "EDGES")]
+    twist_bins: Option<String>,
+    /// Tilt bin edges, degrees.
+    #[arg(long, value_name = "EDGES")]
+    tilt_bins: Option<String>,
+    /// Zoom bin edges (`inf` allowed).
+    #[arg(long, value_name = "EDGES")]
+    zoom_bins: Option<String>,
+    /// Write the figures as JSON to FILE (`-` = stdout, and the table goes to stderr).
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Write PNG plots (pck.png, error_hist.png, error_vs_{twist,tilt,zoom}.png) into DIR.
+    #[arg(long, value_name = "DIR")]
+    plots: Option<PathBuf>,
+    /// With `--baseline patch`: also write the descriptor images of every
+    /// frame of the evaluated scenes as `DIR/<key>.npy` (float32), e.g. for
+    /// `heatmap --desc DIR` or to evaluate them back with `--desc DIR`.
+    #[arg(long, value_name = "DIR")]
+    write_desc: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("evaluate: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    let mut sources = Vec::new();
+    if let Some(d) = &cli.pred {
+        sources.push(Source::Predictions(d.clone()));
+    }
+    if let Some(d) = &cli.desc {
+        sources.push(Source::Descriptors(d.clone()));
+    }
+    match cli.baseline.as_deref() {
+        Some("patch") => {
+            sources.push(Source::Patch(PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() }));
+        }
+        Some(b) => anyhow::bail!("--baseline {b}: the built-in baseline is `patch`"),
+        None => {}
+    }
+    if let Some(seed) = cli.random {
+        sources.push(Source::Random { seed });
+    }
+    if cli.truth {
+        sources.push(Source::Truth);
+    }
+    let [source] = <[Source; 1]>::try_from(sources).map_err(|s| {
+        anyhow::anyhow!("give exactly one of --pred, --desc, --baseline, --random, --truth ({} given)", s.len())
+    })?;
+    anyhow::ensure!(
+        cli.write_desc.is_none() || matches!(source, Source::Patch(_)),
+        "--write-desc needs --baseline patch"
+    );
+    let mut bins = MotionBins::default();
+    if let Some(s) = &cli.twist_bins {
+        bins.twist_deg = parse_edges("twist", s)?;
+    }
+    if let Some(s) = &cli.tilt_bins {
+        bins.tilt_deg = parse_edges("tilt", s)?;
+    }
+    if let Some(s) = &cli.zoom_bins {
+        bins.zoom = parse_edges("zoom", s)?;
+    }
+    let selection = if !cli.scene.is_empty() {
+        anyhow::ensure!(cli.fold.is_empty() && !cli.val, "--scene evaluates tables outside folds: drop --fold/--val");
+        Selection::Scenes(cli.scene.clone())
+    } else if cli.val || !cli.fold.is_empty() {
+        Selection::Folds {
+            role: if cli.val { Role::Val } else { Role::Test },
+            only: (!cli.fold.is_empty()).then(|| cli.fold.clone()),
+        }
+    } else {
+        Selection::Auto
+    };
+    let opts = EvalOptions { dataset: cli.dataset.clone(), selection, source, round_truth: cli.round, bins };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).build()?;
+    let ev = pool.install(|| eval::evaluate(&opts))?;
+    let table = ev.report.table();
+    let json = serde_json::to_string_pretty(&ev.report)? + "\n";
+    match &cli.json {
+        Some(p) if p.as_os_str() == "-" => {
+            eprint!("{table}");
+            print!("{json}");
+        }
+        Some(p) => {
+            print!("{table}");
+            std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
+        }
+        None => print!("{table}"),
+    }
+    if let (Some(dir), Source::Patch(s)) = (&cli.write_desc, &opts.source) {
+        let mut seen = std::collections::BTreeSet::new();
+        for sc in ev.report.scenes.iter().filter(|sc| seen.insert(sc.scene.clone())) {
+            let n = pool.install(|| eval::write_patch_descriptors(&opts.dataset, &sc.scene, s, dir))?;
+            eprintln!("wrote {n} descriptor images of {} into {}", sc.scene, dir.display());
+        }
+    }
+    if let Some(dir) = &cli.plots {
+        for p in eval::write_plots(&ev, dir)? {
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,450 @@
+//! Dataset verification (`verify DATASET`): checks a `preprocess shard`
+//! output against its own manifest and the dataset contract
+//! (`docs/DATASET_FORMAT.md`), reading every file through `donkit-format`.
+//! One module per thing checked: [`manifest`] (its counts and entries),
+//! [`frames`] (frame tables and the wids index), [`shard`] and [`sample`]
+//! (every member of every sample), [`tables`] and [`folds`].
+//!
+//! What is checked: the manifest (parses; every listed file present with its
+//! size and blake3; no `*.tmp` leftovers or unlisted files; counts add up),
+//! the frame tables and the wids index (keys, shards, sample counts), every
+//! sample of every shard (members, frame hash, `meta.json`, `depth.npy`,
+//! `corr.npy`, `vfo.npy`, `aug.json`, rendered views), the match and
+//! geometric tables when present, and the folds. Shards are read once, one
+//! member at a time (hashed while parsed), in parallel over shards; the
+//! problems come out in a fixed order for any thread count.
+
+#![allow(
+    clippy::case_sensitive_file_extension_comparisons,
+    reason = "dataset file names are fixed by the format, lower-case"
+)]
+
+pub mod folds;
+pub mod frames;
+pub mod manifest;
+pub mod sample;
+pub mod shard;
+pub mod tables;
+
+pub use tables::{check_table, TableKind};
+
+use donkit_format::layout;
+use donkit_format::manifest::{Manifest, OutputFile, SceneEntry};
+use donkit_format::npy::parse_npz;
+use donkit_schemas::meta::SceneKind;
+use frames::FrameRow;
+use rayon::prelude::*;
+use sample::{SampleRules, ShardOutcome};
+use serde::Serialize;
+use shard::check_shard;
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Tolerance of coordinates against their image bounds, px (float32 rounding).
+const RANGE_TOL_PX: f64 = 1e-3;
+/// Tolerance of `vfo · (u, v)` against the stored view coordinates, px.
+const MAP_TOL_PX: f64 = 0.05;
+
+/// One thing wrong with a dataset.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Problem {
+    /// The file, relative to the dataset (`manifest.json`, `shards/x-000000.tar`).
+    pub file: String,
+    /// What inside the file: a tar member, an array, a field, a fold (may be empty).
+    pub item: String,
+    /// What is wrong.
+    pub what: String,
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.item.is_empty() {
+            write!(f, "{}: {}", self.file, self.what)
+        } else {
+            write!(f, "{}: {}: {}", self.file, self.item, self.what)
+        }
+    }
+}
+
+/// What was looked at.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct Checked {
+    /// Files hashed.
+    pub files: u64,
+    /// Bytes hashed.
+    pub bytes: u64,
+    /// Scenes in the manifest.
+    pub scenes: u64,
+    /// Shards read.
+    pub shards: u64,
+    /// Samples read.
+    pub samples: u64,
+    /// Pairs (`aug.json` entries) checked.
+    pub pairs: u64,
+    /// Valid correspondence rows checked.
+    pub correspondences: u64,
+    /// Match and geometric tables checked.
+    pub tables: u64,
+    /// Folds checked.
+    pub folds: u64,
+    /// Checks skipped and why (e.g. no folds.json because the dataset has no folds).
+    pub skipped: Vec<String>,
+}
+
+/// The outcome of [`verify`].
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Report {
+    /// The dataset directory.
+    pub dataset: String,
+    /// Everything wrong, in a fixed order (manifest, files, shards, tables, folds).
+    pub problems: Vec<Problem>,
+    /// What was checked.
+    pub checked: Checked,
+}
+
+impl Report {
+    /// True when nothing is wrong.
+    #[must_use]
+    pub fn is_clean(&self) -> bool {
+        self.problems.is_empty()
+    }
+
+    /// Process exit status: 0 when clean, 1 when anything is wrong.
+    #[must_use]
+    pub fn exit_status(&self) -> u8 {
+        u8::from(!self.is_clean())
+    }
+
+    /// The problems about one file.
+    #[must_use]
+    pub fn problems_of(&self, file: &str) -> Vec<&Problem> {
+        self.problems.iter().filter(|p| p.file == file).collect()
+    }
+
+    /// A human-readable summary line.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let c = &self.checked;
+        format!(
+            "{}: {} problem(s); checked {} files ({:.1} MB), {} scenes, {} shards, {} samples, {} pairs, \
+             {} correspondences, {} tables, {} folds",
+            self.dataset,
+            self.problems.len(),
+            c.files,
+            c.bytes as f64 / 1e6,
+            c.scenes,
+            c.shards,
+            c.samples,
+            c.pairs,
+            c.correspondences,
+            c.tables,
+            c.folds
+        )
+    }
+}
+
+/// Verification could not start.
+#[derive(Debug, Error)]
+pub enum VerifyError {
+    /// The dataset path is not a directory.
+    #[error("{path}: not a dataset directory")]
+    NotADirectory {
+        /// The path.
+        path: PathBuf,
+    },
+    /// The directory could not be listed.
+    #[error("{path}: cannot list: {source}")]
+    List {
+        /// The directory.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// A reader that hashes (blake3) and counts what passes through.
+pub struct HashingReader<R: Read> {
+    inner: R,
+    hasher: blake3::Hasher,
+    bytes: u64,
+}
+
+impl<R: Read> HashingReader<R> {
+    /// Wrap `inner`.
+    pub fn new(inner: R) -> Self {
+        Self { inner, hasher: blake3::Hasher::new(), bytes: 0 }
+    }
+
+    /// Read the rest, then return (bytes, blake3 hex) of everything read.
+    pub fn finish(mut self) -> std::io::Result<(u64, String)> {
+        std::io::copy(&mut self, &mut std::io::sink())?;
+        Ok((self.bytes, self.hasher.finalize().to_hex().to_string()))
+    }
+}
+
+impl<R: Read> Read for HashingReader<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.hasher.update(&buf[..n]);
+        self.bytes += n as u64;
+        Ok(n)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Problem collection.
+
+/// Problems found so far.
+pub struct Problems(pub Vec<Problem>);
+
+impl Problems {
+    /// Note a problem.
+    pub fn add(&mut self, file: &str, item: impl Into<String>, what: impl Into<String>) {
+        self.0.push(Problem { file: file.to_owned(), item: item.into(), what: what.into() });
+    }
+}
+
+fn walk(dir: &Path, rel: &str, out: &mut Vec<String>) -> Result<(), VerifyError> {
+    let entries = std::fs::read_dir(dir).map_err(|source| VerifyError::List { path: dir.to_owned(), source })?;
+    let mut names: Vec<(String, bool)> = Vec::new();
+    for e in entries {
+        let e = e.map_err(|source| VerifyError::List { path: dir.to_owned(), source })?;
+        let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+        names.push((e.file_name().to_string_lossy().into_owned(), is_dir));
+    }
+    names.sort();
+    for (name, is_dir) in names {
+        let r = if rel.is_empty() { name.clone() } else { format!("{rel}/{name}") };
+        if is_dir {
+            walk(&dir.join(&name), &r, out)?;
+        } else {
+            out.push(r);
+        }
+    }
+    Ok(())
+}
+
+/// Read a whole (non-shard) file and compare it with its manifest entry.
+fn check_whole_file(root: &Path, o: &OutputFile, pr: &mut Problems, c: &mut Checked) -> Option<Vec<u8>> {
+    match std::fs::read(root.join(&o.path)) {
+        Ok(b) => {
+            c.files += 1;
+            c.bytes += b.len() as u64;
+            compare_hash(&o.path, b.len() as u64, blake3::hash(&b).to_hex().as_str(), o, pr);
+            Some(b)
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            pr.add(&o.path, "", "listed in the manifest but missing");
+            None
+        }
+        Err(e) => {
+            pr.add(&o.path, "", format!("cannot read: {e}"));
+            None
+        }
+    }
+}
+
+/// Compare a file's size and hash with its manifest entry.
+pub fn compare_hash(rel: &str, size: u64, hash: &str, o: &OutputFile, pr: &mut Problems) {
+    if size != o.size {
+        pr.add(rel, "", format!("size {size} bytes, the manifest says {}", o.size));
+    }
+    if hash != o.blake3 {
+        pr.add(rel, "", format!("blake3 {hash} does not match the manifest's {}", o.blake3));
+    }
+}
+
+/// Verify the dataset at `root`.
+pub fn verify(root: &Path) -> Result<Report, VerifyError> {
+    if !root.is_dir() {
+        return Err(VerifyError::NotADirectory { path: root.to_owned() });
+    }
+    let mut pr = Problems(Vec::new());
+    let mut checked = Checked::default();
+    let report =
+        |pr: Problems, checked: Checked| Report { dataset: root.display().to_string(), problems: pr.0, checked };
+    let mut files = Vec::new();
+    walk(root, "", &mut files)?;
+    for f in files.iter().filter(|f| f.ends_with(".tmp")) {
+        pr.add(f, "", "temporary file left over (an interrupted write)");
+    }
+    let bytes = match std::fs::read(root.join(layout::MANIFEST)) {
+        Ok(b) => b,
+        Err(e) => {
+            pr.add("manifest.json", "", format!("cannot read: {e} (an unfinished or foreign directory)"));
+            return Ok(report(pr, checked));
+        }
+    };
+    let m = match Manifest::from_json(&bytes) {
+        Ok(m) => m,
+        Err(e) => {
+            pr.add(layout::MANIFEST, "", format!("does not parse: {e}"));
+            return Ok(report(pr, checked));
+        }
+    };
+    checked.scenes = m.scenes.len() as u64;
+    manifest::check_counts(&m, &mut pr);
+    let outputs: BTreeMap<&str, &OutputFile> = m.outputs.iter().map(|o| (o.path.as_str(), o)).collect();
+    if outputs.len() != m.outputs.len() {
+        pr.add("manifest.json", "outputs", "a path is listed twice");
+    }
+    let listed: BTreeSet<&str> = outputs.keys().copied().collect();
+    // Where a reader globs (shards/*.tar, frames/*.json, tables), an unlisted file is a hazard.
+    for f in &files {
+        let visible = f == layout::FOLDS || layout::DIRS.iter().any(|d| f.starts_with(d));
+        if visible && !f.ends_with(".tmp") && !listed.contains(f.as_str()) {
+            pr.add(f, "", "not listed in the manifest (readers must not see it)");
+        }
+    }
+    // Small files: hashed whole.
+    let mut small: BTreeMap<&str, Vec<u8>> = BTreeMap::new();
+    for o in m.outputs.iter().filter(|o| !o.path.ends_with(".tar")) {
+        if let Some(b) = check_whole_file(root, o, &mut pr, &mut checked) {
+            small.insert(o.path.as_str(), b);
+        }
+    }
+    // Frame tables.
+    let sps = m.settings.samples_per_shard;
+    let mut tables: BTreeMap<&str, Vec<FrameRow>> = BTreeMap::new();
+    for s in &m.scenes {
+        let rel = layout::frames_table(&s.id);
+        let rows = if let Some(b) = small.get(rel.as_str()) {
+            frames::read_frames_table(&rel, b, s, sps, &mut pr)
+        } else {
+            if !listed.contains(rel.as_str()) {
+                pr.add(&rel, "", "frame table not listed in the manifest");
+            }
+            Vec::new()
+        };
+        tables.insert(s.id.as_str(), rows);
+    }
+    // The wids index.
+    let shard_outputs: Vec<&OutputFile> = m.outputs.iter().filter(|o| o.path.ends_with(".tar")).collect();
+    let per_shard: BTreeMap<&str, u64> = tables.values().flatten().fold(BTreeMap::new(), |mut acc, r| {
+        *acc.entry(r.shard.as_str()).or_default() += 1;
+        acc
+    });
+    let index_n = match small.get(layout::SHARD_INDEX) {
+        None if !listed.contains(layout::SHARD_INDEX) => {
+            pr.add(layout::SHARD_INDEX, "", "not listed in the manifest");
+            BTreeMap::new()
+        }
+        None => BTreeMap::new(),
+        Some(b) => frames::check_index(b, &outputs, &per_shard, &mut pr),
+    };
+    // Shards, in parallel.
+    let mut jobs: Vec<(&SceneEntry, &str)> = Vec::new();
+    for s in &m.scenes {
+        for sh in &s.shards {
+            jobs.push((s, sh.as_str()));
+        }
+    }
+    for o in &shard_outputs {
+        if !jobs.iter().any(|(_, rel)| *rel == o.path) {
+            pr.add(&o.path, "", "listed in the manifest's outputs but a shard of no scene (not read)");
+        }
+    }
+    let outcomes: Vec<ShardOutcome> = jobs
+        .par_iter()
+        .map(|(s, rel)| {
+            let expected: Vec<&FrameRow> = tables[s.id.as_str()].iter().filter(|r| r.shard == *rel).collect();
+            let rules = SampleRules {
+                scene: &s.id,
+                pairs: m.pairs_per_frame as usize,
+                correspondences: m.settings.correspondences,
+                render_views: m.settings.render_views,
+            };
+            if !listed.contains(rel) {
+                let mut o = ShardOutcome::default();
+                o.problems.push(Problem {
+                    file: (*rel).to_owned(),
+                    item: String::new(),
+                    what: "shard of a scene not in the manifest's outputs".into(),
+                });
+                return o;
+            }
+            check_shard(root, outputs.get(rel).copied(), rel, &expected, &rules)
+        })
+        .collect();
+    let mut dims: BTreeMap<&str, Vec<Option<(u32, u32)>>> =
+        m.scenes.iter().map(|s| (s.id.as_str(), vec![None; s.frames as usize])).collect();
+    let mut scene_shortfalls: BTreeMap<&str, (u64, bool)> = BTreeMap::new();
+    for ((s, rel), o) in jobs.iter().zip(outcomes) {
+        pr.0.extend(o.problems);
+        if o.read {
+            checked.files += 1;
+            checked.shards += 1;
+            checked.bytes += o.bytes;
+        }
+        checked.samples += o.samples;
+        checked.pairs += o.pairs;
+        checked.correspondences += o.correspondences;
+        if let Some(&n) = index_n.get(*rel) {
+            if o.read && o.samples != n {
+                pr.add("shards/index.json", *rel, format!("nsamples {n}, the tar holds {} samples", o.samples));
+            }
+        }
+        let e = scene_shortfalls.entry(s.id.as_str()).or_insert((0, true));
+        e.0 += o.shortfalls;
+        e.1 &= o.read;
+        let d = dims.get_mut(s.id.as_str()).expect("scene");
+        for (i, w, h) in o.dims {
+            if let Some(slot) = d.get_mut(i) {
+                *slot = Some((w, h));
+            }
+        }
+    }
+    for s in &m.scenes {
+        if let Some(&(n, complete)) = scene_shortfalls.get(s.id.as_str()) {
+            if complete && n != s.shortfalls {
+                pr.add(
+                    "manifest.json",
+                    format!("scenes.{}", s.id),
+                    format!("shortfalls {}, the shards hold {n}", s.shortfalls),
+                );
+            }
+        }
+    }
+    // Tables.
+    let mut table_rows: BTreeMap<&str, u64> = BTreeMap::new();
+    for s in &m.scenes {
+        for (dir, kind) in [("matches", TableKind::Matches), ("geometric", TableKind::Geometric)] {
+            let rel =
+                if kind == TableKind::Matches { layout::match_table(&s.id) } else { layout::geometric_table(&s.id) };
+            match small.get(rel.as_str()) {
+                Some(b) => {
+                    checked.tables += 1;
+                    pr.0.extend(check_table(&rel, b, kind, &dims[s.id.as_str()]));
+                    let rows = parse_npz(b).ok().and_then(|v| {
+                        v.into_iter().find(|(n, _)| n == "frame_a").and_then(|(_, a)| a.shape.first().copied())
+                    });
+                    *table_rows.entry(dir).or_default() += rows.unwrap_or(0) as u64;
+                }
+                None if !listed.contains(rel.as_str()) && s.kind == SceneKind::Sequence => {
+                    checked.skipped.push(format!("{rel}: not in the dataset"));
+                }
+                None => {}
+            }
+        }
+    }
+    for (dir, key) in [("geometric", "geometric_pairs"), ("matches", "match_pairs")] {
+        if let (Some(&n), Some(&rows)) = (m.counts.get(key), table_rows.get(dir)) {
+            if n != rows {
+                pr.add("manifest.json", format!("counts.{key}"), format!("is {n}, the {dir} tables hold {rows} rows"));
+            }
+        }
+    }
+    // Folds.
+    match (m.settings.folds, small.get(layout::FOLDS)) {
+        (_, Some(b)) => folds::check_folds(b, &m, &listed, &mut pr, &mut checked),
+        (Some(k), None) => {
+            if !listed.contains("folds.json") {
+                pr.add("folds.json", "", format!("not in the manifest although the settings ask for {k} folds"));
+            }
+        }
+        (None, None) => checked.skipped.push("folds.json: the dataset has no folds".into()),
+    }
+    Ok(report(pr, checked))
+}
