@@ -131,6 +131,48 @@ pub fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     m
 }
 
+/// A small simulated dataset for damage tests: three tiny wrist sequences
+/// (`seq-a`, `seq-b`, `seq-c`; 160×120) recorded under `root/rec`, and the
+/// dataset `preprocess shard --folds 3` makes of them (with geometric pairs
+/// and match tables) in `root/ds`. Returns (recordings, dataset).
+///
+/// # Panics
+/// If the simulator or the pipeline fails.
+#[must_use]
+pub fn small_dataset(root: &Path) -> (PathBuf, PathBuf) {
+    use donkit_schemas::calib::Intrinsics;
+    use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+    use donkit_sim::mcap_out::{write_scene, McapOptions};
+    use donkit_sim::motion::PathKind;
+    let mut s = CellSettings::default();
+    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
+    s.bin.intrinsics = Intrinsics::new(162, 100, 148.0, 148.0, 80.6, 50.1);
+    let rec = root.join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    for spec in [
+        SceneSpec::sequence("seq-a", PathKind::Orbit, 6, 1),
+        SceneSpec::sequence("seq-b", PathKind::Zoom, 6, 2),
+        SceneSpec::sequence("seq-c", PathKind::Orbit, 5, 3),
+    ] {
+        write_scene(&SimScene::new(&s, &spec), &rec.join(format!("{}.mcap", spec.id)), McapOptions::default()).unwrap();
+    }
+    let settings: donkit_preprocess::settings::ShardSettings = serde_json::from_str(
+        r#"{"pairs": {"fixed": 2}, "correspondences": 16, "samples_per_shard": 2, "folds": 3,
+            "tables": {"geometric_pairs": 6, "geometric_correspondences": 8, "match_pairs": 6, "match_keypoints": 8,
+                       "min_baseline_m": 0.0005, "min_rotation_deg": 0.05}}"#,
+    )
+    .unwrap();
+    let out = root.join("ds");
+    donkit_preprocess::dataset::run(&donkit_preprocess::dataset::RunOptions {
+        inputs: vec![rec.clone()],
+        output: out.clone(),
+        settings,
+        progress: false,
+    })
+    .unwrap();
+    (rec, out)
+}
+
 /// Scoring of table rows against the simulated cell's exact truth (shared by
 /// the tables tests of our recordings and of ROS 2 bags).
 pub mod truth {

@@ -1,4 +1,5 @@
-//! `bench-pairs`: synthetic pairs per second at 640×480 (2048
+//! `bench_pairs` (`cargo bench -p donkit-preprocess --bench bench_pairs -- ARGS`):
+//! synthetic pairs per second at 640×480 (2048
 //! correspondences per pair), with and without rendered views, on 1 and 2
 //! threads; prints Markdown tables (rates and scaling, then the cost of each
 //! stage on one thread). "With views" is the pipeline's work per pair: both
@@ -177,7 +178,7 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
 }
 
 fn run() -> anyhow::Result<ExitCode> {
-    let a = Args::parse();
+    let a = Args::parse_from(std::env::args().filter(|a| a != "--bench")); // `cargo bench` adds --bench
     let img = match &a.image {
         Some(p) => {
             let i = image::open(p).with_context(|| format!("reading {}", p.display()))?.to_rgb8();

@@ -1,4 +1,5 @@
-//! `bench-tables`: the geometric tables at 640×480 on simulated wrist
+//! `bench_tables` (`cargo bench -p donkit-preprocess --bench bench_tables -- ARGS`):
+//! the geometric tables at 640×480 on simulated wrist
 //! frames (depth as the camera delivers it, in millimetres): match tables
 //! (1000 pairs × 200 object keypoints) and geometric pairs (1000 × 2048)
 //! per second on 1 and 2 threads, and the raw projection with every check
@@ -118,7 +119,7 @@ impl Drop for ScratchDir {
 }
 
 fn run() -> anyhow::Result<ExitCode> {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(std::env::args().filter(|a| a != "--bench")); // `cargo bench` adds --bench
     let t0 = Instant::now();
     let (geo, depths) = frames(cli.frames);
     eprintln!("rendered {} frames in {:.1} s", geo.len(), t0.elapsed().as_secs_f64());

@@ -58,8 +58,21 @@ pub struct McapFile {
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
-fn read_at(file: &mut File, path: &Path, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
+/// Largest chunk this reader decompresses (a chunk header that claims more
+/// is corrupt: the recorder writes chunks of a few MiB).
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Read `len` bytes at `offset` of a file of `file_len` bytes: a range
+/// past the end is an error before anything is allocated.
+fn read_at(file: &mut File, path: &Path, file_len: u64, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
     let io = |source| InputError::Io { path: path.to_owned(), source };
+    if offset.checked_add(len).is_none_or(|end| end > file_len) {
+        return Err(InputError::Corrupt {
+            path: path.to_owned(),
+            offset,
+            reason: format!("{len} bytes asked at {offset}, past the end of the {file_len}-byte file"),
+        });
+    }
     file.seek(SeekFrom::Start(offset)).map_err(io)?;
     let mut buf = vec![
         0u8;
@@ -93,13 +106,17 @@ fn records_in(buf: &[u8], path: &Path, base: u64) -> Result<Vec<(u64, Record<'st
             return Err(corrupt("truncated record header".into()));
         }
         let op = buf[i];
-        let len = u64::from_le_bytes(buf[i + 1..i + 9].try_into().expect("8 bytes")) as usize;
-        let body = buf
-            .get(i + 9..i + 9 + len)
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&buf[i + 1..i + 9]);
+        let len = u64::from_le_bytes(len8);
+        let body = usize::try_from(len)
+            .ok()
+            .and_then(|n| (i + 9).checked_add(n))
+            .and_then(|end| buf.get(i + 9..end))
             .ok_or_else(|| corrupt(format!("record 0x{op:02x} of {len} bytes runs past the end")))?;
         let rec = mcap::parse_record(op, body).map_err(|e| corrupt(format!("record 0x{op:02x}: {e}")))?;
         out.push((base + i as u64, rec.into_owned()));
-        i += 9 + len;
+        i += 9 + body.len();
     }
     Ok(out)
 }
@@ -116,7 +133,7 @@ impl McapFile {
         if len < 8 {
             return Err(corrupt(0, "too short to be an MCAP file"));
         }
-        let head = read_at(&mut file, path, 0, 8)?;
+        let head = read_at(&mut file, path, len, 0, 8)?;
         if head != MAGIC {
             return Err(corrupt(0, "no MCAP magic at the start"));
         }
@@ -131,7 +148,7 @@ impl McapFile {
         };
         // Footer: [op 0x02][len 20][summary_start u64][summary_offset_start u64][crc u32], then magic.
         let tail_ok = len >= 8 + 37 && {
-            let tail = read_at(&mut f.file, path, len - 8, 8)?;
+            let tail = read_at(&mut f.file, path, len, len - 8, 8)?;
             tail == MAGIC
         };
         if !tail_ok {
@@ -140,16 +157,33 @@ impl McapFile {
                 "no MCAP magic at the end: the file is truncated or unfinished (run `recorder recover` on it)",
             ));
         }
-        let footer = read_at(&mut f.file, path, len - 37, 29)?;
+        let footer = read_at(&mut f.file, path, len, len - 37, 29)?;
         if footer[0] != 0x02 {
             return Err(corrupt(len - 37, "no footer record before the end magic"));
         }
-        let summary_start = u64::from_le_bytes(footer[9..17].try_into().expect("8 bytes"));
+        let u64_at = |i: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&footer[i..i + 8]);
+            u64::from_le_bytes(b)
+        };
+        let summary_start = u64_at(9);
+        let summary_crc = u32::from_le_bytes([footer[25], footer[26], footer[27], footer[28]]);
         let mut schemas: HashMap<u16, String> = HashMap::new();
         let mut raw_channels = Vec::new();
         let mut meta_idx = Vec::new();
-        if summary_start > 0 && summary_start < len - 37 {
-            let buf = read_at(&mut f.file, path, summary_start, len - 37 - summary_start)?;
+        // The summary is used only when its CRC (over the summary and the
+        // footer up to the CRC) holds; otherwise the file is read linearly,
+        // so a damaged index loses nothing that the data section still has.
+        let summary = if summary_start > 0 && summary_start < len - 37 {
+            let buf = read_at(&mut f.file, path, len, summary_start, len - 37 - summary_start)?;
+            let mut crc = crc32fast::Hasher::new();
+            crc.update(&buf);
+            crc.update(&footer[..25]);
+            (summary_crc == 0 || crc.finalize() == summary_crc).then_some(buf)
+        } else {
+            None
+        };
+        if let Some(buf) = summary {
             for (_, rec) in records_in(&buf, path, summary_start)? {
                 match rec {
                     Record::Schema { header, .. } => {
@@ -164,7 +198,7 @@ impl McapFile {
             f.indexed = !f.chunks.is_empty();
             f.chunks.sort_by_key(|c| c.chunk_start_offset);
             for mi in meta_idx {
-                let buf = read_at(&mut f.file, path, mi.offset, mi.length)?;
+                let buf = read_at(&mut f.file, path, len, mi.offset, mi.length)?;
                 for (_, rec) in records_in(&buf, path, mi.offset)? {
                     if let Record::Metadata(m) = rec {
                         f.metadata.entry(m.name).or_insert(m.metadata);
@@ -205,11 +239,25 @@ impl McapFile {
     ) -> Result<(), InputError> {
         let path = self.path.clone();
         self.file.seek(SeekFrom::Start(0)).map_err(|source| InputError::Io { path: path.clone(), source })?;
-        let mut reader = LinearReader::new_with_options(LinearReaderOptions::default());
+        // Bounded: no record or chunk larger than the limit is buffered or
+        // decompressed, and a chunk's CRC is checked before its messages.
+        let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default().with_record_length_limit(limit).with_prevalidate_chunk_crcs(true),
+        );
         let mut pos = 0u64;
         while let Some(ev) = reader.next_event() {
             match ev.map_err(|e| InputError::Corrupt { path: path.clone(), offset: pos, reason: e.to_string() })? {
                 LinearReadEvent::ReadRequest(n) => {
+                    // A record length that lies asks for more than the file has.
+                    let left = self.len.saturating_sub(pos);
+                    if n as u64 > left.max(1) {
+                        return Err(InputError::Corrupt {
+                            path: path.clone(),
+                            offset: pos,
+                            reason: format!("a record needs {n} more bytes but the file has {left} left"),
+                        });
+                    }
                     let buf = reader.insert(n.max(1 << 16));
                     let got = self.file.read(buf).map_err(|source| InputError::Io { path: path.clone(), source })?;
                     pos += got as u64;
@@ -244,41 +292,73 @@ impl McapFile {
         keep: &dyn Fn(u32) -> bool,
     ) -> Result<Vec<Msg>, InputError> {
         let path = self.path.clone();
-        let buf = read_at(&mut self.file, &path, ci.chunk_start_offset, ci.chunk_length)?;
         let corrupt =
             |reason: String| InputError::Corrupt { path: path.clone(), offset: ci.chunk_start_offset, reason };
+        if ci.chunk_length > MAX_CHUNK_BYTES || ci.uncompressed_size > MAX_CHUNK_BYTES {
+            return Err(corrupt(format!(
+                "chunk of {} bytes ({} uncompressed) is larger than this reader's {MAX_CHUNK_BYTES}",
+                ci.chunk_length, ci.uncompressed_size
+            )));
+        }
+        let buf = read_at(&mut self.file, &path, self.len, ci.chunk_start_offset, ci.chunk_length)?;
         if buf.len() < 9 || buf[0] != 0x06 {
             return Err(corrupt("the chunk index points at something that is not a chunk".into()));
         }
         let rec = mcap::parse_record(0x06, &buf[9..]).map_err(|e| corrupt(format!("chunk: {e}")))?;
         let Record::Chunk { header, data } = rec else { return Err(corrupt("not a chunk".into())) };
+        if header.uncompressed_size > MAX_CHUNK_BYTES
+            || (header.compression.is_empty() && header.uncompressed_size != data.len() as u64)
+        {
+            return Err(corrupt(format!("chunk header claims {} bytes uncompressed", header.uncompressed_size)));
+        }
+        // The chunk's records through the sans-io reader with a record length
+        // limit (no record inside is longer than the chunk): a lying length
+        // inside the decompressed data is an error, not an allocation.
+        let limit = usize::try_from(header.uncompressed_size.clamp(1 << 16, MAX_CHUNK_BYTES)).unwrap_or(usize::MAX);
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_record_length_limit(limit)
+                .with_validate_chunk_crcs(true),
+        );
+        drop(data);
+        let mut input: &[u8] = &buf;
         let mut out = Vec::new();
         let mut ordinal = 0u32;
-        for r in mcap::read::ChunkReader::new(header, &data).map_err(|e| corrupt(format!("chunk: {e}")))? {
-            match r.map_err(|e| corrupt(format!("inside chunk: {e}")))? {
-                Record::Message { header, data } => {
-                    if !keep(ordinal) {
-                        ordinal += 1;
-                        continue;
+        while let Some(ev) = reader.next_event() {
+            match ev.map_err(|e| corrupt(format!("inside chunk: {e}")))? {
+                LinearReadEvent::ReadRequest(n) => {
+                    let k = n.min(input.len());
+                    reader.insert(k).copy_from_slice(&input[..k]);
+                    input = &input[k..];
+                    reader.notify_read(k);
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    match mcap::parse_record(opcode, data).map_err(|e| corrupt(format!("inside chunk: {e}")))? {
+                        Record::Message { header, data } => {
+                            if keep(ordinal) {
+                                out.push(Msg {
+                                    channel_id: header.channel_id,
+                                    log_time: header.log_time,
+                                    publish_time: header.publish_time,
+                                    data: data.into_owned(),
+                                    chunk_offset: ci.chunk_start_offset,
+                                    ordinal,
+                                });
+                            }
+                            ordinal += 1;
+                        }
+                        Record::Channel(c) => {
+                            self.channels.entry(c.id).or_insert(ChannelInfo {
+                                topic: c.topic,
+                                message_encoding: c.message_encoding,
+                                schema: String::new(),
+                            });
+                        }
+                        _ => {}
                     }
-                    out.push(Msg {
-                        channel_id: header.channel_id,
-                        log_time: header.log_time,
-                        publish_time: header.publish_time,
-                        data: data.into_owned(),
-                        chunk_offset: ci.chunk_start_offset,
-                        ordinal,
-                    });
-                    ordinal += 1;
                 }
-                Record::Channel(c) => {
-                    self.channels.entry(c.id).or_insert(ChannelInfo {
-                        topic: c.topic,
-                        message_encoding: c.message_encoding,
-                        schema: String::new(),
-                    });
-                }
-                _ => {}
             }
         }
         Ok(out)
@@ -469,5 +549,44 @@ mod tests {
             seen.push(got);
         }
         assert_eq!(seen[0], seen[1]);
+    }
+
+    #[test]
+    fn a_damaged_summary_is_not_trusted_and_nothing_is_lost() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f.mcap");
+        write(&p, true);
+        let mut b = std::fs::read(&p).unwrap();
+        let n = b.len();
+        let summary_start =
+            usize::try_from(u64::from_le_bytes(b[n - 37 + 9..n - 37 + 17].try_into().unwrap())).unwrap();
+        // A flipped bit in the summary's last record (inside the CRC's range).
+        b[n - 38] ^= 0x10;
+        assert!(summary_start < n - 38);
+        std::fs::write(&p, &b).unwrap();
+        let mut f = McapFile::open(&p).unwrap();
+        assert!(!f.indexed, "the summary CRC does not hold: read linearly");
+        let mut count = 0;
+        f.for_each_message(|_, _| {
+            count += 1;
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(count, 5);
+        // A chunk index that points past the end is an error, not an allocation.
+        let mut g = McapFile::open(&dir.path().join("f.mcap")).unwrap();
+        g.indexed = true;
+        g.chunks = vec![mcap::records::ChunkIndex {
+            message_start_time: 0,
+            message_end_time: 0,
+            chunk_start_offset: 8,
+            chunk_length: u64::MAX / 2,
+            message_index_offsets: std::collections::BTreeMap::new(),
+            message_index_length: 0,
+            compression: String::new(),
+            compressed_size: 0,
+            uncompressed_size: 0,
+        }];
+        assert!(g.for_each_message(|_, _| Ok(())).is_err());
     }
 }

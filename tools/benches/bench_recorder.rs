@@ -1,4 +1,5 @@
-//! `bench-recorder`: sustained throughput of the recorder binary at
+//! `bench_recorder` (`cargo build --release -p donkit-recorder && cargo bench
+//! -p donkit-tools --bench bench_recorder -- ARGS`): sustained throughput of the recorder binary at
 //! increasing offered load (simulated RGB-D cameras at 30 Hz over Zenoh on
 //! loopback), with drops, queue peak and peak RSS, next to `dd` writing the
 //! same bytes with the same sync cadence in the same run.
@@ -21,6 +22,9 @@ use zenoh::Wait;
 #[derive(Parser)]
 #[command(about = "Recorder throughput benchmark")]
 struct Cli {
+    /// The recorder binary (default: `recorder` in the profile directory of this bench).
+    #[arg(long)]
+    recorder: Option<PathBuf>,
     /// Seconds per load level.
     #[arg(long, default_value_t = 60.0)]
     seconds: f64,
@@ -370,8 +374,19 @@ fn dd_rate(dir: &Path, mb: u64) -> anyhow::Result<f64> {
 }
 
 fn run() -> anyhow::Result<ExitCode> {
-    let cli = Cli::parse();
-    let recorder = std::env::current_exe()?.parent().context("exe dir")?.join("recorder");
+    let cli = Cli::parse_from(std::env::args().filter(|a| a != "--bench")); // `cargo bench` adds --bench
+                                                                            // A bench target lives in target/<profile>/deps; the recorder binary one level up.
+    let exe = std::env::current_exe()?;
+    let mut dir = exe.parent().context("exe dir")?;
+    if dir.ends_with("deps") {
+        dir = dir.parent().context("profile dir")?;
+    }
+    let recorder = cli.recorder.clone().unwrap_or_else(|| dir.join("recorder"));
+    anyhow::ensure!(
+        recorder.exists(),
+        "{} not found: build it first (cargo build --release -p donkit-recorder) or pass --recorder PATH",
+        recorder.display()
+    );
     anyhow::ensure!(recorder.exists(), "{} not built (cargo build -p donkit-recorder)", recorder.display());
     let levels = parse_levels(&cli.levels)?;
     println!(

@@ -1,4 +1,5 @@
-//! `bench-eval`: speed of the descriptor-based prediction of the evaluation
+//! `bench_eval` (`cargo bench -p donkit-dataset-tools --bench bench_eval -- ARGS`):
+//! speed of the descriptor-based prediction of the evaluation
 //! (exact nearest descriptor, grouped by frame B) at the method's scale —
 //! by default 1000 pairs × 200 keypoints at 640×480×64 float32 — on 1 and
 //! 2 threads, next to two references in the same run: a straightforward
@@ -129,7 +130,7 @@ print(json.dumps({"seconds": total_s, "queries": nq}))
 "#;
 
 fn run() -> anyhow::Result<ExitCode> {
-    let cli = Cli::parse();
+    let cli = Cli::parse_from(std::env::args().filter(|a| a != "--bench")); // `cargo bench` adds --bench
     anyhow::ensure!(cli.frames > 0 && cli.frames <= cli.pairs, "--frames must lie in 1..=--pairs");
     let total = cli.pairs * cli.keypoints;
     println!(
