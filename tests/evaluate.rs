@@ -8,6 +8,15 @@
 //! not depend on the producer in `preprocess`; the producer's own tables,
 //! when it writes non-empty ones, are evaluated too.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_dataset_tools::eval::baseline::PatchSettings;
 use donkit_dataset_tools::eval::data::MatchTable;
 use donkit_dataset_tools::eval::{

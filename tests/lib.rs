@@ -2,6 +2,15 @@
 //! the `mcap` crate, and running the independent Python readers in the
 //! project's venv (created on first use by `.ci/python-env`).
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -3,6 +3,15 @@
 //! error; a stills-only dataset is split into folds by bin configuration
 //! and no shard mixes folds.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_preprocess::dataset::{merge, run, run_partition, Partition, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;

@@ -9,6 +9,15 @@
 //! conventions. Bad bags are clear errors naming file and topic, with no
 //! manifest written.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_format::npy::Array;
 use donkit_preprocess::dataset::{run, Manifest, RunOptions};
 use donkit_preprocess::scene::load_scene_map;

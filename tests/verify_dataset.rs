@@ -3,6 +3,15 @@
 //! missing shard, a scene in two roles of a fold, an array of the wrong
 //! shape) reported against the right file with a non-zero exit status.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_dataset_tools::verify::{verify, Report};
 use donkit_format::npy::{parse_npy, Array};
 use donkit_format::tar::TarReader;

@@ -110,7 +110,7 @@ impl ShardSettings {
                     _ => frames,
                 }
                 .max(1);
-                (self.draws.div_ceil(train) as u32).clamp(1, self.max_pairs.max(1))
+                u32::try_from(self.draws.div_ceil(train)).unwrap_or(u32::MAX).clamp(1, self.max_pairs.max(1))
             }
         }
     }

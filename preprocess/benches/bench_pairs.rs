@@ -9,6 +9,15 @@
 //! (`tests/python/bench_reference.py`, numpy) does the same work and is run
 //! in the same session for the ratio.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use anyhow::Context;
 use clap::Parser;
 use donkit_preprocess::aug::{sample_pair, AugSettings, Pair};

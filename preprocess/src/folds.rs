@@ -51,7 +51,7 @@ pub fn make_folds(scene_ids: &[String], k: u32) -> Result<Vec<Fold>, FoldError> 
         return Err(FoldError::TooFewScenes { k, scenes: ids.len(), ids });
     }
     let group = |g: u32| -> Vec<String> {
-        ids.iter().enumerate().filter(|(i, _)| *i as u32 % k == g).map(|(_, s)| s.clone()).collect()
+        ids.iter().enumerate().filter(|(i, _)| *i % k as usize == g as usize).map(|(_, s)| s.clone()).collect()
     };
     Ok((0..k)
         .map(|f| {

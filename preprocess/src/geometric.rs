@@ -5,6 +5,15 @@
 //! depth-dependent tolerance, and reject mixed pixels on depth
 //! discontinuities in A with a local plane fit.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "pixel indices and coordinates convert within image bounds"
+)]
+
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
 

@@ -185,7 +185,10 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
     }
     if let Some(ms) = a.depth_tolerance_ms {
         anyhow::ensure!(ms >= 0.0 && ms.is_finite(), "--depth-tolerance-ms {ms}: must be ≥ 0");
-        s.depth_tolerance_ns = (ms * 1e6).round() as u64;
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, reason = "checked finite and ≥ 0 above")]
+        {
+            s.depth_tolerance_ns = (ms * 1e6).round() as u64;
+        }
     }
     Ok(s)
 }

@@ -36,23 +36,40 @@ pub fn describe(ch: &ChannelInfo) -> String {
     format!("`{}` `{schema}`", ch.message_encoding)
 }
 
+/// A payload that does not decode.
+#[derive(Debug, thiserror::Error)]
+pub enum MsgError {
+    /// Protobuf that is not the channel's Foxglove message.
+    #[error(transparent)]
+    Protobuf(#[from] msg::DecodeError),
+    /// CDR that is not the channel's ROS 2 message.
+    #[error(transparent)]
+    Cdr(#[from] ros2::CdrError),
+    /// A channel of another message type than the role needs.
+    #[error("{codec:?} is not {wanted}")]
+    Kind {
+        /// The channel's codec.
+        codec: Codec,
+        /// What the role needs.
+        wanted: &'static str,
+    },
+}
+
 /// A raw image (colour or depth).
-pub fn raw_image(codec: Codec, data: &[u8]) -> Result<msg::RawImage, String> {
+pub fn raw_image(codec: Codec, data: &[u8]) -> Result<msg::RawImage, MsgError> {
     match codec {
-        Codec::Foxglove(MessageKind::RawImage) => msg::decode(MessageKind::RawImage, data).map_err(|e| e.to_string()),
-        Codec::Ros2(Ros2Type::Image) => ros2::decode_image(data).map_err(|e| e.to_string()),
-        other => Err(format!("{other:?} is not a raw image")),
+        Codec::Foxglove(MessageKind::RawImage) => Ok(msg::decode(MessageKind::RawImage, data)?),
+        Codec::Ros2(Ros2Type::Image) => Ok(ros2::decode_image(data)?),
+        codec => Err(MsgError::Kind { codec, wanted: "a raw image" }),
     }
 }
 
 /// A compressed image.
-pub fn compressed_image(codec: Codec, data: &[u8]) -> Result<msg::CompressedImage, String> {
+pub fn compressed_image(codec: Codec, data: &[u8]) -> Result<msg::CompressedImage, MsgError> {
     match codec {
-        Codec::Foxglove(MessageKind::CompressedImage) => {
-            msg::decode(MessageKind::CompressedImage, data).map_err(|e| e.to_string())
-        }
-        Codec::Ros2(Ros2Type::CompressedImage) => ros2::decode_compressed_image(data).map_err(|e| e.to_string()),
-        other => Err(format!("{other:?} is not a compressed image")),
+        Codec::Foxglove(MessageKind::CompressedImage) => Ok(msg::decode(MessageKind::CompressedImage, data)?),
+        Codec::Ros2(Ros2Type::CompressedImage) => Ok(ros2::decode_compressed_image(data)?),
+        codec => Err(MsgError::Kind { codec, wanted: "a compressed image" }),
     }
 }
 
@@ -70,33 +87,31 @@ pub fn is_compressed_image(codec: Codec) -> bool {
 
 /// A calibration, if the codec is one.
 #[must_use]
-pub fn calibration(codec: Codec, data: &[u8]) -> Option<Result<msg::CameraCalibration, String>> {
+pub fn calibration(codec: Codec, data: &[u8]) -> Option<Result<msg::CameraCalibration, MsgError>> {
     match codec {
         Codec::Foxglove(MessageKind::CameraCalibration) => {
-            Some(msg::decode(MessageKind::CameraCalibration, data).map_err(|e| e.to_string()))
+            Some(msg::decode(MessageKind::CameraCalibration, data).map_err(MsgError::from))
         }
-        Codec::Ros2(Ros2Type::CameraInfo) => Some(ros2::decode_camera_info(data).map_err(|e| e.to_string())),
+        Codec::Ros2(Ros2Type::CameraInfo) => Some(ros2::decode_camera_info(data).map_err(MsgError::from)),
         _ => None,
     }
 }
 
 /// The transforms of a message, if the codec carries transforms.
 #[must_use]
-pub fn transforms(codec: Codec, data: &[u8]) -> Option<Result<Vec<msg::FrameTransform>, String>> {
+pub fn transforms(codec: Codec, data: &[u8]) -> Option<Result<Vec<msg::FrameTransform>, MsgError>> {
     match codec {
         Codec::Foxglove(MessageKind::FrameTransforms) => Some(
             msg::decode::<msg::FrameTransforms>(MessageKind::FrameTransforms, data)
                 .map(|t| t.transforms)
-                .map_err(|e| e.to_string()),
+                .map_err(MsgError::from),
         ),
         Codec::Foxglove(MessageKind::FrameTransform) => Some(
             msg::decode::<msg::FrameTransform>(MessageKind::FrameTransform, data)
                 .map(|t| vec![t])
-                .map_err(|e| e.to_string()),
+                .map_err(MsgError::from),
         ),
-        Codec::Ros2(Ros2Type::TfMessage) => {
-            Some(ros2::decode_tf(data).map(|t| t.transforms).map_err(|e| e.to_string()))
-        }
+        Codec::Ros2(Ros2Type::TfMessage) => Some(ros2::decode_tf(data).map(|t| t.transforms).map_err(MsgError::from)),
         _ => None,
     }
 }

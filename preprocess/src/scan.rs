@@ -129,12 +129,12 @@ pub struct ScanResult {
     pub unpaired: u64,
 }
 
-fn image_dims(data: &[u8], fmt: CompressedFormat) -> Result<(u32, u32), String> {
+fn image_dims(data: &[u8], fmt: CompressedFormat) -> Result<(u32, u32), image::ImageError> {
     let f = match fmt {
         CompressedFormat::Png => image::ImageFormat::Png,
         CompressedFormat::Jpeg => image::ImageFormat::Jpeg,
     };
-    image::ImageReader::with_format(std::io::Cursor::new(data), f).into_dimensions().map_err(|e| e.to_string())
+    image::ImageReader::with_format(std::io::Cursor::new(data), f).into_dimensions()
 }
 
 /// Scan a scene. `tf` receives every transform (for pose resolution).
@@ -162,13 +162,13 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                 StreamRole::ColorImage { camera } => {
                     let (hash, width, height, store, frame_id, stamp) = match codec {
                         Some(c) if msgs::is_raw_image(c) => {
-                            let img = msgs::raw_image(c, &m.data).map_err(&bad)?;
+                            let img = msgs::raw_image(c, &m.data).map_err(|e| bad(e.to_string()))?;
                             let v = RawImageView::new(&img).map_err(|e| bad(e.to_string()))?;
                             let v = v.require_color().map_err(|e| bad(e.to_string()))?;
                             (frame_hash_raw(&v), v.width, v.height, ColorStore::Raw, img.frame_id.clone(), img.timestamp.as_ref().map(msg::Timestamp::total_nanos))
                         }
                         Some(c) if msgs::is_compressed_image(c) => {
-                            let img = msgs::compressed_image(c, &m.data).map_err(&bad)?;
+                            let img = msgs::compressed_image(c, &m.data).map_err(|e| bad(e.to_string()))?;
                             let fmt = compressed_format(&img).map_err(|e| bad(e.to_string()))?;
                             let (w, h) = image_dims(&img.data, fmt).map_err(|e| bad(format!("undecodable {} image: {e}", fmt.extension())))?;
                             (frame_hash_compressed(&img.data), w, h, ColorStore::Compressed(fmt), img.frame_id.clone(), img.timestamp.as_ref().map(msg::Timestamp::total_nanos))
@@ -207,7 +207,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                             msgs::describe(ch)
                         )));
                     };
-                    let img = msgs::raw_image(c, &m.data).map_err(&bad)?;
+                    let img = msgs::raw_image(c, &m.data).map_err(|e| bad(e.to_string()))?;
                     let v = RawImageView::new(&img).map_err(|e| bad(e.to_string()))?;
                     let d = v.require_depth().map_err(|e| bad(e.to_string()))?;
                     let stamp = img.timestamp.as_ref().map_or(m.publish_time, msg::Timestamp::total_nanos);
@@ -223,7 +223,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                 }
                 StreamRole::ColorInfo { camera } => {
                     if let Some(c) = codec.and_then(|c| msgs::calibration(c, &m.data)) {
-                        let c = c.map_err(&bad)?;
+                        let c = c.map_err(|e| bad(e.to_string()))?;
                         if c.k.len() != 9 {
                             return Err(bad(format!("field `K`: {} values, expected 9", c.k.len())));
                         }
@@ -250,8 +250,8 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                 StreamRole::Tf | StreamRole::TfStatic => {
                     let is_static = role == StreamRole::TfStatic;
                     if let Some(t) = codec.and_then(|c| msgs::transforms(c, &m.data)) {
-                        for x in &t.map_err(&bad)? {
-                            tf.add(x, is_static).map_err(&bad)?;
+                        for x in &t.map_err(|e| bad(e.to_string()))? {
+                            tf.add(x, is_static).map_err(|e| bad(e.to_string()))?;
                         }
                     }
                 }

@@ -3,6 +3,15 @@
 //! is on an object when it lies more than a threshold above the plane, on
 //! the side the cameras look from. No labels needed.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "pixel strides and point counts convert to f64 for the geometry"
+)]
+
 use crate::rng::PairRng;
 use donkit_schemas::geom::{cross, dot, normalize, sub};
 

@@ -11,6 +11,15 @@
 //! thread count. Every random draw comes from a generator keyed by
 //! (seed, scene, purpose, candidate), never from scheduling.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "pixel indices, frame indices (< 2^31) and coordinates convert within image and scene bounds"
+)]
+
 use crate::geometric::{b_from_a, fits_plane, project, Depth, Projection, Tolerance, View};
 use crate::rng::PairRng;
 use crate::support::{fit_support, Support, SupportSettings};

@@ -77,20 +77,43 @@ pub struct TransformBuffer {
     edges: BTreeMap<String, Edge>,
 }
 
+/// A transform that cannot join the tree.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum TransformError {
+    /// No parent or child frame id.
+    #[error("a transform without parent or child frame id")]
+    Unnamed,
+    /// A rotation of zero norm or NaN, or a non-finite translation.
+    #[error("transform {parent} → {child}: invalid rotation or translation")]
+    Invalid {
+        /// Parent frame.
+        parent: String,
+        /// Child frame.
+        child: String,
+    },
+    /// A frame with a second parent.
+    #[error("frame `{child}` has two parents: `{first}` and `{second}`")]
+    TwoParents {
+        /// The frame.
+        child: String,
+        /// Its parent so far.
+        first: String,
+        /// The other.
+        second: String,
+    },
+}
+
 impl TransformBuffer {
     /// Add one transform (`parent_from_child` at its own timestamp).
-    pub fn add(&mut self, t: &FrameTransform, is_static: bool) -> Result<(), String> {
+    pub fn add(&mut self, t: &FrameTransform, is_static: bool) -> Result<(), TransformError> {
         if t.parent_frame_id.is_empty() || t.child_frame_id.is_empty() {
-            return Err("a transform without parent or child frame id".into());
+            return Err(TransformError::Unnamed);
         }
         let mut p = Pose::from_frame_transform(t);
         let q = p.rotation;
         let n = (q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z).sqrt();
         if n.is_nan() || n <= 1e-6 || !p.translation.iter().all(|x| x.is_finite()) {
-            return Err(format!(
-                "transform {} → {}: invalid rotation or translation",
-                t.parent_frame_id, t.child_frame_id
-            ));
+            return Err(TransformError::Invalid { parent: t.parent_frame_id.clone(), child: t.child_frame_id.clone() });
         }
         p.rotation = Quat { w: q.w / n, x: q.x / n, y: q.y / n, z: q.z / n };
         let e = self
@@ -98,10 +121,11 @@ impl TransformBuffer {
             .entry(t.child_frame_id.clone())
             .or_insert_with(|| Edge { parent: t.parent_frame_id.clone(), ..Edge::default() });
         if e.parent != t.parent_frame_id {
-            return Err(format!(
-                "frame `{}` has two parents: `{}` and `{}`",
-                t.child_frame_id, e.parent, t.parent_frame_id
-            ));
+            return Err(TransformError::TwoParents {
+                child: t.child_frame_id.clone(),
+                first: e.parent.clone(),
+                second: t.parent_frame_id.clone(),
+            });
         }
         if is_static {
             e.fixed = Some(p);
@@ -208,7 +232,9 @@ fn interpolate(samples: &[(u64, Pose)], parent: &str, child: &str, t: u64, max_g
             limit_ns: max_gap,
         });
     }
-    Ok(p0.interpolate(&p1, (t - s0) as f64 / (s1 - s0) as f64))
+    #[allow(clippy::cast_precision_loss, reason = "a fraction of a gap bounded by max_tf_gap_ns")]
+    let f = (t - s0) as f64 / (s1 - s0) as f64;
+    Ok(p0.interpolate(&p1, f))
 }
 
 #[cfg(test)]

@@ -8,6 +8,15 @@
 //! to 1e-3 px at 640×480 on every clean pixel, and our validity must agree
 //! with torchvision's fill.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_preprocess::aug::{ViewGeometry, ViewParams};
 use serde_json::Value;
 

@@ -1,6 +1,15 @@
 //! Raw rate of the scene-file writer (no Zenoh): 600 rendered 1280x720 rgb
 //! frames (from `cargo run -p donkit-sim --example dump_frame`, else a flat
 //! image) through `SceneFile`, per codec and compressor thread count.
+
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
 use donkit_recorder::ingest::{Encoding, Incoming};
 use donkit_recorder::mcapw::Codec;
 use donkit_recorder::writer::{FileOptions, SceneFile};

@@ -192,7 +192,7 @@ fn payload_bytes(z: zenoh::bytes::ZBytes) -> Bytes {
 /// Nanoseconds since the Unix epoch, now.
 #[must_use]
 pub fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 /// A running recorder.
@@ -415,8 +415,11 @@ fn status_loop(sh: &Shared, stop: &AtomicBool, publisher: &zenoh::pubsub::Publis
         let mut s = sh.snapshot();
         let (n, b) = (s.total(|t| t.recorded), s.total(|t| t.bytes));
         let dt = last.0.elapsed().as_secs_f64();
-        s.messages_per_s = (n - last.1) as f64 / dt;
-        s.mb_per_s = (b - last.2) as f64 / dt / 1e6;
+        #[allow(clippy::cast_precision_loss, reason = "rates for the status, not counts")]
+        {
+            s.messages_per_s = (n - last.1) as f64 / dt;
+            s.mb_per_s = (b - last.2) as f64 / dt / 1e6;
+        }
         {
             let mut st = sh.status();
             st.messages_per_s = s.messages_per_s;
@@ -888,7 +891,7 @@ fn discovery_loop(
         let definition = match defs.get(&ty) {
             Ok(d) => d,
             Err(reason) => {
-                sh.note_ros2_problem(&topic, "no_definition", &reason);
+                sh.note_ros2_problem(&topic, "no_definition", &reason.to_string());
                 continue;
             }
         };

@@ -166,7 +166,7 @@ fn publish_time(
             topic: topic.to_owned(),
             reason: format!(
                 "{:.3} s ahead of the receive time (limit {} s)",
-                (publish_time_ns - receive_ns) as f64 * 1e-9,
+                std::time::Duration::from_nanos(publish_time_ns - receive_ns).as_secs_f64(),
                 s.max_future_ns / 1_000_000_000
             ),
         });

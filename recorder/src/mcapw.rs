@@ -76,23 +76,40 @@ pub fn lz4_acceleration_level(a: u32) -> u32 {
     if a <= 1 {
         0
     } else {
-        (1 - i64::from(a)) as i32 as u32
+        i32::try_from(1 - i64::from(a)).unwrap_or(i32::MIN).cast_unsigned()
     }
 }
 
-fn put_str(b: &mut Vec<u8>, s: &str) {
-    b.extend_from_slice(&(s.len() as u32).to_le_bytes());
-    b.extend_from_slice(s.as_bytes());
+/// A length or count in the 32-bit field MCAP stores it in: one that does
+/// not fit is an error, never a wrapped field.
+fn field_u32(n: usize, what: &str) -> io::Result<u32> {
+    u32::try_from(n).map_err(|_| {
+        io::Error::new(io::ErrorKind::InvalidInput, format!("{what}: {n} does not fit MCAP's 32-bit field"))
+    })
 }
 
-fn put_map(b: &mut Vec<u8>, m: &BTreeMap<String, String>) {
+/// A count in a 16-bit field.
+fn field_u16(n: usize, what: &str) -> io::Result<u16> {
+    u16::try_from(n).map_err(|_| {
+        io::Error::new(io::ErrorKind::InvalidInput, format!("{what}: {n} does not fit MCAP's 16-bit field"))
+    })
+}
+
+fn put_str(b: &mut Vec<u8>, s: &str) -> io::Result<()> {
+    b.extend_from_slice(&field_u32(s.len(), "string length")?.to_le_bytes());
+    b.extend_from_slice(s.as_bytes());
+    Ok(())
+}
+
+fn put_map(b: &mut Vec<u8>, m: &BTreeMap<String, String>) -> io::Result<()> {
     let mut inner = Vec::new();
     for (k, v) in m {
-        put_str(&mut inner, k);
-        put_str(&mut inner, v);
+        put_str(&mut inner, k)?;
+        put_str(&mut inner, v)?;
     }
-    b.extend_from_slice(&(inner.len() as u32).to_le_bytes());
+    b.extend_from_slice(&field_u32(inner.len(), "map length")?.to_le_bytes());
     b.extend_from_slice(&inner);
+    Ok(())
 }
 
 fn record(op: u8, body: &[u8]) -> Vec<u8> {
@@ -186,8 +203,8 @@ impl<W: Write> ParallelWriter<W> {
             })
             .collect::<io::Result<Vec<_>>>()?;
         let mut header = Vec::new();
-        put_str(&mut header, profile);
-        put_str(&mut header, library);
+        put_str(&mut header, profile)?;
+        put_str(&mut header, library)?;
         let mut s = Self {
             w: Some(w),
             pos: 0,
@@ -233,9 +250,9 @@ impl<W: Write> ParallelWriter<W> {
     pub fn add_schema(&mut self, id: u16, name: &str, encoding: &str, data: &[u8]) -> io::Result<()> {
         let mut b = Vec::new();
         b.extend_from_slice(&id.to_le_bytes());
-        put_str(&mut b, name);
-        put_str(&mut b, encoding);
-        b.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        put_str(&mut b, name)?;
+        put_str(&mut b, encoding)?;
+        b.extend_from_slice(&field_u32(data.len(), "schema data length")?.to_le_bytes());
         b.extend_from_slice(data);
         let r = record(0x03, &b);
         self.emit(&r)?;
@@ -255,9 +272,9 @@ impl<W: Write> ParallelWriter<W> {
         let mut b = Vec::new();
         b.extend_from_slice(&id.to_le_bytes());
         b.extend_from_slice(&schema_id.to_le_bytes());
-        put_str(&mut b, topic);
-        put_str(&mut b, encoding);
-        put_map(&mut b, metadata);
+        put_str(&mut b, topic)?;
+        put_str(&mut b, encoding)?;
+        put_map(&mut b, metadata)?;
         let r = record(0x04, &b);
         self.emit(&r)?;
         self.channels.insert(id, r);
@@ -269,8 +286,8 @@ impl<W: Write> ParallelWriter<W> {
     pub fn write_metadata(&mut self, name: &str, map: &BTreeMap<String, String>) -> io::Result<()> {
         self.flush_chunks()?;
         let mut b = Vec::new();
-        put_str(&mut b, name);
-        put_map(&mut b, map);
+        put_str(&mut b, name)?;
+        put_map(&mut b, map)?;
         let r = record(0x0C, &b);
         let offset = self.pos;
         self.emit(&r)?;
@@ -365,7 +382,7 @@ impl<W: Write> ParallelWriter<W> {
         b.extend_from_slice(&d.end.to_le_bytes());
         b.extend_from_slice(&d.uncompressed_len.to_le_bytes());
         b.extend_from_slice(&d.crc.to_le_bytes());
-        put_str(&mut b, self.codec.name());
+        put_str(&mut b, self.codec.name())?;
         b.extend_from_slice(&(d.compressed.len() as u64).to_le_bytes());
         let body_len = b.len() + d.compressed.len();
         let offset = self.pos;
@@ -380,7 +397,7 @@ impl<W: Write> ParallelWriter<W> {
         for (ch, entries) in &d.index {
             let mut body = Vec::with_capacity(6 + entries.len() * 16);
             body.extend_from_slice(&ch.to_le_bytes());
-            body.extend_from_slice(&((entries.len() * 16) as u32).to_le_bytes());
+            body.extend_from_slice(&field_u32(entries.len() * 16, "message index length")?.to_le_bytes());
             for (t, o) in entries {
                 body.extend_from_slice(&t.to_le_bytes());
                 body.extend_from_slice(&o.to_le_bytes());
@@ -438,15 +455,15 @@ impl<W: Write> ParallelWriter<W> {
         group(&mut summary, 0x04, self.channels.values().cloned().collect());
         let mut st = Vec::new();
         st.extend_from_slice(&self.message_count.to_le_bytes());
-        st.extend_from_slice(&(self.schemas.len() as u16).to_le_bytes());
-        st.extend_from_slice(&(self.channels.len() as u32).to_le_bytes());
+        st.extend_from_slice(&field_u16(self.schemas.len(), "schema count")?.to_le_bytes());
+        st.extend_from_slice(&field_u32(self.channels.len(), "channel count")?.to_le_bytes());
         st.extend_from_slice(&0u32.to_le_bytes());
-        st.extend_from_slice(&(self.metadata_indexes.len() as u32).to_le_bytes());
-        st.extend_from_slice(&(self.chunk_indexes.len() as u32).to_le_bytes());
+        st.extend_from_slice(&field_u32(self.metadata_indexes.len(), "metadata count")?.to_le_bytes());
+        st.extend_from_slice(&field_u32(self.chunk_indexes.len(), "chunk count")?.to_le_bytes());
         let (t0, t1) = self.time.unwrap_or((0, 0));
         st.extend_from_slice(&t0.to_le_bytes());
         st.extend_from_slice(&t1.to_le_bytes());
-        st.extend_from_slice(&((self.channel_counts.len() * 10) as u32).to_le_bytes());
+        st.extend_from_slice(&field_u32(self.channel_counts.len() * 10, "channel counts length")?.to_le_bytes());
         for (c, n) in &self.channel_counts {
             st.extend_from_slice(&c.to_le_bytes());
             st.extend_from_slice(&n.to_le_bytes());
@@ -461,18 +478,20 @@ impl<W: Write> ParallelWriter<W> {
                 b.extend_from_slice(&ci.end.to_le_bytes());
                 b.extend_from_slice(&ci.offset.to_le_bytes());
                 b.extend_from_slice(&ci.length.to_le_bytes());
-                b.extend_from_slice(&((ci.mi_offsets.len() * 10) as u32).to_le_bytes());
+                b.extend_from_slice(
+                    &field_u32(ci.mi_offsets.len() * 10, "message index offsets length")?.to_le_bytes(),
+                );
                 for (c, o) in &ci.mi_offsets {
                     b.extend_from_slice(&c.to_le_bytes());
                     b.extend_from_slice(&o.to_le_bytes());
                 }
                 b.extend_from_slice(&ci.mi_length.to_le_bytes());
-                put_str(&mut b, self.codec.name());
+                put_str(&mut b, self.codec.name())?;
                 b.extend_from_slice(&ci.compressed.to_le_bytes());
                 b.extend_from_slice(&ci.uncompressed.to_le_bytes());
-                record(0x08, &b)
+                Ok(record(0x08, &b))
             })
-            .collect();
+            .collect::<io::Result<_>>()?;
         group(&mut summary, 0x08, cis);
         let mis: Vec<Vec<u8>> = self
             .metadata_indexes
@@ -481,10 +500,10 @@ impl<W: Write> ParallelWriter<W> {
                 let mut b = Vec::new();
                 b.extend_from_slice(&o.to_le_bytes());
                 b.extend_from_slice(&l.to_le_bytes());
-                put_str(&mut b, n);
-                record(0x0D, &b)
+                put_str(&mut b, n)?;
+                Ok(record(0x0D, &b))
             })
-            .collect();
+            .collect::<io::Result<_>>()?;
         group(&mut summary, 0x0D, mis);
         let summary_offset_start = summary_start + summary.len() as u64;
         for (op, start, len) in offsets {
@@ -524,6 +543,7 @@ impl<W: Write> Drop for ParallelWriter<W> {
 }
 
 #[cfg(test)]
+#[allow(clippy::cast_possible_truncation, reason = "test data of known small sizes")]
 mod tests {
     use super::*;
 

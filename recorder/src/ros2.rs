@@ -124,7 +124,7 @@ pub fn parse_bridge_qos(q: &str, topic: &str) -> (bool, bool, u32) {
 #[derive(Debug, Default)]
 pub struct Definitions {
     msg_path: Vec<PathBuf>,
-    cache: Mutex<HashMap<String, Result<Arc<str>, String>>>,
+    cache: Mutex<HashMap<String, Result<Arc<str>, MsgDefError>>>,
 }
 
 impl Definitions {
@@ -142,13 +142,9 @@ impl Definitions {
     }
 
     /// The definition of `ty`, or why there is none.
-    pub fn get(&self, ty: &str) -> Result<Arc<str>, String> {
+    pub fn get(&self, ty: &str) -> Result<Arc<str>, MsgDefError> {
         let mut c = self.cache.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        c.entry(ty.to_owned())
-            .or_insert_with(|| {
-                msgdef::definition(ty, &|t| self.lookup(t)).map(Arc::from).map_err(|e: MsgDefError| e.to_string())
-            })
-            .clone()
+        c.entry(ty.to_owned()).or_insert_with(|| msgdef::definition(ty, &|t| self.lookup(t)).map(Arc::from)).clone()
     }
 }
 
@@ -178,7 +174,7 @@ mod tests {
         let d = Definitions::new(vec![dir.path().to_owned()]);
         assert_eq!(&*d.get("my_pkg/msg/Grip").unwrap(), "float64 width\n");
         assert!(d.get("sensor_msgs/msg/Image").unwrap().contains("MSG: std_msgs/Header"));
-        let e = d.get("other_pkg/msg/Thing").unwrap_err();
+        let e = d.get("other_pkg/msg/Thing").unwrap_err().to_string();
         assert!(e.contains("`other_pkg/Thing`") && e.contains("msg_path"), "{e}");
     }
 }

@@ -37,6 +37,13 @@ impl WriteError {
     }
 }
 
+/// The id of the next schema of a file (ids start at 1; MCAP has 16 bits for them).
+fn schema_id(schemas: usize) -> std::io::Result<u16> {
+    u16::try_from(schemas + 1).map_err(|_| {
+        std::io::Error::new(std::io::ErrorKind::InvalidInput, format!("more than {} schemas in one file", u16::MAX))
+    })
+}
+
 /// Settings of a file.
 #[derive(Debug, Clone, Copy)]
 pub struct FileOptions {
@@ -197,7 +204,7 @@ impl SceneFile {
                 let id = if let Some(id) = self.schemas.get(&c.ty) {
                     *id
                 } else {
-                    let id = self.schemas.len() as u16 + 1;
+                    let id = schema_id(self.schemas.len()).map_err(&io)?;
                     self.writer
                         .add_schema(id, &c.ty, donkit_schemas::ros2::SCHEMA_ROS2MSG, c.definition.as_bytes())
                         .map_err(&io)?;
@@ -215,7 +222,7 @@ impl SceneFile {
                 let id = if let Some(id) = self.schemas.get(s.name) {
                     *id
                 } else {
-                    let id = self.schemas.len() as u16 + 1;
+                    let id = schema_id(self.schemas.len()).map_err(&io)?;
                     self.writer.add_schema(id, s.name, s.encoding, &s.data).map_err(&io)?;
                     self.schemas.insert(s.name.to_owned(), id);
                     id

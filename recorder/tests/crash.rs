@@ -4,6 +4,15 @@
 //! itself; a full disk stops the scene with a clear error and leaves a
 //! file that ends on a whole chunk.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::{now_ns, Recorder, SceneRequest};
 use donkit_recorder::zconf::{free_port, SessionSpec};

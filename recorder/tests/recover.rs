@@ -1,6 +1,15 @@
 //! Recovery keeps exactly the messages of complete chunks, wherever the
 //! file was cut.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use bytes::Bytes;
 use donkit_recorder::ingest::{Encoding, Incoming};
 use donkit_recorder::mcapw::Codec;

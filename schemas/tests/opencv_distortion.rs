@@ -4,6 +4,15 @@
 //! plumb_bob and rational_polynomial cameras from RealSense-like to
 //! strongly distorted. Projection and undistortion agree within 1e-3 px.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use donkit_schemas::calib::{Distortion, Intrinsics};
 
 #[test]

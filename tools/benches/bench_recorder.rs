@@ -8,6 +8,15 @@
 //! offered message and dropped none. `--payload rmw-zenoh|bridge` offers the
 //! same images as ROS 2 CDR the way those middlewares publish them.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use anyhow::Context;
 use clap::Parser;
 use donkit_recorder::zconf::{free_port, SessionSpec};

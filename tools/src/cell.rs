@@ -287,7 +287,7 @@ impl CellPublisher {
         let mut last_latch = Instant::now();
         let offset = if opts.live_clock {
             let now = donkit_recorder::daemon::now_ns();
-            Some(now.saturating_sub(sim.frame_stamp_ns(0)) as i128)
+            Some(i128::from(now.saturating_sub(sim.frame_stamp_ns(0))))
         } else {
             None
         };
@@ -297,7 +297,7 @@ impl CellPublisher {
             }
             let first = *first_stamp.get_or_insert(m.stamp_ns);
             if opts.speed > 0.0 {
-                let due = Duration::from_secs_f64((m.stamp_ns.saturating_sub(first)) as f64 * 1e-9 / opts.speed);
+                let due = Duration::from_nanos(m.stamp_ns.saturating_sub(first)).div_f64(opts.speed);
                 if let Some(rest) = due.checked_sub(t0.elapsed()) {
                     std::thread::sleep(rest);
                 }
@@ -339,11 +339,11 @@ fn restamp(m: &SimMessage, offset_ns: i128) -> SimMessage {
     use donkit_schemas::msg::{self, CameraCalibration, CompressedImage, FrameTransforms, RawImage};
     let shift = |ts: &mut Option<msg::Timestamp>| {
         if let Some(t) = ts.as_mut() {
-            let ns = (i128::from(t.total_nanos()) + offset_ns).max(0) as u64;
+            let ns = u64::try_from((i128::from(t.total_nanos()) + offset_ns).max(0)).unwrap_or(u64::MAX);
             *t = donkit_schemas::timestamp_from_ns(ns);
         }
     };
-    let stamp_ns = (i128::from(m.stamp_ns) + offset_ns).max(0) as u64;
+    let stamp_ns = u64::try_from((i128::from(m.stamp_ns) + offset_ns).max(0)).unwrap_or(u64::MAX);
     let data = match m.payload {
         Payload::Protobuf(MessageKind::RawImage) => {
             let mut x: RawImage = prost::Message::decode(&m.data[..]).expect("simulator output decodes");

@@ -71,6 +71,7 @@ pub fn depth_to_rgb(f: &donkit_sim::render::RenderedFrame) -> Rgb8 {
     let mut data = Vec::with_capacity(f.depth_m.len() * 3);
     for &z in &f.depth_m {
         if z.is_finite() {
+            #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss, reason = "a grey level in [0, 255]")]
             let g = (255.0 * (1.0 - (z - lo) / (hi - lo).max(1e-9))) as u8;
             data.extend_from_slice(&[g, g, g]);
         } else {

@@ -197,7 +197,7 @@ pub fn merge(out: &Path) -> Result<Manifest, PreprocessError> {
             &dir,
             format!(
                 "partition {missing} of {n} has not finished (no {})",
-                partition_file(Partition { index: missing as u32, count: n })
+                partition_file(Partition { index: u32::try_from(missing).unwrap_or(u32::MAX), count: n })
             ),
         ));
     }

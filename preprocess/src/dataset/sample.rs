@@ -77,13 +77,13 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     // Colour: compressed bytes pass through; raw pixels become PNG.
     let (rgb_name, rgb_bytes, pixels): (&str, Vec<u8>, Option<Vec<u8>>) = match rec.store {
         ColorStore::Raw => {
-            let img = crate::msgs::raw_image(rec.codec, &fi.color).map_err(bad("colour"))?;
+            let img = crate::msgs::raw_image(rec.codec, &fi.color).map_err(|e| bad("colour")(e.to_string()))?;
             let v = RawImageView::new(&img).map_err(|e| bad("colour")(e.to_string()))?;
             let rgb = v.to_rgb8();
             (member::RGB_PNG, crate::render::encode_view_png(v.width, v.height, &rgb), Some(rgb))
         }
         ColorStore::Compressed(fmt) => {
-            let img = crate::msgs::compressed_image(rec.codec, &fi.color).map_err(bad("colour"))?;
+            let img = crate::msgs::compressed_image(rec.codec, &fi.color).map_err(|e| bad("colour")(e.to_string()))?;
             let name = if fmt.extension() == "png" { member::RGB_PNG } else { member::RGB_JPG };
             let pixels = if s.render_views {
                 let dynimg =
@@ -99,7 +99,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     let mut depth_unit = None;
     if let Some(d) = &fi.depth {
         let codec = rec.depth.map_or(rec.codec, |d| d.codec);
-        let img = crate::msgs::raw_image(codec, d).map_err(bad("depth"))?;
+        let img = crate::msgs::raw_image(codec, d).map_err(|e| bad("depth")(e.to_string()))?;
         let dv =
             RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad("depth")(e.to_string()))?;
         if dv.width() != rec.width || dv.height() != rec.height {

@@ -87,7 +87,7 @@ impl DepthSpill {
                     reason: format!("depth of frame {}: {reason}", plan.geo[g].frame_index),
                 };
                 let codec = sc.scan.frames[plan.geo[g].frame_index].depth.expect("usable frames have depth").codec;
-                let img = crate::msgs::raw_image(codec, &m.data).map_err(&bad)?;
+                let img = crate::msgs::raw_image(codec, &m.data).map_err(|e| bad(e.to_string()))?;
                 let v =
                     RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad(e.to_string()))?;
                 let bytes = v.packed_native();

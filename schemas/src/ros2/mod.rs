@@ -587,6 +587,7 @@ mod tests {
 }
 
 #[cfg(test)]
+#[allow(clippy::cast_possible_truncation, reason = "test generator indices")]
 mod mutation_tests {
     use super::*;
 

@@ -60,7 +60,7 @@ pub const TYPE_HASHES: [(&str, &str); 5] = [
 ];
 
 /// A definition that cannot be put together.
-#[derive(Debug, Error, PartialEq, Eq)]
+#[derive(Debug, Clone, Error, PartialEq, Eq)]
 pub enum MsgDefError {
     /// No `.msg` text for a type.
     #[error("no message definition for `{ty}`{}: give the directory of its .msg files (a ROS install's share/) in `ros2.msg_path`", if .needed_by.is_empty() { String::new() } else { format!(" (needed by `{}`)", .needed_by) })]

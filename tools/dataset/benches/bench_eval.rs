@@ -11,6 +11,15 @@
 //! descriptor at a random pixel plus small noise, so the right answer is
 //! known and checked.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+)]
+
 use anyhow::Context;
 use clap::Parser;
 use donkit_dataset_tools::eval::desc::{nearest, nearest_naive, DescImage};

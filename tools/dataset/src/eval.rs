@@ -22,6 +22,15 @@
 //! - **Random** pixels of B and the **ground truth** itself, as the two ends
 //!   of the scale.
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "pixel coordinates and error statistics convert between f32/f64 and pixel indices within image bounds"
+)]
+
 pub mod baseline;
 pub mod data;
 pub mod desc;

@@ -125,7 +125,9 @@ fn run() -> anyhow::Result<ExitCode> {
     );
     for f in &status.files {
         let len = std::fs::metadata(f).map_or(0, |m| m.len());
-        println!("  {f} ({:.1} MB)", len as f64 / 1e6);
+        #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
+        let mb = len as f64 / 1e6;
+        println!("  {f} ({mb:.1} MB)");
     }
     println!("open any of them in Foxglove (File > Open local file): no plugin needed");
 

@@ -143,7 +143,9 @@ fn run() -> anyhow::Result<ExitCode> {
                 }
                 let sim = donkit_sim::cell::SimScene::new(&settings, spec);
                 let p = cell.publish_scene(&sim, opts)?;
-                println!("{}: {} messages, {:.1} MB", spec.id, p.messages.len(), p.bytes as f64 / 1e6);
+                #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
+                let mb = p.bytes as f64 / 1e6;
+                println!("{}: {} messages, {mb:.1} MB", spec.id, p.messages.len());
                 if let Some(name) = &recorder {
                     // Give the recorder a moment to drain before the scene ends.
                     std::thread::sleep(std::time::Duration::from_millis(500));

@@ -12,7 +12,8 @@ use std::collections::BTreeSet;
 /// Check the manifest's counts and scene entries.
 pub fn check_counts(m: &Manifest, pr: &mut Problems) {
     let file = "manifest.json";
-    let sum = |f: &dyn Fn(&SceneEntry) -> u64| m.scenes.iter().map(f).sum::<u64>();
+    // Saturating: counts of a damaged manifest must not overflow.
+    let sum = |f: &dyn Fn(&SceneEntry) -> u64| m.scenes.iter().map(f).fold(0u64, u64::saturating_add);
     let shard_files =
         m.outputs.iter().filter(|o| o.path.starts_with("shards/") && o.path.ends_with(".tar")).count() as u64;
     let expect: [(&str, u64); 8] = [
@@ -22,7 +23,7 @@ pub fn check_counts(m: &Manifest, pr: &mut Problems) {
         ("shards", sum(&|s| s.shards.len() as u64)),
         ("duplicates_within_scenes", sum(&|s| s.duplicates)),
         ("shortfalls", sum(&|s| s.shortfalls)),
-        ("frames_without_pose", sum(&|s| s.no_pose.values().sum())),
+        ("frames_without_pose", sum(&|s| s.no_pose.values().copied().fold(0u64, u64::saturating_add))),
         ("duplicates_across_scenes", m.cross_scene_duplicates.len() as u64),
     ];
     for (k, want) in expect {
@@ -52,16 +53,23 @@ pub fn check_counts(m: &Manifest, pr: &mut Problems) {
         if !ids.insert(s.id.as_str()) {
             pr.add(file, &item, "scene listed twice");
         }
-        if s.pairs != s.frames * u64::from(m.pairs_per_frame) {
+        if Some(s.pairs) != s.frames.checked_mul(u64::from(m.pairs_per_frame)) {
             pr.add(
                 file,
                 &item,
                 format!("{} pairs, {} frames × {} pairs per frame", s.pairs, s.frames, m.pairs_per_frame),
             );
         }
-        let want: Vec<String> = (0..s.frames.div_ceil(sps) as usize).map(|i| shard_name(&s.id, i)).collect();
-        if s.shards != want {
-            pr.add(file, &item, format!("shards {:?}, expected {want:?} for {} frames", s.shards, s.frames));
+        // Compared one by one: a damaged frame count must not size anything.
+        let want = s.frames.div_ceil(sps);
+        if s.shards.len() as u64 != want {
+            pr.add(
+                file,
+                &item,
+                format!("{} shards, {} frames in shards of {sps} make {want}", s.shards.len(), s.frames),
+            );
+        } else if let Some((i, sh)) = s.shards.iter().enumerate().find(|(i, sh)| **sh != shard_name(&s.id, *i)) {
+            pr.add(file, &item, format!("shard {i} is `{sh}`, expected `{}`", shard_name(&s.id, i)));
         }
         for sh in &s.shards {
             if !s.outputs.iter().any(|o| &o.path == sh) {

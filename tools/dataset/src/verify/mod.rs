@@ -125,6 +125,7 @@ impl Report {
 
     /// A human-readable summary line.
     #[must_use]
+    #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
     pub fn summary(&self) -> String {
         let c = &self.checked;
         format!(
@@ -369,7 +370,8 @@ pub fn verify(root: &Path) -> Result<Report, VerifyError> {
         })
         .collect();
     let mut dims: BTreeMap<&str, Vec<Option<(u32, u32)>>> =
-        m.scenes.iter().map(|s| (s.id.as_str(), vec![None; s.frames as usize])).collect();
+        // Sized from the frame tables read (bounded by their files), not from a manifest count.
+        m.scenes.iter().map(|s| (s.id.as_str(), vec![None; tables.get(s.id.as_str()).map_or(0, Vec::len)])).collect();
     let mut scene_shortfalls: BTreeMap<&str, (u64, bool)> = BTreeMap::new();
     for ((s, rel), o) in jobs.iter().zip(outcomes) {
         pr.0.extend(o.problems);

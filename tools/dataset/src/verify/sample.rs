@@ -67,12 +67,8 @@ pub struct ShardOutcome {
 }
 
 /// Width and height of an encoded image.
-pub fn image_dims(bytes: &[u8]) -> Result<(u32, u32), String> {
-    image::ImageReader::new(std::io::Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| e.to_string())?
-        .into_dimensions()
-        .map_err(|e| e.to_string())
+pub fn image_dims(bytes: &[u8]) -> Result<(u32, u32), image::ImageError> {
+    image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()?.into_dimensions()
 }
 
 /// Check one rgb member against the frame table's hash; returns its size.

@@ -94,9 +94,9 @@ pub fn check_table(file: &str, bytes: &[u8], kind: TableKind, dims: &[Option<(u3
     if !shapes_ok {
         return pr.0;
     }
-    let frames = |a: &Array| a.to_f64().into_iter().map(|x| x as i64).collect::<Vec<i64>>();
+    let frames = |a: &Array| a.as_i32().unwrap_or_default().into_iter().map(i64::from).collect::<Vec<i64>>();
     let (fa, fb) = (frames(fa), frames(fb));
-    let nframes = dims.len() as i64;
+    let nframes = i64::try_from(dims.len()).unwrap_or(i64::MAX);
     for (name, f) in [("frame_a", &fa), ("frame_b", &fb)] {
         let bad: Vec<(usize, i64)> = f.iter().copied().enumerate().filter(|(_, x)| !(0..nframes).contains(x)).collect();
         if let Some((row, x)) = bad.first() {
@@ -119,7 +119,7 @@ pub fn check_table(file: &str, bytes: &[u8], kind: TableKind, dims: &[Option<(u3
     let mut note = |what: &str, row: usize, col: usize| {
         bad.entry(what.to_owned()).or_insert((row, col, 0)).2 += 1;
     };
-    let counts: Option<Vec<f64>> = count.map(Array::to_f64);
+    let counts: Option<Vec<i32>> = count.and_then(Array::as_i32);
     let (valid, za, zb, motion) = match &extra {
         Some((za, zb, v, mo)) => (Some(v.to_f64()), Some(za.to_f64()), Some(zb.to_f64()), Some(mo.to_f64())),
         None => (None, None, None, None),
@@ -128,12 +128,11 @@ pub fn check_table(file: &str, bytes: &[u8], kind: TableKind, dims: &[Option<(u3
         let (sa, sb) = (size_of(fa[row]), size_of(fb[row]));
         let c = match &counts {
             Some(cs) => {
-                let c = cs[row];
-                if !(0.0..=k as f64).contains(&c) {
+                let Some(c) = usize::try_from(cs[row]).ok().filter(|&c| c <= k) else {
                     note(&format!("count outside [0, {k}]"), row, 0);
                     continue;
-                }
-                c as usize
+                };
+                c
             }
             None => k,
         };
