@@ -23,23 +23,8 @@
 use donkit_dataset_tools::eval::{evaluate, EvalOptions, Source};
 use donkit_dataset_tools::inspect::{inspect, InspectOptions};
 use donkit_dataset_tools::verify::verify;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
-use std::time::{Duration, Instant};
-
-struct Gen(u64);
-
-impl Gen {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        usize::try_from(self.next() % (n.max(1) as u64)).unwrap_or(0)
-    }
-}
+use donkit_tests::damage::{guarded, quiet_panics_in_cases, Gen, Watchdog};
+use std::time::Duration;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Damage {
@@ -67,23 +52,6 @@ fn damage(g: &mut Gen, kind: Damage, b: &[u8]) -> Vec<u8> {
     v
 }
 
-thread_local! {
-    static IN_CASE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-/// Run `f`, catching a panic (counted by the caller).
-fn guarded<T>(f: impl FnOnce() -> T) -> Result<T, String> {
-    IN_CASE.with(|c| c.set(true));
-    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
-    IN_CASE.with(|c| c.set(false));
-    r.map_err(|e| {
-        e.downcast_ref::<String>()
-            .cloned()
-            .or_else(|| e.downcast_ref::<&str>().map(|s| (*s).to_owned()))
-            .unwrap_or_default()
-    })
-}
-
 #[test]
 fn corrupted_datasets_are_reported_and_never_crash_a_tool() {
     let dir = tempfile::tempdir().unwrap();
@@ -98,25 +66,8 @@ fn corrupted_datasets_are_reported_and_never_crash_a_tool() {
     for kind in ["shards/", "frames/", "matches/", "geometric/", "shards/index.json", "folds.json", "manifest.json"] {
         assert!(files.iter().any(|f| f.starts_with(kind)), "the dataset has a {kind} file");
     }
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(move |info| {
-        if !IN_CASE.with(std::cell::Cell::get) {
-            hook(info);
-        }
-    }));
-    let started = Arc::new(AtomicU64::new(u64::MAX));
-    let t0 = Instant::now();
-    {
-        let started = Arc::clone(&started);
-        std::thread::spawn(move || loop {
-            std::thread::sleep(Duration::from_secs(5));
-            let s = started.load(Ordering::Relaxed);
-            if s != u64::MAX && t0.elapsed().as_secs().saturating_sub(s) > 120 {
-                eprintln!("corruption: a case has run for more than 120 s: a hang");
-                std::process::abort();
-            }
-        });
-    }
+    quiet_panics_in_cases();
+    let watchdog = Watchdog::new(Duration::from_mins(2), "corruption");
     let out = tempfile::tempdir().unwrap();
     let opts = InspectOptions {
         dataset: ds.clone(),
@@ -143,7 +94,7 @@ fn corrupted_datasets_are_reported_and_never_crash_a_tool() {
             continue;
         }
         std::fs::write(&path, &bad).unwrap();
-        started.store(t0.elapsed().as_secs(), Ordering::Relaxed);
+        watchdog.start();
         let label = format!("case {cases}: {kind:?} of {rel} ({} → {} bytes)", original.len(), bad.len());
         match guarded(|| verify(&ds)) {
             Err(msg) => panics.push(format!("{label}: verify panicked: {msg}")),
@@ -167,7 +118,7 @@ fn corrupted_datasets_are_reported_and_never_crash_a_tool() {
             Err(msg) => panics.push(format!("{label}: inspect panicked: {msg}")),
             Ok(r) => inspect_errors += usize::from(r.is_err()),
         }
-        started.store(u64::MAX, Ordering::Relaxed);
+        watchdog.stop();
         std::fs::write(&path, &original).unwrap();
         cases += 1;
     }

@@ -15,20 +15,7 @@
 use donkit_format::npy::{parse_npy, parse_npz, to_npz_zip64, Array, Dtype};
 use donkit_tests::run_python;
 
-const DTYPES: [Dtype; 12] = [
-    Dtype::Bool,
-    Dtype::U8,
-    Dtype::I8,
-    Dtype::U16,
-    Dtype::I16,
-    Dtype::U32,
-    Dtype::I32,
-    Dtype::U64,
-    Dtype::I64,
-    Dtype::F16,
-    Dtype::F32,
-    Dtype::F64,
-];
+const DTYPES: [Dtype; 12] = Dtype::ALL;
 
 fn file_name(d: Dtype) -> String {
     d.descr().replace('|', "b").replace('<', "l")

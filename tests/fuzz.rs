@@ -34,26 +34,10 @@ use donkit_format::sample::{aug_from_json, SampleMeta};
 use donkit_format::tables::{GeometricTable, MatchTable};
 use donkit_format::tar::{find_member, TarReader};
 use donkit_preprocess::mcapread::McapFile;
+use donkit_tests::damage::{guarded, quiet_panics_in_cases, Gen, Watchdog};
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// xorshift64*: the same cases on every run.
-struct Gen(u64);
-
-impl Gen {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        usize::try_from(self.next() % (n.max(1) as u64)).unwrap_or(0)
-    }
-}
 
 /// One mutation of `b` (never empty unless truncated to nothing).
 fn mutate(g: &mut Gen, seed: &[u8]) -> Vec<u8> {
@@ -79,7 +63,7 @@ fn mutate(g: &mut Gen, seed: &[u8]) -> Vec<u8> {
             let w = [2, 4, 8][g.below(3)];
             if b.len() > w {
                 let i = g.below(b.len() - w);
-                let v: u64 = [u64::MAX, u64::MAX / 2, 1 << 31, 1 << 20, 0, g.next()][g.below(6)];
+                let v: u64 = [u64::MAX, u64::MAX / 2, 1 << 31, 1 << 20, 0, g.next_u64()][g.below(6)];
                 b[i..i + w].copy_from_slice(&v.to_le_bytes()[..w]);
             }
         }
@@ -256,10 +240,6 @@ fn decoders(scratch: &Path) -> Vec<(&'static str, &'static str, Decoder<'_>)> {
     ]
 }
 
-thread_local! {
-    static IN_CASE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
 /// Cases per decoder in CI (the MCAP decoder, which goes through a file, a tenth).
 const CI_CASES: u64 = 20_000;
 
@@ -279,30 +259,12 @@ fn family(name: &str) -> &'static str {
 fn every_decoder_survives_mutations_of_real_files() {
     let seeds = seeds();
     let secs: Option<u64> = std::env::var("DONKIT_FUZZ_SECS").ok().and_then(|s| s.parse().ok());
-    // Watchdog: a case that does not return within 60 s is a hang.
-    let started = Arc::new(AtomicU64::new(u64::MAX));
-    let t0 = Instant::now();
-    {
-        let started = Arc::clone(&started);
-        std::thread::spawn(move || loop {
-            std::thread::sleep(Duration::from_secs(5));
-            let s = started.load(Ordering::Relaxed);
-            if s != u64::MAX && t0.elapsed().as_secs().saturating_sub(s) > 60 {
-                eprintln!("fuzz: a case has run for more than 60 s: a hang");
-                std::process::abort();
-            }
-        });
-    }
+    // A case that does not return within 60 s is a hang.
+    let watchdog = Watchdog::new(Duration::from_mins(1), "fuzz");
     let mut g = Gen(0x00d0_4b17_2026_1217);
     let mut failures = Vec::new();
     let mut report = Vec::new();
-    // Panics inside a case are caught and counted; keep their messages out of the log.
-    let hook = std::panic::take_hook();
-    std::panic::set_hook(Box::new(move |info| {
-        if !IN_CASE.with(std::cell::Cell::get) {
-            hook(info);
-        }
-    }));
+    quiet_panics_in_cases();
     let only: Option<Vec<String>> =
         std::env::var("DONKIT_FUZZ_ONLY").ok().map(|s| s.split(',').map(str::to_owned).collect());
     let all = decoders(seeds.dir.path());
@@ -321,27 +283,19 @@ fn every_decoder_survives_mutations_of_real_files() {
         let begin = Instant::now();
         while budget.map_or(n < cases, |b| begin.elapsed() < b) {
             let b = mutate(&mut g, seed);
-            started.store(t0.elapsed().as_secs(), Ordering::Relaxed);
+            watchdog.start();
             let t = Instant::now();
-            IN_CASE.with(|c| c.set(true));
-            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decode(&b)));
-            IN_CASE.with(|c| c.set(false));
-            match r {
+            match guarded(|| decode(&b)) {
                 Ok(ok) => accepted += u64::from(ok),
-                Err(e) => {
+                Err(msg) => {
                     panics += 1;
                     if failures.len() < 10 {
-                        let msg = e
-                            .downcast_ref::<String>()
-                            .cloned()
-                            .or_else(|| e.downcast_ref::<&str>().map(|s| (*s).to_owned()))
-                            .unwrap_or_default();
                         failures.push(format!("{name}: case {n} ({} bytes): panic: {msg}", b.len()));
                     }
                 }
             }
             slowest = slowest.max(t.elapsed());
-            started.store(u64::MAX, Ordering::Relaxed);
+            watchdog.stop();
             n += 1;
         }
         let fam = family(name);

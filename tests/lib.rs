@@ -140,6 +140,100 @@ pub fn all_bytes(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     m
 }
 
+/// Seeded damage for the fuzz and corruption tests: a portable generator,
+/// a panic catcher that keeps caught panics out of the log, and a watchdog
+/// that turns a hang into a failure.
+pub mod damage {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+
+    /// xorshift64*: the same cases on every run and machine.
+    pub struct Gen(pub u64);
+
+    impl Gen {
+        /// The next 64 bits.
+        pub fn next_u64(&mut self) -> u64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        }
+
+        /// Uniform in `0..n` (0 when `n` is 0).
+        pub fn below(&mut self, n: usize) -> usize {
+            usize::try_from(self.next_u64() % (n.max(1) as u64)).unwrap_or(0)
+        }
+    }
+
+    thread_local! {
+        static IN_CASE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+
+    /// Install the panic hook once: panics inside [`guarded`] are not printed
+    /// (they are counted and reported by the caller); any other panic is.
+    pub fn quiet_panics_in_cases() {
+        let hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !IN_CASE.with(std::cell::Cell::get) {
+                hook(info);
+            }
+        }));
+    }
+
+    /// Run `f`, catching a panic; `Err` holds its message.
+    ///
+    /// # Errors
+    /// The panic's message when `f` panics.
+    pub fn guarded<T>(f: impl FnOnce() -> T) -> Result<T, String> {
+        IN_CASE.with(|c| c.set(true));
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+        IN_CASE.with(|c| c.set(false));
+        r.map_err(|e| {
+            e.downcast_ref::<String>()
+                .cloned()
+                .or_else(|| e.downcast_ref::<&str>().map(|s| (*s).to_owned()))
+                .unwrap_or_default()
+        })
+    }
+
+    /// A watchdog that aborts the process (a hang) when a case marked with
+    /// [`Watchdog::start`] has not been [`Watchdog::stop`]ped within `limit`.
+    pub struct Watchdog {
+        started_s: Arc<AtomicU64>,
+        t0: Instant,
+    }
+
+    impl Watchdog {
+        /// Start watching, checking every few seconds.
+        #[must_use]
+        pub fn new(limit: Duration, what: &'static str) -> Self {
+            let started_s = Arc::new(AtomicU64::new(u64::MAX));
+            let t0 = Instant::now();
+            let s = Arc::clone(&started_s);
+            std::thread::spawn(move || loop {
+                std::thread::sleep(Duration::from_secs(2));
+                let at = s.load(Ordering::Relaxed);
+                if at != u64::MAX && t0.elapsed().as_secs().saturating_sub(at) > limit.as_secs() {
+                    eprintln!("{what}: a case has run for more than {limit:?}: a hang");
+                    std::process::abort();
+                }
+            });
+            Self { started_s, t0 }
+        }
+
+        /// A case begins.
+        pub fn start(&self) {
+            self.started_s.store(self.t0.elapsed().as_secs(), Ordering::Relaxed);
+        }
+
+        /// The case returned.
+        pub fn stop(&self) {
+            self.started_s.store(u64::MAX, Ordering::Relaxed);
+        }
+    }
+}
+
 /// A small simulated dataset for damage tests: three tiny wrist sequences
 /// (`seq-a`, `seq-b`, `seq-c`; 160×120) recorded under `root/rec`, and the
 /// dataset `preprocess shard --folds 3` makes of them (with geometric pairs

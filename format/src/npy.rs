@@ -48,6 +48,22 @@ pub enum Dtype {
 }
 
 impl Dtype {
+    /// Every dtype, in descr order.
+    pub const ALL: [Self; 12] = [
+        Self::Bool,
+        Self::U8,
+        Self::I8,
+        Self::U16,
+        Self::I16,
+        Self::U32,
+        Self::I32,
+        Self::U64,
+        Self::I64,
+        Self::F16,
+        Self::F32,
+        Self::F64,
+    ];
+
     /// The numpy descr string.
     #[must_use]
     pub fn descr(self) -> &'static str {
@@ -737,20 +753,7 @@ mod tests {
 
     #[test]
     fn every_dtype_round_trips() {
-        for dtype in [
-            Dtype::Bool,
-            Dtype::U8,
-            Dtype::I8,
-            Dtype::U16,
-            Dtype::I16,
-            Dtype::U32,
-            Dtype::I32,
-            Dtype::U64,
-            Dtype::I64,
-            Dtype::F16,
-            Dtype::F32,
-            Dtype::F64,
-        ] {
+        for dtype in Dtype::ALL {
             let a = Array::raw(dtype, &[2, 1], vec![1; 2 * dtype.size()]);
             assert_eq!(parse_npy(&a.to_npy()).unwrap(), a, "{dtype:?}");
             assert_eq!(Dtype::parse(dtype.descr()), Some(dtype));
