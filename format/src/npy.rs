@@ -613,6 +613,9 @@ pub fn parse_npz(b: &[u8]) -> Result<Vec<(String, Array)>, NpyError> {
     }
     let mut out = Vec::new();
     let mut i = cd;
+    // Members lie in order and do not overlap (as zip writers and numpy lay
+    // them out), so the arrays copied never add up to more than the file.
+    let mut members_end = 0u64;
     for _ in 0..entries {
         if r.u32(i, "central directory entry")? != CENTRAL {
             return Err(NpyError { offset: i, reason: "central directory entry: bad signature".into() });
@@ -668,12 +671,19 @@ pub fn parse_npz(b: &[u8]) -> Result<Vec<(String, Array)>, NpyError> {
                 reason: format!("member {name}: stored sizes disagree ({csize} and {usize_})"),
             });
         }
+        if local < members_end {
+            return Err(NpyError {
+                offset: i,
+                reason: format!("member {name} overlaps the previous member (local header at {local})"),
+            });
+        }
         if r.u32(local, "local header")? != LOCAL {
             return Err(NpyError { offset: local, reason: format!("member {name}: no local header") });
         }
         let start =
             local + 30 + u64::from(r.u16(local + 26, "local header")?) + u64::from(r.u16(local + 28, "local header")?);
         let body = r.slice(start, csize, &format!("member {name}"))?;
+        members_end = start + csize;
         let want_crc = r.u32(i + 16, "central directory entry")?;
         if crc32fast::hash(body) != want_crc {
             return Err(NpyError { offset: start, reason: format!("member {name}: CRC-32 does not match its bytes") });

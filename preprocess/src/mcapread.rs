@@ -62,6 +62,80 @@ const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 /// is corrupt: the recorder writes chunks of a few MiB).
 const MAX_CHUNK_BYTES: u64 = 1 << 30;
 
+/// Largest summary section this reader trusts (a real one is a few MiB even
+/// for a day of recording); a bigger one is read linearly instead.
+const MAX_SUMMARY_BYTES: u64 = 256 << 20;
+
+/// The record opcodes this reader parses; the others (attachments, indexes
+/// it does not use, unknown records) are skipped unparsed.
+const USED_OPCODES: [u8; 8] = [0x03, 0x04, 0x05, 0x06, 0x08, 0x0C, 0x0D, 0x0F];
+
+/// Visit the records inside a chunk record's body, in order, as
+/// (opcode, body). Uncompressed chunks are walked here with every length
+/// checked; compressed ones go through mcap's sans-io reader with a record
+/// length limit. The chunk's CRC is checked where it has one.
+fn for_each_chunk_record(body: &[u8], f: &mut dyn FnMut(u8, &[u8]) -> Result<(), String>) -> Result<(), String> {
+    let Record::Chunk { header, data } = mcap::parse_record(0x06, body).map_err(|e| format!("chunk: {e}"))? else {
+        return Err("not a chunk".into());
+    };
+    if header.uncompressed_size > MAX_CHUNK_BYTES {
+        return Err(format!("chunk header claims {} bytes uncompressed", header.uncompressed_size));
+    }
+    if header.compression.is_empty() {
+        if header.uncompressed_size != data.len() as u64 {
+            return Err(format!("uncompressed chunk of {} bytes says {} bytes", data.len(), header.uncompressed_size));
+        }
+        if header.uncompressed_crc != 0 && crc32fast::hash(&data) != header.uncompressed_crc {
+            return Err("chunk CRC does not match its records".into());
+        }
+        let mut i = 0usize;
+        while i < data.len() {
+            if i + 9 > data.len() {
+                return Err(format!("truncated record header at byte {i} of the chunk"));
+            }
+            let op = data[i];
+            let mut len8 = [0u8; 8];
+            len8.copy_from_slice(&data[i + 1..i + 9]);
+            let len = u64::from_le_bytes(len8);
+            let rec = usize::try_from(len)
+                .ok()
+                .and_then(|n| (i + 9).checked_add(n))
+                .and_then(|end| data.get(i + 9..end))
+                .ok_or_else(|| format!("record 0x{op:02x} of {len} bytes runs past the end of the chunk"))?;
+            f(op, rec)?;
+            i += 9 + rec.len();
+        }
+        return Ok(());
+    }
+    // Compressed: the chunk record through the sans-io reader, which
+    // decompresses it; no record inside is longer than the chunk.
+    let limit = usize::try_from(header.uncompressed_size.clamp(1 << 16, MAX_CHUNK_BYTES)).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_record_length_limit(limit)
+            .with_validate_chunk_crcs(true),
+    );
+    let mut record = Vec::with_capacity(9 + body.len());
+    record.push(0x06);
+    record.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    record.extend_from_slice(body);
+    let mut input: &[u8] = &record;
+    while let Some(ev) = reader.next_event() {
+        match ev.map_err(|e| format!("inside chunk: {e}"))? {
+            LinearReadEvent::ReadRequest(n) => {
+                let k = n.min(input.len());
+                reader.insert(k).copy_from_slice(&input[..k]);
+                input = &input[k..];
+                reader.notify_read(k);
+            }
+            LinearReadEvent::Record { opcode, data } => f(opcode, data)?,
+        }
+    }
+    Ok(())
+}
+
 /// Read `len` bytes at `offset` of a file of `file_len` bytes: a range
 /// past the end is an error before anything is allocated.
 fn read_at(file: &mut File, path: &Path, file_len: u64, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
@@ -114,8 +188,10 @@ fn records_in(buf: &[u8], path: &Path, base: u64) -> Result<Vec<(u64, Record<'st
             .and_then(|n| (i + 9).checked_add(n))
             .and_then(|end| buf.get(i + 9..end))
             .ok_or_else(|| corrupt(format!("record 0x{op:02x} of {len} bytes runs past the end")))?;
-        let rec = mcap::parse_record(op, body).map_err(|e| corrupt(format!("record 0x{op:02x}: {e}")))?;
-        out.push((base + i as u64, rec.into_owned()));
+        if USED_OPCODES.contains(&op) {
+            let rec = mcap::parse_record(op, body).map_err(|e| corrupt(format!("record 0x{op:02x}: {e}")))?;
+            out.push((base + i as u64, rec.into_owned()));
+        }
         i += 9 + body.len();
     }
     Ok(out)
@@ -174,7 +250,8 @@ impl McapFile {
         // The summary is used only when its CRC (over the summary and the
         // footer up to the CRC) holds; otherwise the file is read linearly,
         // so a damaged index loses nothing that the data section still has.
-        let summary = if summary_start > 0 && summary_start < len - 37 {
+        let summary = if summary_start > 0 && summary_start < len - 37 && len - 37 - summary_start <= MAX_SUMMARY_BYTES
+        {
             let buf = read_at(&mut f.file, path, len, summary_start, len - 37 - summary_start)?;
             let mut crc = crc32fast::Hasher::new();
             crc.update(&buf);
@@ -184,26 +261,41 @@ impl McapFile {
             None
         };
         if let Some(buf) = summary {
-            for (_, rec) in records_in(&buf, path, summary_start)? {
-                match rec {
-                    Record::Schema { header, .. } => {
-                        schemas.insert(header.id, header.name);
-                    }
-                    Record::Channel(c) => raw_channels.push(c),
-                    Record::ChunkIndex(ci) => f.chunks.push(ci),
-                    Record::MetadataIndex(mi) => meta_idx.push(mi),
-                    _ => {}
-                }
-            }
-            f.indexed = !f.chunks.is_empty();
-            f.chunks.sort_by_key(|c| c.chunk_start_offset);
-            for mi in meta_idx {
-                let buf = read_at(&mut f.file, path, len, mi.offset, mi.length)?;
-                for (_, rec) in records_in(&buf, path, mi.offset)? {
-                    if let Record::Metadata(m) = rec {
-                        f.metadata.entry(m.name).or_insert(m.metadata);
+            // A summary that does not parse, or points at metadata that does
+            // not, is not used: the file is read linearly instead.
+            let parsed = (|| -> Result<(), InputError> {
+                for (_, rec) in records_in(&buf, path, summary_start)? {
+                    match rec {
+                        Record::Schema { header, .. } => {
+                            schemas.insert(header.id, header.name);
+                        }
+                        Record::Channel(c) => raw_channels.push(c),
+                        Record::ChunkIndex(ci) => f.chunks.push(ci),
+                        Record::MetadataIndex(mi) => meta_idx.push(mi),
+                        _ => {}
                     }
                 }
+                for mi in &meta_idx {
+                    if mi.length > MAX_SUMMARY_BYTES {
+                        return Err(corrupt(mi.offset, "metadata record larger than any this reader trusts"));
+                    }
+                    let buf = read_at(&mut f.file, path, len, mi.offset, mi.length)?;
+                    for (_, rec) in records_in(&buf, path, mi.offset)? {
+                        if let Record::Metadata(m) = rec {
+                            f.metadata.entry(m.name).or_insert(m.metadata);
+                        }
+                    }
+                }
+                Ok(())
+            })();
+            if parsed.is_ok() {
+                f.indexed = !f.chunks.is_empty();
+                f.chunks.sort_by_key(|c| c.chunk_start_offset);
+            } else {
+                schemas.clear();
+                raw_channels.clear();
+                f.chunks.clear();
+                f.metadata.clear();
             }
         }
         if !f.indexed {
@@ -243,7 +335,7 @@ impl McapFile {
         // decompressed, and a chunk's CRC is checked before its messages.
         let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
         let mut reader = LinearReader::new_with_options(
-            LinearReaderOptions::default().with_record_length_limit(limit).with_prevalidate_chunk_crcs(true),
+            LinearReaderOptions::default().with_record_length_limit(limit).with_emit_chunks(true),
         );
         let mut pos = 0u64;
         while let Some(ev) = reader.next_event() {
@@ -264,15 +356,31 @@ impl McapFile {
                     reader.notify_read(got);
                 }
                 LinearReadEvent::Record { opcode, data } => {
-                    let rec = mcap::parse_record(opcode, data).map_err(|e| InputError::Corrupt {
-                        path: path.clone(),
-                        offset: pos,
-                        reason: e.to_string(),
-                    })?;
-                    if matches!(rec, Record::DataEnd(_)) {
-                        break;
+                    let corrupt = |reason: String| InputError::Corrupt { path: path.clone(), offset: pos, reason };
+                    match opcode {
+                        0x0F => break, // DataEnd
+                        0x06 => {
+                            // A chunk: its records, through the same bounded walk as indexed reads.
+                            let mut failed = None;
+                            for_each_chunk_record(data, &mut |op, body| {
+                                if !USED_OPCODES.contains(&op) {
+                                    return Ok(());
+                                }
+                                let rec = mcap::parse_record(op, body).map_err(|e| e.to_string())?;
+                                if let Err(e) = each(&rec) {
+                                    failed = Some(e);
+                                    return Err(String::new());
+                                }
+                                Ok(())
+                            })
+                            .map_err(|reason| failed.take().unwrap_or_else(|| corrupt(reason)))?;
+                        }
+                        op if USED_OPCODES.contains(&op) => {
+                            let rec = mcap::parse_record(op, data).map_err(|e| corrupt(e.to_string()))?;
+                            each(&rec)?;
+                        }
+                        _ => {}
                     }
-                    each(&rec)?;
                 }
             }
         }
@@ -304,63 +412,52 @@ impl McapFile {
         if buf.len() < 9 || buf[0] != 0x06 {
             return Err(corrupt("the chunk index points at something that is not a chunk".into()));
         }
-        let rec = mcap::parse_record(0x06, &buf[9..]).map_err(|e| corrupt(format!("chunk: {e}")))?;
-        let Record::Chunk { header, data } = rec else { return Err(corrupt("not a chunk".into())) };
-        if header.uncompressed_size > MAX_CHUNK_BYTES
-            || (header.compression.is_empty() && header.uncompressed_size != data.len() as u64)
-        {
-            return Err(corrupt(format!("chunk header claims {} bytes uncompressed", header.uncompressed_size)));
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&buf[1..9]);
+        if u64::from_le_bytes(len8) != ci.chunk_length - 9 {
+            return Err(corrupt(format!(
+                "the chunk record is {} bytes but its index says {}",
+                u64::from_le_bytes(len8),
+                ci.chunk_length - 9
+            )));
         }
-        // The chunk's records through the sans-io reader with a record length
-        // limit (no record inside is longer than the chunk): a lying length
-        // inside the decompressed data is an error, not an allocation.
-        let limit = usize::try_from(header.uncompressed_size.clamp(1 << 16, MAX_CHUNK_BYTES)).unwrap_or(usize::MAX);
-        let mut reader = LinearReader::new_with_options(
-            LinearReaderOptions::default()
-                .with_skip_start_magic(true)
-                .with_skip_end_magic(true)
-                .with_record_length_limit(limit)
-                .with_validate_chunk_crcs(true),
-        );
-        drop(data);
-        let mut input: &[u8] = &buf;
         let mut out = Vec::new();
         let mut ordinal = 0u32;
-        while let Some(ev) = reader.next_event() {
-            match ev.map_err(|e| corrupt(format!("inside chunk: {e}")))? {
-                LinearReadEvent::ReadRequest(n) => {
-                    let k = n.min(input.len());
-                    reader.insert(k).copy_from_slice(&input[..k]);
-                    input = &input[k..];
-                    reader.notify_read(k);
+        let channels = &mut self.channels;
+        for_each_chunk_record(&buf[9..], &mut |op, body| {
+            match op {
+                0x05 => {
+                    if keep(ordinal) {
+                        let Record::Message { header, data } =
+                            mcap::parse_record(op, body).map_err(|e| e.to_string())?
+                        else {
+                            return Err("not a message".into());
+                        };
+                        out.push(Msg {
+                            channel_id: header.channel_id,
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            data: data.into_owned(),
+                            chunk_offset: ci.chunk_start_offset,
+                            ordinal,
+                        });
+                    }
+                    ordinal += 1;
                 }
-                LinearReadEvent::Record { opcode, data } => {
-                    match mcap::parse_record(opcode, data).map_err(|e| corrupt(format!("inside chunk: {e}")))? {
-                        Record::Message { header, data } => {
-                            if keep(ordinal) {
-                                out.push(Msg {
-                                    channel_id: header.channel_id,
-                                    log_time: header.log_time,
-                                    publish_time: header.publish_time,
-                                    data: data.into_owned(),
-                                    chunk_offset: ci.chunk_start_offset,
-                                    ordinal,
-                                });
-                            }
-                            ordinal += 1;
-                        }
-                        Record::Channel(c) => {
-                            self.channels.entry(c.id).or_insert(ChannelInfo {
-                                topic: c.topic,
-                                message_encoding: c.message_encoding,
-                                schema: String::new(),
-                            });
-                        }
-                        _ => {}
+                0x04 => {
+                    if let Record::Channel(c) = mcap::parse_record(op, body).map_err(|e| e.to_string())? {
+                        channels.entry(c.id).or_insert(ChannelInfo {
+                            topic: c.topic,
+                            message_encoding: c.message_encoding,
+                            schema: String::new(),
+                        });
                     }
                 }
+                _ => {}
             }
-        }
+            Ok(())
+        })
+        .map_err(|e| corrupt(format!("inside chunk: {e}")))?;
         Ok(out)
     }
 
@@ -549,6 +646,32 @@ mod tests {
             seen.push(got);
         }
         assert_eq!(seen[0], seen[1]);
+    }
+
+    #[test]
+    fn records_it_does_not_use_are_not_parsed() {
+        // A short attachment record (mcap's parser would slice past its
+        // end) after the header of an unindexed file: skipped, not a panic.
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("f.mcap");
+        write(&p, false);
+        let b = std::fs::read(&p).unwrap();
+        let header_len = usize::try_from(u64::from_le_bytes(b[9..17].try_into().unwrap())).unwrap();
+        let at = 8 + 9 + header_len;
+        let mut bad = b[..at].to_vec();
+        bad.push(0x09);
+        bad.extend_from_slice(&32u64.to_le_bytes());
+        bad.extend_from_slice(&[0u8; 32]);
+        bad.extend_from_slice(&b[at..]);
+        std::fs::write(&p, &bad).unwrap();
+        let mut f = McapFile::open(&p).unwrap();
+        let mut n = 0;
+        f.for_each_message(|_, _| {
+            n += 1;
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(n, 5);
     }
 
     #[test]

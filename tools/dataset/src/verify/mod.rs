@@ -422,7 +422,8 @@ pub fn verify(root: &Path) -> Result<Report, VerifyError> {
                     let rows = parse_npz(b).ok().and_then(|v| {
                         v.into_iter().find(|(n, _)| n == "frame_a").and_then(|(_, a)| a.shape.first().copied())
                     });
-                    *table_rows.entry(dir).or_default() += rows.unwrap_or(0) as u64;
+                    let e = table_rows.entry(dir).or_default();
+                    *e = e.saturating_add(rows.unwrap_or(0) as u64);
                 }
                 None if !listed.contains(rel.as_str()) && s.kind == SceneKind::Sequence => {
                     checked.skipped.push(format!("{rel}: not in the dataset"));
