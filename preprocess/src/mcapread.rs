@@ -70,11 +70,14 @@ const MAX_SUMMARY_BYTES: u64 = 256 << 20;
 /// it does not use, unknown records) are skipped unparsed.
 const USED_OPCODES: [u8; 8] = [0x03, 0x04, 0x05, 0x06, 0x08, 0x0C, 0x0D, 0x0F];
 
+/// What `for_each_chunk_record` calls for each record: (opcode, body).
+type RecordVisitor<'a> = dyn FnMut(u8, &[u8]) -> Result<(), String> + 'a;
+
 /// Visit the records inside a chunk record's body, in order, as
 /// (opcode, body). Uncompressed chunks are walked here with every length
 /// checked; compressed ones go through mcap's sans-io reader with a record
 /// length limit. The chunk's CRC is checked where it has one.
-fn for_each_chunk_record(body: &[u8], f: &mut dyn FnMut(u8, &[u8]) -> Result<(), String>) -> Result<(), String> {
+fn for_each_chunk_record(body: &[u8], f: &mut RecordVisitor<'_>) -> Result<(), String> {
     let Record::Chunk { header, data } = mcap::parse_record(0x06, body).map_err(|e| format!("chunk: {e}"))? else {
         return Err("not a chunk".into());
     };
