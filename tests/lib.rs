@@ -101,6 +101,35 @@ pub fn read_mcap(path: &Path) -> (Vec<ReadMessage>, BTreeMap<String, BTreeMap<St
     (msgs, meta)
 }
 
+/// Every message published during a scene is in that scene's file exactly
+/// once, except exact duplicate images (skipped); anything else in the file
+/// is a latched static transform or calibration from before the scene,
+/// written at the start. Returns the number of skipped images.
+///
+/// # Panics
+/// On a message missing, doubled or unexpected.
+#[must_use]
+pub fn check_exactly_once(published: &donkit_tools::cell::Published, path: &Path) -> usize {
+    let (msgs, meta) = read_mcap(path);
+    assert!(meta.contains_key("scene") && meta.contains_key("recorder"), "{}", path.display());
+    let mut in_file: std::collections::HashMap<(String, u64, [u8; 32]), usize> = std::collections::HashMap::new();
+    for m in &msgs {
+        *in_file.entry((m.topic.clone(), m.publish_time, *blake3::hash(&m.data).as_bytes())).or_default() += 1;
+    }
+    let mut skipped = 0;
+    for key in &published.messages {
+        match in_file.remove(key).unwrap_or(0) {
+            0 if key.0.ends_with("/image") => skipped += 1,
+            1 => {}
+            n => panic!("{} @ {}: {n} copies in {}", key.0, key.1, path.display()),
+        }
+    }
+    for (topic, stamp, _) in in_file.keys() {
+        assert!(topic == "/tf_static" || topic.ends_with("/camera_info"), "unexpected {topic} @ {stamp}");
+    }
+    skipped
+}
+
 /// The record that follows the header, if it is a metadata record: its name.
 ///
 /// # Panics

@@ -21,9 +21,8 @@ use donkit_schemas::meta::SceneKind;
 use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
-use donkit_tests::{read_mcap, run_python};
+use donkit_tests::{check_exactly_once, read_mcap, run_python};
 use donkit_tools::cell::{CellPublisher, PublishOptions, Published};
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -66,31 +65,6 @@ fn files(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
     v.sort();
     v
-}
-
-/// Every message published during a scene is in that scene's file exactly
-/// once, except exact duplicate images (skipped); anything else in the file
-/// is a latched static transform or calibration from before the scene,
-/// written at the start. Returns the number of skipped images.
-fn check_exactly_once(published: &Published, path: &Path) -> usize {
-    let (msgs, meta) = read_mcap(path);
-    assert!(meta.contains_key("scene") && meta.contains_key("recorder"), "{}", path.display());
-    let mut in_file: HashMap<(String, u64, [u8; 32]), usize> = HashMap::new();
-    for m in &msgs {
-        *in_file.entry((m.topic.clone(), m.publish_time, *blake3::hash(&m.data).as_bytes())).or_default() += 1;
-    }
-    let mut skipped = 0;
-    for key in &published.messages {
-        match in_file.remove(key).unwrap_or(0) {
-            0 if key.0.ends_with("/image") => skipped += 1,
-            1 => {}
-            n => panic!("{} @ {}: {n} copies in {}", key.0, key.1, path.display()),
-        }
-    }
-    for (topic, stamp, _) in in_file.keys() {
-        assert!(topic == "/tf_static" || topic.ends_with("/camera_info"), "unexpected {topic} @ {stamp}");
-    }
-    skipped
 }
 
 fn run_scenes(rec: &Recorder, cell: &mut CellPublisher, dir: &Path) -> Vec<(Published, PathBuf)> {

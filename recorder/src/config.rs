@@ -93,6 +93,8 @@ pub struct RecorderConfig {
     pub status_interval_ms: u64,
     /// ROS 2 sources (rmw_zenoh, zenoh-bridge-ros2dds) and message definitions.
     pub ros2: crate::ros2::Ros2Settings,
+    /// The live view in Foxglove (`--live ADDR`; needs the `live` cargo feature).
+    pub live: crate::live::settings::LiveSettings,
 }
 
 impl Default for RecorderConfig {
@@ -120,6 +122,7 @@ impl Default for RecorderConfig {
             dedupe_stills: true,
             status_interval_ms: 1000,
             ros2: crate::ros2::Ros2Settings::default(),
+            live: crate::live::settings::LiveSettings::default(),
         }
     }
 }
@@ -177,6 +180,7 @@ impl RecorderConfig {
         if donkit_schemas::meta::SceneId::parse(&self.name).is_err() {
             return bad("name", "must be [A-Za-z0-9_-]{1,64}");
         }
+        self.live.validate().map_err(|(key, reason)| ConfigError::Invalid { key, reason })?;
         for s in &self.ros2.source {
             for t in &s.topics {
                 if t != "**" && !t.starts_with('/') {

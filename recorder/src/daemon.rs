@@ -53,6 +53,13 @@ pub enum RecorderError {
         /// Why.
         reason: String,
     },
+    /// The live view is on in the settings, but this build has no server.
+    #[error("the live view (`--live` / `[live] enabled`) needs a recorder built with the `live` feature: cargo install --path recorder --features live")]
+    LiveUnavailable,
+    /// The live view did not start.
+    #[cfg(feature = "live")]
+    #[error(transparent)]
+    Live(#[from] crate::live::server::LiveError),
 }
 
 /// Start recording a scene.
@@ -113,6 +120,8 @@ struct Shared {
     ingest: IngestSettings,
     /// Rejections, drops, gaps: a handful of lines per topic and reason.
     log_limit: crate::logging::RateLimiter,
+    /// The live view's tap, when it is on.
+    live: Option<Arc<crate::live::Tap>>,
 }
 
 impl Shared {
@@ -124,6 +133,7 @@ impl Shared {
         let mut s = self.status().clone();
         let (items, bytes, peak) = self.queue.depth();
         s.queue = QueueStatus { items, bytes, peak_bytes: peak, capacity_bytes: self.cfg.queue_bytes };
+        s.live = self.live.as_ref().map(|t| t.status());
         s
     }
 
@@ -144,6 +154,9 @@ impl Shared {
     fn accept(&self, res: Result<Incoming, crate::ingest::Rejection>, rejected_topic: &dyn Fn() -> String, now: u64) {
         match res {
             Ok(m) => {
+                if let Some(tap) = &self.live {
+                    tap.offer(&m, now);
+                }
                 let topic = m.topic.clone();
                 let size = m.size();
                 self.status().topic(&topic).received += 1;
@@ -205,6 +218,8 @@ pub struct Recorder {
     status_thread: Option<JoinHandle<()>>,
     stop_status: Arc<AtomicBool>,
     ros2: Option<Ros2Runtime>,
+    #[cfg(feature = "live")]
+    live: Option<crate::live::server::LiveServer>,
 }
 
 impl Recorder {
@@ -218,6 +233,10 @@ impl Recorder {
             tracing::info!(file = %r.path.display(), messages = r.messages, tail = ?r.tail, "recovered a file left unfinished");
             status.recovered.push(r.path.display().to_string());
         }
+        if cfg.live.enabled && !cfg!(feature = "live") {
+            return Err(RecorderError::LiveUnavailable);
+        }
+        let live = cfg.live.enabled.then(|| Arc::new(crate::live::Tap::new(cfg.live.clone())));
         let shared = Arc::new(Shared {
             queue: ByteQueue::new(cfg.queue_bytes, cfg.small_reserve_bytes, cfg.small_message_bytes),
             status: Mutex::new(status),
@@ -227,8 +246,20 @@ impl Recorder {
                 max_future_ns: cfg.max_future_s.saturating_mul(1_000_000_000),
             },
             log_limit: crate::logging::RateLimiter::new(10_000_000_000),
+            live,
             cfg,
         });
+        #[cfg(feature = "live")]
+        let live = match &shared.live {
+            Some(tap) => {
+                let weak = Arc::downgrade(&shared);
+                let status: crate::live::server::StatusFn = Arc::new(move || {
+                    weak.upgrade().and_then(|sh| serde_json::to_value(sh.snapshot()).ok()).unwrap_or_default()
+                });
+                Some(crate::live::server::LiveServer::start(Arc::clone(tap), &shared.cfg.name, status)?)
+            }
+            None => None,
+        };
         let writer = {
             let sh = Arc::clone(&shared);
             std::thread::Builder::new()
@@ -305,7 +336,18 @@ impl Recorder {
         } else {
             Some(Ros2Runtime::start(&shared, &session).map_err(|e| zerr("ROS 2 discovery", e))?)
         };
-        Ok(Self { shared, session, subscribers, queryables, writer: Some(writer), status_thread, stop_status, ros2 })
+        Ok(Self {
+            shared,
+            session,
+            subscribers,
+            queryables,
+            writer: Some(writer),
+            status_thread,
+            stop_status,
+            ros2,
+            #[cfg(feature = "live")]
+            live,
+        })
     }
 
     /// Start recording a scene (finishing the current one, if any).
@@ -340,6 +382,15 @@ impl Recorder {
         self.shared.snapshot()
     }
 
+    /// The address of the live view, when it is on (the bound port when the setting said 0).
+    #[must_use]
+    pub fn live_addr(&self) -> Option<std::net::SocketAddr> {
+        #[cfg(feature = "live")]
+        return self.live.as_ref().map(crate::live::server::LiveServer::local_addr);
+        #[cfg(not(feature = "live"))]
+        None
+    }
+
     /// The Zenoh session (for tests and embedding).
     #[must_use]
     pub fn session(&self) -> &zenoh::Session {
@@ -366,6 +417,10 @@ impl Recorder {
         self.stop_status.store(true, Ordering::SeqCst);
         if let Some(t) = self.status_thread.take() {
             let _ = t.join();
+        }
+        #[cfg(feature = "live")]
+        if let Some(l) = self.live.take() {
+            l.stop();
         }
         let _ = self.session.close().wait();
         self.shared.snapshot()

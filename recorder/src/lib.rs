@@ -6,8 +6,10 @@
 //! callbacks and the writer ([`queue`]), the scene files with their chunk
 //! and fsync timers ([`writer`]), crash recovery ([`recover`]), ROS 2
 //! sources over rmw_zenoh and zenoh-bridge-ros2dds ([`ros2`]), the status
-//! ([`status`]), logging that never stalls ingest ([`logging`]) and the
-//! daemon that ties them together ([`daemon`]). It
+//! ([`status`]), logging that never stalls ingest ([`logging`]), the live
+//! view in Foxglove over its WebSocket protocol ([`live`]; the server needs
+//! the `live` cargo feature) and the daemon that ties them together
+//! ([`daemon`]). It
 //! depends on `donkit-schemas` for every convention and must not depend on
 //! `donkit-preprocess` (recording and preprocessing run on different
 //! machines).
@@ -29,6 +31,7 @@
 pub mod config;
 pub mod daemon;
 pub mod ingest;
+pub mod live;
 pub mod logging;
 pub mod mcapw;
 pub mod queue;

@@ -66,6 +66,10 @@ struct CommonArgs {
     /// Flush interval in ms (overrides the settings).
     #[arg(long)]
     flush_interval_ms: Option<u64>,
+    /// Serve the live view in Foxglove on this address, e.g. 127.0.0.1:8765
+    /// (needs a recorder built with `--features live`).
+    #[arg(long, value_name = "ADDR")]
+    live: Option<String>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -84,6 +88,10 @@ impl CommonArgs {
         }
         if let Some(f) = self.flush_interval_ms {
             cfg.flush_interval_ms = f;
+        }
+        if let Some(a) = &self.live {
+            cfg.live.enabled = true;
+            cfg.live.addr.clone_from(a);
         }
         cfg.validate()?;
         Ok(cfg)

@@ -88,6 +88,9 @@ pub struct Status {
     pub messages_per_s: f64,
     /// Payload megabytes per second written over the last status interval.
     pub mb_per_s: f64,
+    /// The live view, when it is on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::live::LiveStatus>,
 }
 
 impl Status {

@@ -1,7 +1,9 @@
 //! The simulated cell as the recorder sees it: the publisher of the
 //! simulated scenes on Zenoh, in our conventions ([`cell`]) and in the two
 //! ROS 2 styles ([`ros2cell`]), the `simcell` command line ([`simcli`]),
-//! and the end-to-end demo and recorder benchmark built on them.
+//! a Foxglove WebSocket client for the recorder's live view
+//! ([`live_client`]), and the end-to-end demo and recorder benchmark built
+//! on them.
 //!
 //! This crate links zenoh and belongs to the cell and to development
 //! machines. What runs on a training machine lives in
@@ -15,5 +17,6 @@
 //! ```
 
 pub mod cell;
+pub mod live_client;
 pub mod ros2cell;
 pub mod simcli;
