@@ -18,6 +18,7 @@
 use donkit_recorder::config::{OverflowPolicy, RecorderConfig};
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::live::settings::LiveSettings;
+use donkit_recorder::ros2::{Ros2Settings, Ros2Source, Ros2Style};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::meta::SceneKind;
@@ -40,8 +41,13 @@ fn cell_settings(w: u32, h: u32) -> CellSettings {
 }
 
 fn recorder(dir: &Path, live: LiveSettings) -> (Recorder, u16, SocketAddr) {
+    recorder_with(dir, live, Ros2Settings::default())
+}
+
+fn recorder_with(dir: &Path, live: LiveSettings, ros2: Ros2Settings) -> (Recorder, u16, SocketAddr) {
     let port = free_port();
     let cfg = RecorderConfig {
+        ros2,
         output_dir: dir.to_owned(),
         flush_interval_ms: 200,
         status_interval_ms: 0,
@@ -58,10 +64,12 @@ fn recorder(dir: &Path, live: LiveSettings) -> (Recorder, u16, SocketAddr) {
 fn subscribed(addr: SocketAddr, topics: &[&str]) -> LiveClient {
     let mut c = LiveClient::connect(addr, Duration::from_secs(5)).unwrap();
     c.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let t0 = Instant::now();
     loop {
         if topics.iter().all(|t| c.channels().values().any(|x| x == t)) && !c.channels().is_empty() {
             return c;
         }
+        assert!(t0.elapsed() < Duration::from_secs(30), "{topics:?} not advertised in 30 s; advertised: {:?}", c.channels());
         c.next_event().unwrap();
     }
 }
@@ -74,28 +82,67 @@ fn wait_until(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
     }
 }
 
-/// The two tests run one after the other: the second floods the machine,
-/// and the first measures latency.
+/// The tests run one after the other: one floods the machine, the others
+/// measure latency.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn hex(s: &str) -> Vec<u8> {
     (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
 }
 
+/// The topics of the wrist camera as the cell publishes them.
+struct Topics {
+    colour: &'static str,
+    depth: &'static str,
+    calibration: &'static str,
+}
+
+const OURS: Topics = Topics {
+    colour: "/wrist_camera/color/image",
+    depth: "/wrist_camera/depth/image",
+    calibration: "/wrist_camera/color/camera_info",
+};
+
+/// realsense-ros under rmw_zenoh (`tools/src/ros2cell.rs`).
+const REALSENSE: Topics = Topics {
+    colour: "/camera/camera/color/image_raw",
+    depth: "/camera/camera/aligned_depth_to_color/image_raw",
+    calibration: "/camera/camera/color/camera_info",
+};
+
 #[test]
 fn an_independent_client_sees_the_cell_live_and_a_stalled_one_changes_nothing() {
+    live_run(None, &OURS);
+}
+
+#[test]
+fn a_ros2_cell_is_shown_live_with_the_bags_schemas() {
+    live_run(Some(Ros2Style::RmwZenoh), &REALSENSE);
+}
+
+fn live_run(style: Option<Ros2Style>, topics: &Topics) {
     let _serial = SERIAL.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let dir = tempfile::tempdir().unwrap();
     let live =
         LiveSettings { image_max_width: 80, image_rate_hz: 5.0, status_interval_ms: 200, ..LiveSettings::default() };
-    let (rec, port, addr) = recorder(dir.path(), live);
+    let ros2 = Ros2Settings {
+        msg_path: Vec::new(),
+        source: style
+            .map(|style| Ros2Source { style, domain: 0, namespace: String::new(), topics: vec!["**".into()] })
+            .into_iter()
+            .collect(),
+    };
+    let (rec, port, addr) = recorder_with(dir.path(), live, ros2);
 
     let settings = cell_settings(160, 120);
     let sim = SimScene::new(&settings, &SceneSpec::sequence("live-seq", PathKind::Orbit, 90, 5));
     rec.start_scene(&SceneRequest::new("live-seq", SceneKind::Sequence)).unwrap();
     let publisher = std::thread::spawn(move || {
-        let mut cell =
-            CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap(), "cell").unwrap();
+        let z = SessionSpec::loopback_peer(None, &[port]).build(None).unwrap();
+        let mut cell = match style {
+            Some(s) => CellPublisher::open_ros2(z, "cell", s).unwrap(),
+            None => CellPublisher::open(z, "cell").unwrap(),
+        };
         // Real time, wall-clock stamps, static transforms and calibrations once only:
         // the Python client, which comes later, gets them from the live view's latch.
         let opts = PublishOptions {
@@ -109,7 +156,7 @@ fn an_independent_client_sees_the_cell_live_and_a_stalled_one_changes_nothing() 
         p
     });
     // This client subscribes to everything and never reads again.
-    let stalled = subscribed(addr, &["/wrist_camera/color/image", "/wrist_camera/depth/image", "/tf"]);
+    let stalled = subscribed(addr, &[topics.colour, topics.depth, "/tf"]);
     std::thread::sleep(Duration::from_millis(300));
     let mut client = Command::new(python())
         .arg(workspace_root().join("tests/python/live_client.py"))
@@ -137,27 +184,28 @@ fn an_independent_client_sees_the_cell_live_and_a_stalled_one_changes_nothing() 
     // What the client saw, decoded with the advertised schemas.
     assert_eq!(report["errors"], serde_json::json!([]), "{report}");
     let t = &report["topics"];
-    for topic in ["/wrist_camera/color/image", "/wrist_camera/depth/image", "/tf"] {
+    for topic in [topics.colour, topics.depth, "/tf"] {
         let n = t[topic]["count"].as_u64().unwrap_or(0);
         assert!(n > 0 && t[topic]["decoded"] == n, "{topic}: {}", t[topic]);
         let late = t[topic]["max_latency_ms"].as_f64().unwrap();
         assert!(late < 1000.0, "{topic}: {late} ms after publication");
     }
     // 30 Hz thinned to 5 Hz over 2 s, and subsampled 160 → 80 pixels.
-    let colour = &t["/wrist_camera/color/image"];
+    let colour = &t[topics.colour];
     let n = colour["count"].as_u64().unwrap();
     assert!((6..=14).contains(&n), "{n} colour images in 2 s at 5 Hz");
     assert_eq!(colour["sizes"], serde_json::json!([[80, 60, "rgb8", 240, 14400]]));
-    let depth = &t["/wrist_camera/depth/image"]["sizes"][0];
+    let depth = &t[topics.depth]["sizes"][0];
     assert_eq!((&depth[0], &depth[1]), (&serde_json::json!(80), &serde_json::json!(60)), "{depth}");
     assert!(t["/tf"]["count"].as_u64().unwrap() >= 100, "transforms go at full rate (100 Hz): {}", t["/tf"]);
     // Latched before the client came; scaled with its image.
-    let cal = &t["/wrist_camera/color/camera_info"];
+    let cal = &t[topics.calibration];
     assert_eq!(cal["calib_size"], serde_json::json!([80, 60]), "{cal}");
     assert!((cal["k"][0].as_f64().unwrap() - 0.94 * 160.0 / 2.0).abs() < 1e-9);
     assert!(t["/tf_static"]["count"].as_u64().unwrap() >= 1, "static transforms come from the latch");
     let st = &t["/@recorder/recorder/status"];
     assert!(st["count"].as_u64().unwrap() >= 5, "{st}");
+    assert!(st["max_log_latency_ms"].as_f64().unwrap() < 1000.0, "{st}");
     assert_eq!(st["last"]["state"], "recording");
     assert_eq!(st["scene"], "live-seq");
     assert!(st["last"]["live"]["clients"].as_u64().unwrap() >= 2);
@@ -178,7 +226,24 @@ fn an_independent_client_sees_the_cell_live_and_a_stalled_one_changes_nothing() 
     assert!(checked >= 5, "{checked} schemas compared");
 
     // The stalled client changed nothing: every message once, none dropped.
-    assert_eq!(check_exactly_once(&published, &file), 0);
+    if style.is_none() {
+        assert_eq!(check_exactly_once(&published, &file), 0);
+    } else {
+        // The publisher notes the protobuf form of what it sends as CDR:
+        // count per topic (latched statics and calibrations may repeat).
+        let (msgs, _) = donkit_tests::read_mcap(&file);
+        for (topic, n) in &published.per_topic {
+            let ros_topic = match topic.as_str() {
+                "/wrist_camera/color/image" => topics.colour,
+                "/wrist_camera/depth/image" => topics.depth,
+                t => t,
+            };
+            let in_file = msgs.iter().filter(|m| m.topic == ros_topic).count() as u64;
+            if ros_topic == topics.colour || ros_topic == topics.depth || ros_topic == "/tf" {
+                assert_eq!(in_file, *n, "{ros_topic}");
+            }
+        }
+    }
     assert_eq!(status.total(|t| t.dropped), 0, "{status:?}");
     assert_eq!(status.errors, 0);
 }

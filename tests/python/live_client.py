@@ -123,6 +123,22 @@ def main():
                 if hasattr(m, "K") or hasattr(m, "k"):
                     t["k"] = list(m.K if hasattr(m, "K") else m.k)
                     t["calib_size"] = [m.width, m.height]
+            elif kind == "cdr":
+                hdr = getattr(m, "header", None)
+                if hdr is None and getattr(m, "transforms", None):
+                    hdr = m.transforms[0].header
+                if hdr is not None:
+                    s = hdr.stamp.sec * 1_000_000_000 + hdr.stamp.nanosec
+                    t["max_latency_ms"] = max(t["max_latency_ms"], (recv_ns - s) / 1e6)
+                if hasattr(m, "step") and hasattr(m, "data"):
+                    size = [m.width, m.height, m.encoding, m.step, len(m.data)]
+                    if size not in t["sizes"]:
+                        t["sizes"].append(size)
+                if hasattr(m, "transforms"):
+                    t["frames"] = sorted({f"{x.header.frame_id}->{x.child_frame_id}" for x in m.transforms})
+                if hasattr(m, "k") and hasattr(m, "distortion_model"):
+                    t["k"] = list(m.k)
+                    t["calib_size"] = [m.width, m.height]
             elif kind == "json":
                 t["last"] = {k: m.get(k) for k in ("name", "state", "errors", "live")}
                 t["scene"] = (m.get("scene") or {}).get("id")

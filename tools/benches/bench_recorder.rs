@@ -7,6 +7,8 @@
 //! A level "holds" when, over the whole window, the recorder wrote every
 //! offered message and dropped none. `--payload rmw-zenoh|bridge` offers the
 //! same images as ROS 2 CDR the way those middlewares publish them.
+//! `--live-clients 0,2` runs every level without and with two clients of
+//! the live view reading everything, in turn.
 
 #![allow(
     clippy::cast_precision_loss,
@@ -23,6 +25,7 @@ use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
+use donkit_tools::live_client::{Event, LiveClient};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
@@ -60,6 +63,13 @@ struct Cli {
     /// (ROS 2 CDR with that style's keys, liveliness tokens and, for rmw_zenoh, attachments).
     #[arg(long, default_value = "foxglove")]
     payload: String,
+    /// Live-view clients connected during each level, comma-separated: each
+    /// level runs once per value, in turn (e.g. `0,2,0,2`). With a value
+    /// above 0 the recorder serves its live view (it must be built with
+    /// `--features live`) and that many Foxglove WebSocket clients
+    /// subscribe to every channel and read all the time.
+    #[arg(long, default_value = "0")]
+    live_clients: String,
 }
 
 /// How the benchmark's cameras publish.
@@ -225,6 +235,13 @@ fn frames(width: u32, height: u32, cam: u32) -> Vec<(RawImage, RawImage)> {
 }
 
 struct Outcome {
+    live_clients: usize,
+    /// Messages and bytes the live clients received, in all.
+    live_received: (u64, u64),
+    /// The recorder's live counters: sent, dropped from the live queue, cut off clients.
+    live_sent: u64,
+    live_dropped: u64,
+    live_cut_off: u64,
     offered_mb_s: f64,
     written_mb_s: f64,
     offered: u64,
@@ -245,8 +262,56 @@ fn status_of(session: &zenoh::Session, name: &str) -> anyhow::Result<serde_json:
     Ok(serde_json::from_slice(&s.payload().to_bytes())?)
 }
 
-fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcome> {
+/// Clients of the live view that subscribe to everything and read until told to stop.
+struct LiveReaders {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<(u64, u64)>>,
+}
+
+impl LiveReaders {
+    fn start(addr: std::net::SocketAddr, n: usize) -> anyhow::Result<Self> {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let mut threads = Vec::new();
+        for _ in 0..n {
+            let t0 = Instant::now();
+            let mut c = loop {
+                match LiveClient::connect(addr, Duration::from_secs(2)) {
+                    Ok(c) => break c,
+                    Err(e) if t0.elapsed() > Duration::from_secs(20) => anyhow::bail!("live view at {addr}: {e}"),
+                    Err(_) => std::thread::sleep(Duration::from_millis(50)),
+                }
+            };
+            c.set_read_timeout(Some(Duration::from_millis(200)))?;
+            let stop = std::sync::Arc::clone(&stop);
+            threads.push(std::thread::spawn(move || {
+                let (mut msgs, mut bytes) = (0u64, 0u64);
+                while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    match c.next_event() {
+                        Ok(Event::Message { payload, .. }) => {
+                            msgs += 1;
+                            bytes += payload.len() as u64;
+                        }
+                        Ok(Event::Closed) => break,
+                        Ok(Event::Control(_)) => {}
+                        Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                        Err(_) => break,
+                    }
+                }
+                (msgs, bytes)
+            }));
+        }
+        Ok(Self { stop, threads })
+    }
+
+    fn finish(self) -> (u64, u64) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        self.threads.into_iter().filter_map(|t| t.join().ok()).fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
+    }
+}
+
+fn run_level(cli: &Cli, level: &Level, recorder: &Path, live_clients: usize) -> anyhow::Result<Outcome> {
     let port = free_port();
+    let live_port = free_port();
     let out_dir = cli.dir.join(format!("{}x{}", level.cameras, level.width));
     let _ = std::fs::remove_dir_all(&out_dir);
     let cfg_path = cli.dir.join("bench.toml");
@@ -264,6 +329,7 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         .arg("--output")
         .arg(&out_dir)
         .args(["--mode", "peer", "--no-multicast", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(if live_clients > 0 { vec!["--live".to_owned(), format!("127.0.0.1:{live_port}")] } else { vec![] })
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -289,6 +355,11 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         anyhow::ensure!(t0.elapsed() < Duration::from_secs(20), "recorder did not subscribe");
         std::thread::sleep(Duration::from_millis(20));
     }
+    let live = if live_clients > 0 {
+        Some(LiveReaders::start(std::net::SocketAddr::from(([127, 0, 0, 1], live_port)), live_clients)?)
+    } else {
+        None
+    };
     // Payload templates are made ahead of time; each put encodes one message
     // (protobuf or CDR) with its own stamp, as a driver does.
     let period = Duration::from_secs_f64(1.0 / level.fps);
@@ -327,6 +398,8 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
         std::thread::sleep(Duration::from_millis(100));
     }
     let drain = t1.elapsed().as_secs_f64();
+    let live_received = live.map_or((0, 0), LiveReaders::finish);
+    let live_count = |f: &str| st["live"][f].as_u64().unwrap_or(0);
     let rss_mb = rss_peak_kb(pid) as f64 / 1024.0;
     let sum = |f: &str| -> u64 {
         st["topics"].as_object().map_or(0, |m| m.values().map(|t| t[f].as_u64().unwrap_or(0)).sum())
@@ -340,6 +413,11 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path) -> anyhow::Result<Outcom
     let _ = session.close().wait();
     let _ = std::fs::remove_dir_all(&out_dir);
     Ok(Outcome {
+        live_clients,
+        live_received,
+        live_sent: live_count("sent"),
+        live_dropped: live_count("dropped"),
+        live_cut_off: live_count("cut_off"),
         offered_mb_s: offered_bytes as f64 / elapsed / 1e6,
         written_mb_s: written as f64 / (elapsed + drain) / 1e6,
         offered,
@@ -398,24 +476,30 @@ fn run() -> anyhow::Result<ExitCode> {
     );
     anyhow::ensure!(recorder.exists(), "{} not built (cargo build -p donkit-recorder)", recorder.display());
     let levels = parse_levels(&cli.levels)?;
+    let clients: Vec<usize> = cli
+        .live_clients
+        .split(',')
+        .map(|c| c.trim().parse().with_context(|| format!("--live-clients `{c}`: expected a count")))
+        .collect::<anyhow::Result<_>>()?;
     println!(
-        "| load | offered MB/s | written MB/s | offered msgs | recorded | dropped | peak queue MB | peak RSS MB | dd MB/s | recorder/dd |"
+        "| load | live clients | offered MB/s | written MB/s | offered msgs | recorded | dropped | peak queue MB | peak RSS MB | dd MB/s | recorder/dd | live msgs received (all clients) | live MB received | live sent / dropped / cut off |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut best = 0.0f64;
-    for l in &levels {
-        let o = run_level(&cli, l, &recorder)?;
+    for (l, n) in levels.iter().flat_map(|l| clients.iter().map(move |n| (l, *n))) {
+        let o = run_level(&cli, l, &recorder, n)?;
         let dd = dd_rate(&cli.dir, (o.offered_mb_s * cli.seconds).max(64.0) as u64)?;
         let holds = o.dropped == 0 && o.recorded == o.offered;
         if holds {
             best = best.max(o.offered_mb_s);
         }
         println!(
-            "| {}x {}x{} @{} Hz | {:.0} | {:.0} | {} | {} | {} | {:.1} | {:.0} | {:.0} | {:.2} |{}",
+            "| {}x {}x{} @{} Hz | {} | {:.0} | {:.0} | {} | {} | {} | {:.1} | {:.0} | {:.0} | {:.2} | {} | {:.1} | {} / {} / {} |{}",
             l.cameras,
             l.width,
             l.height,
             l.fps,
+            o.live_clients,
             o.offered_mb_s,
             o.written_mb_s,
             o.offered,
@@ -425,6 +509,11 @@ fn run() -> anyhow::Result<ExitCode> {
             o.rss_mb,
             dd,
             o.written_mb_s / dd,
+            o.live_received.0,
+            o.live_received.1 as f64 / 1e6,
+            o.live_sent,
+            o.live_dropped,
+            o.live_cut_off,
             if holds { "" } else { " (does not hold)" }
         );
     }

@@ -9,7 +9,7 @@
 //! ([`thin`]), keeps the latest latched message (static transforms,
 //! calibrations) for clients that subscribe later, and logs to the Foxglove
 //! server, which holds a bounded, oldest-dropping backlog per client. In
-//! front of the server a gate ([`server`]) limits the clients: how many, how
+//! front of the server a gate (`server`, `gate`) limits the clients: how many, how
 //! fast they must take their bytes, how long the handshake may take and how
 //! much they may send.
 //!

@@ -47,6 +47,11 @@ struct Cli {
     /// through `rmw-zenoh` or `bridge` (zenoh-bridge-ros2dds), and the recorder as a ROS 2 recorder.
     #[arg(long, value_name = "STYLE")]
     ros2: Option<simcli::Ros2Arg>,
+    /// Serve the recorder's live view on this address (open it in Foxglove:
+    /// Open connection → Foxglove WebSocket → ws://ADDR); use `--speed 1` to
+    /// watch the cell in real time.
+    #[arg(long, value_name = "ADDR")]
+    live: Option<String>,
 }
 
 fn control(session: &zenoh::Session, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
@@ -77,9 +82,17 @@ fn run() -> anyhow::Result<ExitCode> {
         output_dir: rec_dir.clone(),
         status_interval_ms: 0,
         ros2,
+        live: donkit_recorder::live::settings::LiveSettings {
+            enabled: cli.live.is_some(),
+            addr: cli.live.clone().unwrap_or_else(|| donkit_recorder::live::settings::LiveSettings::default().addr),
+            ..Default::default()
+        },
         ..RecorderConfig::default()
     };
     let recorder = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None)?)?;
+    if let Some(addr) = recorder.live_addr() {
+        println!("live view: open ws://{addr} in Foxglove (Open connection → Foxglove WebSocket)");
+    }
     let cell_config = SessionSpec::loopback_peer(None, &[port]).build(None)?;
     let mut cell = match style {
         Some(s) => CellPublisher::open_ros2(cell_config, "cell", s)?,
