@@ -69,7 +69,11 @@ fn subscribed(addr: SocketAddr, topics: &[&str]) -> LiveClient {
         if topics.iter().all(|t| c.channels().values().any(|x| x == t)) && !c.channels().is_empty() {
             return c;
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "{topics:?} not advertised in 30 s; advertised: {:?}", c.channels());
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{topics:?} not advertised in 30 s; advertised: {:?}",
+            c.channels()
+        );
         c.next_event().unwrap();
     }
 }

@@ -584,20 +584,11 @@ impl McapFile {
 
 /// blake3 and size of a file, streamed.
 pub fn hash_file(path: &Path) -> Result<(u64, String), InputError> {
-    let io = |source| InputError::Io { path: path.to_owned(), source };
-    let mut f = File::open(path).map_err(io)?;
-    let mut h = blake3::Hasher::new();
-    let mut buf = vec![0u8; 1 << 20];
-    let mut n = 0u64;
-    loop {
-        let k = f.read(&mut buf).map_err(io)?;
-        if k == 0 {
-            break;
-        }
-        n += k as u64;
-        h.update(&buf[..k]);
-    }
-    Ok((n, h.finalize().to_hex().to_string()))
+    // One hasher for inputs and outputs: the format crate's.
+    donkit_format::read::hash_file(path).map_err(|e| match e {
+        donkit_format::read::ReadError::Io { path, source } => InputError::Io { path, source },
+        other => InputError::Io { path: path.to_owned(), source: std::io::Error::other(other.to_string()) },
+    })
 }
 
 #[cfg(test)]

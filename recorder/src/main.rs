@@ -277,7 +277,9 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
-            tracing::error!("{e:#}");
+            // Straight to stderr: the log writer's thread may not get to run
+            // again before the process exits.
+            eprintln!("recorder: error: {e:#}");
             ExitCode::from(1)
         }
     }

@@ -291,10 +291,10 @@ impl LiveReaders {
                             msgs += 1;
                             bytes += payload.len() as u64;
                         }
-                        Ok(Event::Closed) => break,
                         Ok(Event::Control(_)) => {}
-                        Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
-                        Err(_) => break,
+                        Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                        }
+                        Ok(Event::Closed) | Err(_) => break,
                     }
                 }
                 (msgs, bytes)

@@ -72,7 +72,7 @@ impl Default for LiveSettings {
             image_max_width: 640,
             topics: BTreeMap::new(),
             queue_bytes: 32 << 20,
-            client_backlog: 256,
+            client_backlog: 64,
             max_clients: 4,
             stall_timeout_ms: 5000,
             handshake_timeout_ms: 5000,
