@@ -18,7 +18,7 @@
 use donkit_recorder::config::{OverflowPolicy, RecorderConfig};
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::live::settings::LiveSettings;
-use donkit_recorder::ros2::{Ros2Settings, Ros2Source, Ros2Style};
+use donkit_recorder::ros2::{Ros2Settings, Ros2Style};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::meta::SceneKind;
@@ -129,13 +129,7 @@ fn live_run(style: Option<Ros2Style>, topics: &Topics) {
     let dir = tempfile::tempdir().unwrap();
     let live =
         LiveSettings { image_max_width: 80, image_rate_hz: 5.0, status_interval_ms: 200, ..LiveSettings::default() };
-    let ros2 = Ros2Settings {
-        msg_path: Vec::new(),
-        source: style
-            .map(|style| Ros2Source { style, domain: 0, namespace: String::new(), topics: vec!["**".into()] })
-            .into_iter()
-            .collect(),
-    };
+    let ros2 = Ros2Settings::all_topics(style);
     let (rec, port, addr) = recorder_with(dir.path(), live, ros2);
 
     let settings = cell_settings(160, 120);

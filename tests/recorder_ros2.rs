@@ -143,13 +143,7 @@ fn pipeline(style: Option<Ros2Style>, out: &std::path::Path) -> std::collections
         name: "pipe".into(),
         output_dir: rec_dir.clone(),
         status_interval_ms: 0,
-        ros2: Ros2Settings {
-            msg_path: Vec::new(),
-            source: style
-                .map(|style| Ros2Source { style, domain: 0, namespace: String::new(), topics: vec!["**".into()] })
-                .into_iter()
-                .collect(),
-        },
+        ros2: Ros2Settings::all_topics(style),
         ..RecorderConfig::default()
     };
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();

@@ -57,6 +57,21 @@ pub struct Ros2Settings {
     pub source: Vec<Ros2Source>,
 }
 
+impl Ros2Settings {
+    /// One source of `style` (domain 0, no namespace) taking every topic, or
+    /// none: how the demo and the tests run the simulated cell.
+    #[must_use]
+    pub fn all_topics(style: Option<Ros2Style>) -> Self {
+        Self {
+            msg_path: Vec::new(),
+            source: style
+                .map(|style| Ros2Source { style, domain: 0, namespace: String::new(), topics: vec!["**".into()] })
+                .into_iter()
+                .collect(),
+        }
+    }
+}
+
 /// True when `topic` is one of `patterns`.
 #[must_use]
 pub fn wanted(patterns: &[String], topic: &str) -> bool {

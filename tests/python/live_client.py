@@ -38,6 +38,32 @@ def stamp_ns(msg):
     return None if ts is None else ts.seconds * 1_000_000_000 + ts.nanos
 
 
+def note_message(t, m, kind, recv_ns):
+    """Latency from the message's own stamp, image sizes, transform frames and
+    calibration of a decoded protobuf or CDR message, into the topic's report."""
+    if kind == "protobuf":
+        s = stamp_ns(m)
+        frame = lambda x: x.parent_frame_id  # noqa: E731
+    else:
+        hdr = getattr(m, "header", None)
+        if hdr is None and getattr(m, "transforms", None):
+            hdr = m.transforms[0].header
+        s = None if hdr is None else hdr.stamp.sec * 1_000_000_000 + hdr.stamp.nanosec
+        frame = lambda x: x.header.frame_id  # noqa: E731
+    if s is not None:
+        t["max_latency_ms"] = max(t["max_latency_ms"], (recv_ns - s) / 1e6)
+    if hasattr(m, "step") and hasattr(m, "data"):
+        size = [m.width, m.height, m.encoding, m.step, len(m.data)]
+        if size not in t["sizes"]:
+            t["sizes"].append(size)
+    if hasattr(m, "transforms"):
+        t["frames"] = sorted({f"{frame(x)}->{x.child_frame_id}" for x in m.transforms})
+    k = getattr(m, "K", None) or getattr(m, "k", None)
+    if k is not None and hasattr(m, "distortion_model"):
+        t["k"] = list(k)
+        t["calib_size"] = [m.width, m.height]
+
+
 def main():
     addr, seconds = sys.argv[1], float(sys.argv[2])
     channels, decoders, topics, schemas, errors = {}, {}, {}, {}, []
@@ -110,35 +136,8 @@ def main():
                 continue
             t["decoded"] += 1
             t["max_log_latency_ms"] = max(t["max_log_latency_ms"], (recv_ns - log_time) / 1e6)
-            if kind == "protobuf":
-                s = stamp_ns(m)
-                if s is not None:
-                    t["max_latency_ms"] = max(t["max_latency_ms"], (recv_ns - s) / 1e6)
-                if hasattr(m, "width") and hasattr(m, "data"):
-                    size = [m.width, m.height, m.encoding, m.step, len(m.data)]
-                    if size not in t["sizes"]:
-                        t["sizes"].append(size)
-                if hasattr(m, "transforms"):
-                    t["frames"] = sorted({f"{x.parent_frame_id}->{x.child_frame_id}" for x in m.transforms})
-                if hasattr(m, "K") or hasattr(m, "k"):
-                    t["k"] = list(m.K if hasattr(m, "K") else m.k)
-                    t["calib_size"] = [m.width, m.height]
-            elif kind == "cdr":
-                hdr = getattr(m, "header", None)
-                if hdr is None and getattr(m, "transforms", None):
-                    hdr = m.transforms[0].header
-                if hdr is not None:
-                    s = hdr.stamp.sec * 1_000_000_000 + hdr.stamp.nanosec
-                    t["max_latency_ms"] = max(t["max_latency_ms"], (recv_ns - s) / 1e6)
-                if hasattr(m, "step") and hasattr(m, "data"):
-                    size = [m.width, m.height, m.encoding, m.step, len(m.data)]
-                    if size not in t["sizes"]:
-                        t["sizes"].append(size)
-                if hasattr(m, "transforms"):
-                    t["frames"] = sorted({f"{x.header.frame_id}->{x.child_frame_id}" for x in m.transforms})
-                if hasattr(m, "k") and hasattr(m, "distortion_model"):
-                    t["k"] = list(m.k)
-                    t["calib_size"] = [m.width, m.height]
+            if kind in ("protobuf", "cdr"):
+                note_message(t, m, kind, recv_ns)
             elif kind == "json":
                 t["last"] = {k: m.get(k) for k in ("name", "state", "errors", "live")}
                 t["scene"] = (m.get("scene") or {}).get("id")

@@ -277,7 +277,9 @@ impl LiveReaders {
             let mut c = loop {
                 match LiveClient::connect(addr, Duration::from_secs(2)) {
                     Ok(c) => break c,
-                    Err(e) if t0.elapsed() > Duration::from_secs(20) => anyhow::bail!("live view at {addr}: {e}"),
+                    Err(e) if t0.elapsed() > Duration::from_secs(20) => {
+                        anyhow::bail!("live view at {addr}: {e} (is the recorder built with --features live?)")
+                    }
                     Err(_) => std::thread::sleep(Duration::from_millis(50)),
                 }
             };

@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Parser;
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::Recorder;
-use donkit_recorder::ros2::{Ros2Settings, Ros2Source, Ros2Style};
+use donkit_recorder::ros2::{Ros2Settings, Ros2Style};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_sim::cell::{CellSettings, SimScene};
 use donkit_tools::cell::{CellPublisher, PublishOptions};
@@ -70,13 +70,7 @@ fn run() -> anyhow::Result<ExitCode> {
     // The recorder listens on a free loopback port; the cell connects to it.
     let port = free_port();
     let style = cli.ros2.map(Ros2Style::from);
-    let ros2 = Ros2Settings {
-        msg_path: Vec::new(),
-        source: style
-            .map(|style| Ros2Source { style, domain: 0, namespace: String::new(), topics: vec!["**".into()] })
-            .into_iter()
-            .collect(),
-    };
+    let ros2 = Ros2Settings::all_topics(style);
     let cfg = RecorderConfig {
         name: "demo".into(),
         output_dir: rec_dir.clone(),
