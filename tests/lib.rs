@@ -272,6 +272,18 @@ pub mod damage {
 /// If the simulator or the pipeline fails.
 #[must_use]
 pub fn small_dataset(root: &Path) -> (PathBuf, PathBuf) {
+    small_dataset_with(root, |_| {})
+}
+
+/// [`small_dataset`] with its settings changed by `adjust` first.
+///
+/// # Panics
+/// If the simulator or the pipeline fails.
+#[must_use]
+pub fn small_dataset_with(
+    root: &Path,
+    adjust: impl FnOnce(&mut donkit_preprocess::settings::ShardSettings),
+) -> (PathBuf, PathBuf) {
     use donkit_schemas::calib::Intrinsics;
     use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
     use donkit_sim::mcap_out::{write_scene, McapOptions};
@@ -288,12 +300,13 @@ pub fn small_dataset(root: &Path) -> (PathBuf, PathBuf) {
     ] {
         write_scene(&SimScene::new(&s, &spec), &rec.join(format!("{}.mcap", spec.id)), McapOptions::default()).unwrap();
     }
-    let settings: donkit_preprocess::settings::ShardSettings = serde_json::from_str(
+    let mut settings: donkit_preprocess::settings::ShardSettings = serde_json::from_str(
         r#"{"pairs": {"fixed": 2}, "correspondences": 16, "samples_per_shard": 2, "folds": 3,
             "tables": {"geometric_pairs": 6, "geometric_correspondences": 8, "match_pairs": 6, "match_keypoints": 8,
                        "min_baseline_m": 0.0005, "min_rotation_deg": 0.05}}"#,
     )
     .unwrap();
+    adjust(&mut settings);
     let out = root.join("ds");
     donkit_preprocess::dataset::run(&donkit_preprocess::dataset::RunOptions {
         inputs: vec![rec.clone()],

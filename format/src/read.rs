@@ -192,6 +192,67 @@ impl Dataset {
     }
 }
 
+/// A shard opened for reading members in any order: its headers walked
+/// once (checked), each member then read by seeking to it.
+#[derive(Debug)]
+pub struct Shard {
+    path: PathBuf,
+    file: std::fs::File,
+    members: Vec<tar::MemberAt>,
+}
+
+impl Shard {
+    /// Open the ustar file `path` and index its members.
+    pub fn open(path: &Path) -> Result<Self, ReadError> {
+        let io = |source| ReadError::Io { path: path.to_owned(), source };
+        let mut file = std::fs::File::open(path).map_err(io)?;
+        let len = file.metadata().map_err(io)?.len();
+        let members =
+            tar::members(&mut file, len).map_err(|source| ReadError::Tar { path: path.to_owned(), source })?;
+        Ok(Self { path: path.to_owned(), file, members })
+    }
+
+    /// The shard's path.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Every member, in file order.
+    #[must_use]
+    pub fn members(&self) -> &[tar::MemberAt] {
+        &self.members
+    }
+
+    /// The sample keys, in file order, each once.
+    #[must_use]
+    pub fn keys(&self) -> Vec<String> {
+        let mut keys: Vec<String> = Vec::new();
+        for m in &self.members {
+            if let Some((k, _)) = tar::split_member(&m.name) {
+                if keys.last().is_none_or(|l| l != k) {
+                    keys.push(k.to_owned());
+                }
+            }
+        }
+        keys
+    }
+
+    /// Member `name`'s bytes; None when the shard has no such member.
+    pub fn read(&mut self, name: &str) -> Result<Option<Vec<u8>>, ReadError> {
+        let Some(m) = self.members.iter().find(|m| m.name == name) else { return Ok(None) };
+        tar::read_member(&mut self.file, m)
+            .map(Some)
+            .map_err(|source| ReadError::Tar { path: self.path.clone(), source })
+    }
+
+    /// Member `name`'s bytes, or a [`ReadError::Content`] naming it.
+    pub fn require(&mut self, name: &str) -> Result<Vec<u8>, ReadError> {
+        self.read(name)?
+            .ok_or_else(|| ReadError::Content { path: self.path.clone(), reason: format!("no member `{name}`") })
+    }
+}
+
 /// Read a match table file.
 pub fn read_match_table(path: &Path) -> Result<MatchTable, ReadError> {
     MatchTable::from_npz(&read_file(path)?).map_err(|source| ReadError::Npy { path: path.to_owned(), source })

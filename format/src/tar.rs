@@ -328,21 +328,32 @@ impl<R: Read> Iterator for TarReader<R> {
     }
 }
 
-/// Find member `name` in a seekable ustar stream of `len` bytes, seeking
-/// over the others (headers checked as they pass). None when the archive
-/// ends without it.
-pub fn find_member<R: Read + Seek>(r: &mut R, len: u64, name: &str) -> Result<Option<Vec<u8>>, TarReadError> {
-    let mut at = 0u64;
-    loop {
-        let mut h = [0u8; 512];
-        r.seek(SeekFrom::Start(at)).map_err(|source| TarReadError::Io { offset: at, source })?;
-        let n = read_full(r, &mut h).map_err(|source| TarReadError::Io { offset: at, source })?;
-        if n < 512 {
-            return Err(TarReadError::Truncated { offset: at + n as u64, reason: "inside a header".into() });
-        }
-        let Some(m) = parse_header(&h, at)? else { return Ok(None) };
-        let data_at = at + BLOCK;
-        let end = data_at.checked_add(m.size).filter(|&e| e <= len).ok_or_else(|| TarReadError::Truncated {
+/// Where one member's data lies in a seekable ustar stream.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MemberAt {
+    /// Member name.
+    pub name: String,
+    /// Offset of its header.
+    pub header_offset: u64,
+    /// Offset of its data.
+    pub data_offset: u64,
+    /// Data size.
+    pub size: u64,
+}
+
+/// The member whose header is at `at`, its size checked against `len`;
+/// None at the end-of-archive marker.
+fn member_at<R: Read + Seek>(r: &mut R, len: u64, at: u64) -> Result<Option<MemberAt>, TarReadError> {
+    let mut h = [0u8; 512];
+    r.seek(SeekFrom::Start(at)).map_err(|source| TarReadError::Io { offset: at, source })?;
+    let n = read_full(r, &mut h).map_err(|source| TarReadError::Io { offset: at, source })?;
+    if n < 512 {
+        return Err(TarReadError::Truncated { offset: at + n as u64, reason: "inside a header".into() });
+    }
+    let Some(m) = parse_header(&h, at)? else { return Ok(None) };
+    let data_at = at + BLOCK;
+    if data_at.checked_add(m.size).is_none_or(|e| e > len) {
+        return Err(TarReadError::Truncated {
             offset: data_at,
             reason: format!(
                 "member `{}` says {} bytes but {} are left in the file",
@@ -350,19 +361,47 @@ pub fn find_member<R: Read + Seek>(r: &mut R, len: u64, name: &str) -> Result<Op
                 m.size,
                 len - data_at.min(len)
             ),
-        })?;
-        if m.name == name {
-            let mut data = Vec::new();
-            let got =
-                r.take(m.size).read_to_end(&mut data).map_err(|source| TarReadError::Io { offset: data_at, source })?
-                    as u64;
-            if got < m.size {
-                return Err(TarReadError::Truncated { offset: data_at + got, reason: format!("member `{name}`") });
-            }
-            return Ok(Some(data));
-        }
-        at = end + padding(m.size);
+        });
     }
+    Ok(Some(MemberAt { name: m.name, header_offset: at, data_offset: data_at, size: m.size }))
+}
+
+/// Read the data of `m` (found by [`members`] or [`find_member`]'s walk).
+pub fn read_member<R: Read + Seek>(r: &mut R, m: &MemberAt) -> Result<Vec<u8>, TarReadError> {
+    let io = |source| TarReadError::Io { offset: m.data_offset, source };
+    r.seek(SeekFrom::Start(m.data_offset)).map_err(io)?;
+    let mut data = Vec::new();
+    let got = r.take(m.size).read_to_end(&mut data).map_err(io)? as u64;
+    if got < m.size {
+        return Err(TarReadError::Truncated { offset: m.data_offset + got, reason: format!("member `{}`", m.name) });
+    }
+    Ok(data)
+}
+
+/// Every member of a seekable ustar stream of `len` bytes, in order, by
+/// reading only the headers (each checked; sizes bounded by `len`).
+pub fn members<R: Read + Seek>(r: &mut R, len: u64) -> Result<Vec<MemberAt>, TarReadError> {
+    let mut out = Vec::new();
+    let mut at = 0u64;
+    while let Some(m) = member_at(r, len, at)? {
+        at = m.data_offset + m.size + padding(m.size);
+        out.push(m);
+    }
+    Ok(out)
+}
+
+/// Find member `name` in a seekable ustar stream of `len` bytes, seeking
+/// over the others (headers checked as they pass). None when the archive
+/// ends without it.
+pub fn find_member<R: Read + Seek>(r: &mut R, len: u64, name: &str) -> Result<Option<Vec<u8>>, TarReadError> {
+    let mut at = 0u64;
+    while let Some(m) = member_at(r, len, at)? {
+        if m.name == name {
+            return read_member(r, &m).map(Some);
+        }
+        at = m.data_offset + m.size + padding(m.size);
+    }
+    Ok(None)
 }
 
 /// Split a WebDataset member name into (key, suffix) at the first dot of
@@ -418,6 +457,13 @@ mod tests {
         assert_eq!(find_member(&mut c, v.len() as u64, "s-000001.depth.npy").unwrap().unwrap(), b"abc");
         assert!(find_member(&mut c, v.len() as u64, "nope").unwrap().is_none());
         assert_eq!(split_member("shards/s-000001.depth.npy"), Some(("s-000001", "depth.npy")));
+        let all = members(&mut c, v.len() as u64).unwrap();
+        let names: Vec<&str> = all.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(names, ["s-000000.meta.json", "s-000001.meta.json", "s-000001.depth.npy"]);
+        assert_eq!((all[2].header_offset, all[2].data_offset, all[2].size), (2560, 3072, 3));
+        assert_eq!(read_member(&mut c, &all[1]).unwrap(), vec![b'x'; 700]);
+        // A member that claims more bytes than the file has is refused by the walk.
+        assert!(members(&mut std::io::Cursor::new(&v[..3000]), 3000).is_err());
     }
 
     #[test]

@@ -37,6 +37,23 @@ impl PairRng {
         Self(ChaCha12Rng::from_seed(*h.finalize().as_bytes()))
     }
 
+    /// The generator of a *fresh* pair (the Python package's `fresh=True`):
+    /// blake3("donkit-fresh-v1" ‖ seed ‖ epoch ‖ scene ‖ frame hash ‖ pair), so an
+    /// epoch's draws depend on nothing but these, and differ from the stored
+    /// pairs and from every other epoch's.
+    #[must_use]
+    pub fn fresh(seed: u64, epoch: u64, scene: &str, frame_hash: &[u8; 32], pair: u32) -> Self {
+        let mut h = blake3::Hasher::new();
+        h.update(b"donkit-fresh-v1");
+        h.update(&seed.to_le_bytes());
+        h.update(&epoch.to_le_bytes());
+        h.update(&(scene.len() as u64).to_le_bytes());
+        h.update(scene.as_bytes());
+        h.update(frame_hash);
+        h.update(&pair.to_le_bytes());
+        Self(ChaCha12Rng::from_seed(*h.finalize().as_bytes()))
+    }
+
     /// A generator from a raw 32-byte key (tests).
     #[must_use]
     pub fn from_key(key: [u8; 32]) -> Self {
@@ -92,6 +109,10 @@ mod tests {
         assert_ne!(PairRng::new(1, "s", &h, 3).unit().to_bits(), PairRng::new(1, "s", &h, 4).unit().to_bits());
         assert_ne!(PairRng::new(1, "s", &h, 3).unit().to_bits(), PairRng::new(1, "t", &h, 3).unit().to_bits());
         assert_ne!(PairRng::new(2, "s", &h, 3).unit().to_bits(), PairRng::new(1, "s", &h, 3).unit().to_bits());
+        let fresh = |epoch| PairRng::fresh(1, epoch, "s", &h, 3).unit().to_bits();
+        assert_eq!(fresh(0), fresh(0));
+        assert_ne!(fresh(0), fresh(1));
+        assert_ne!(fresh(0), PairRng::new(1, "s", &h, 3).unit().to_bits(), "fresh draws are not the stored ones");
     }
 
     #[test]

@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""Rendered pairs per second through torch's DataLoader, against the
+README's torchvision replay of aug.json, measured in the same run.
+
+Needs torch and torchvision (never in CI: run it in a venv of your own):
+
+    python -m venv /work/tv-venv && /work/tv-venv/bin/pip install torch torchvision pillow ./python
+    /work/tv-venv/bin/python python/bench/bench_loader.py out/demo/dataset --pairs 600
+
+Prints JSON: pairs/s for donkit (fresh draws and stored replay) with 1 and
+2 workers, and for the torchvision replay in one process; and the ratios.
+"""
+import argparse
+import io
+import json
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+import torchvision
+import torchvision.transforms.functional as F
+from torch.utils.data import DataLoader
+from torchvision.io import decode_image
+from torchvision.transforms import InterpolationMode as IM
+
+import donkit
+
+
+def replay(img, v):  # the README's replay of one view from its aug.json entry
+    j = v["jitter"]
+    if j["applied"]:
+        ops = [lambda x: F.adjust_brightness(x, j["brightness"]), lambda x: F.adjust_contrast(x, j["contrast"]),
+               lambda x: F.adjust_saturation(x, j["saturation"]), lambda x: F.adjust_hue(x, j["hue"])]
+        for op in j["order"]:
+            img = ops[op](img)
+    a, p, c = v["affine"], v["perspective"], v["crop"]
+    if a["applied"]:
+        img = F.affine(img, a["angle"], a["translate"], a["scale"], a["shear"], IM.BILINEAR, fill=0)
+    if p["applied"]:
+        img = F.perspective(img, p["startpoints"], p["endpoints"], IM.BILINEAR, fill=0)
+    if c["applied"]:
+        img = F.resized_crop(img, c["top"], c["left"], c["height"], c["width"], c["size"], IM.BILINEAR)
+    elif list(c["size"]) != list(img.shape[-2:]):
+        img = F.resize(img, c["size"], IM.BILINEAR)
+    return img
+
+
+def torchvision_rate(root, shard, pairs):
+    """The README's loop in one process: webdataset-style decode, then both views replayed."""
+    import tarfile
+
+    samples = {}
+    with tarfile.open(os.path.join(root, shard)) as tf:
+        for m in tf.getmembers():
+            key, suffix = m.name.split(".", 1)
+            if suffix in ("rgb.png", "aug.json", "corr.npy"):
+                samples.setdefault(key, {})[suffix] = tf.extractfile(m).read()
+    keys = sorted(samples)
+    done, t = 0, time.perf_counter()
+    while done < pairs:
+        s = samples[keys[done % len(keys)]]
+        corr = np.load(io.BytesIO(s["corr.npy"]), allow_pickle=False)
+        aug = json.loads(s["aug.json"])
+        img = decode_image(torch.frombuffer(bytearray(s["rgb.png"]), dtype=torch.uint8)).float() / 255
+        p = done % len(aug)
+        v1, v2 = replay(img, aug[p]["view1"]), replay(img, aug[p]["view2"])
+        _ = (v1, v2, torch.from_numpy(corr[p, : aug[p]["count"]]))
+        done += 1
+    return done / (time.perf_counter() - t)
+
+
+def donkit_rate(root, fold, workers, pairs, fresh, batch):
+    ds = donkit.SyntheticPairs(root, fold=fold, split="train", fresh=fresh, seed=1)
+    dl = DataLoader(ds, batch_size=batch, num_workers=workers, persistent_workers=False, prefetch_factor=4)
+    done, t, first = 0, None, None
+    for b in dl:
+        if t is None:  # the first batch includes the workers' start
+            t, first = time.perf_counter(), b["view1"].shape[0]
+            continue
+        done += b["view1"].shape[0]
+        if done >= pairs:
+            break
+    assert b["corr"].shape[-2:] == (2048, 4) and b["view1"].shape[1:] == (480, 640, 3), (b["corr"].shape, b["view1"].shape)
+    return done / (time.perf_counter() - t)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dataset")
+    ap.add_argument("--fold", type=int, default=0)
+    ap.add_argument("--pairs", type=int, default=600)
+    ap.add_argument("--tv-pairs", type=int, default=40)
+    ap.add_argument("--batch", type=int, default=8)
+    a = ap.parse_args()
+    torch.set_num_threads(1)  # one core per process, as in the DataLoader workers
+    folds = json.load(open(os.path.join(a.dataset, "folds.json")))
+    shard = folds["folds"][a.fold]["shards"]["train"][0]
+    out = {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+        "torch": torch.__version__,
+        "torchvision": torchvision.__version__,
+        "size": [480, 640],
+        "correspondences": 2048,
+    }
+    tv = torchvision_rate(a.dataset, shard, a.tv_pairs)
+    out["torchvision_replay_pairs_per_s"] = round(tv, 2)
+    for fresh in (True, False):
+        name = "fresh" if fresh else "replay"
+        for w in (1, 2):
+            r = donkit_rate(a.dataset, a.fold, w, a.pairs, fresh, a.batch)
+            out[f"donkit_{name}_{w}_workers_pairs_per_s"] = round(r, 1)
+        out[f"donkit_{name}_vs_torchvision"] = round(out[f"donkit_{name}_1_workers_pairs_per_s"] / tv, 1)
+        out[f"donkit_{name}_2_vs_1_workers"] = round(
+            out[f"donkit_{name}_2_workers_pairs_per_s"] / out[f"donkit_{name}_1_workers_pairs_per_s"], 2
+        )
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,280 @@
+//! `donkit._native`: the Rust side of the Python package `donkit`. It owns
+//! the binding only: datasets are read through `donkit-format`, views are
+//! rendered by `donkit-preprocess`'s renderer (the one of `preprocess
+//! --render-views`, so views are byte-identical for the same parameters),
+//! and the evaluation is `donkit-dataset-tools`' (the `evaluate` binary's
+//! figures). It must not depend on zenoh or the recorder (it runs on
+//! training machines; `.ci/invariants` checks it with `cargo tree`), and it
+//! starts no thread before a DataLoader forks its workers: a stream is made
+//! in the worker, and the evaluation runs in a pool of its own that ends
+//! with the call.
+//!
+//! The planning and iteration are plain Rust ([`plan`], [`stream`]), usable
+//! without Python:
+//!
+//! ```no_run
+//! use _native::plan::{Kind, Split};
+//! use _native::stream::{Stream, StreamOptions};
+//!
+//! let opts = StreamOptions {
+//!     kind: Kind::Synthetic,
+//!     split: Split::Fold { fold: 0, role: "train".into() },
+//!     size: None,
+//!     fresh: true,
+//!     seed: 7,
+//!     epoch: 0,
+//!     shuffle: true,
+//!     buffer: 8,
+//!     rank: (0, 1),
+//!     worker: (0, 1),
+//! };
+//! let mut s = Stream::new(std::path::Path::new("out/demo/dataset"), opts)?;
+//! while let Some(item) = s.next_item()? {
+//!     assert_eq!(item.view1.len(), item.size1[0] as usize * item.size1[1] as usize * 3);
+//! }
+//! # Ok::<(), _native::stream::StreamError>(())
+//! ```
+
+#![allow(clippy::needless_pass_by_value, reason = "PyO3 extracts the arguments of Python functions as owned values")]
+
+pub mod plan;
+pub mod stream;
+
+use numpy::{PyArray1, PyArrayMethods};
+use plan::{Kind, Split};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use stream::{Stream, StreamError, StreamOptions};
+
+pyo3::create_exception!(
+    _native,
+    DatasetError,
+    PyValueError,
+    "A dataset file that is missing, damaged or contradicts the options; `path` names it and the message says where in it."
+);
+
+/// A Python exception for an error of the Rust side, with `path` set.
+fn dataset_error(py: Python<'_>, message: String, path: &Path) -> PyErr {
+    let err = DatasetError::new_err(message);
+    // Setting an attribute on a fresh exception instance cannot fail in practice;
+    // if it does, the message still names the file.
+    let _ = err.value(py).setattr("path", path.display().to_string());
+    err
+}
+
+fn stream_error(py: Python<'_>, e: &StreamError) -> PyErr {
+    dataset_error(py, e.to_string(), e.path())
+}
+
+fn array<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+    // `from_vec` hands the vector's memory to numpy: no copy.
+    Ok(PyArray1::from_vec(py, v).reshape(shape)?.into_any())
+}
+
+fn split_of(fold: Option<u32>, split: &str) -> PyResult<Split> {
+    match (fold, split) {
+        (_, "all") => Ok(Split::All),
+        (Some(fold), role @ ("train" | "val" | "test")) => Ok(Split::Fold { fold, role: role.to_owned() }),
+        (None, "train" | "val" | "test") => {
+            Err(PyValueError::new_err(format!("split={split:?} needs fold=k (a fold of folds.json), or split=\"all\"")))
+        }
+        (_, other) => {
+            Err(PyValueError::new_err(format!("split={other:?}: want \"train\", \"val\", \"test\" or \"all\"")))
+        }
+    }
+}
+
+/// One consumer's epoch of pairs (the iterator under `donkit.SyntheticPairs`
+/// and `donkit.GeometricPairs`).
+#[pyclass(module = "donkit._native")]
+struct PairStream {
+    inner: Mutex<Stream>,
+}
+
+#[pymethods]
+impl PairStream {
+    #[new]
+    #[pyo3(signature = (dataset, kind, fold, split, size, fresh, seed, epoch, shuffle, buffer, rank, worker))]
+    #[allow(clippy::too_many_arguments, reason = "mirrors the Python constructor's keyword arguments")]
+    fn new(
+        py: Python<'_>,
+        dataset: PathBuf,
+        kind: &str,
+        fold: Option<u32>,
+        split: &str,
+        size: Option<(u32, u32)>,
+        fresh: bool,
+        seed: u64,
+        epoch: u64,
+        shuffle: bool,
+        buffer: usize,
+        rank: (usize, usize),
+        worker: (usize, usize),
+    ) -> PyResult<Self> {
+        let kind = match kind {
+            "synthetic" => Kind::Synthetic,
+            "geometric" => Kind::Geometric,
+            other => return Err(PyValueError::new_err(format!("kind {other:?}: want \"synthetic\" or \"geometric\""))),
+        };
+        let opts = StreamOptions {
+            kind,
+            split: split_of(fold, split)?,
+            size: size.map(|(h, w)| [h, w]),
+            fresh,
+            seed,
+            epoch,
+            shuffle,
+            buffer,
+            rank,
+            worker,
+        };
+        let s = py.detach(|| Stream::new(&dataset, opts)).map_err(|e| stream_error(py, &e))?;
+        Ok(Self { inner: Mutex::new(s) })
+    }
+
+    /// Items this consumer serves in the epoch.
+    fn __len__(&self) -> usize {
+        self.inner.lock().map_or(0, |s| s.len())
+    }
+
+    /// Units (frames or geometric pairs) of the whole epoch, every consumer.
+    fn epoch_units(&self) -> usize {
+        self.inner.lock().map_or(0, |s| s.epoch_units())
+    }
+
+    fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
+        slf
+    }
+
+    fn __next__<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let next = py.detach(|| {
+            let mut s = self.inner.lock().map_err(|_| None)?;
+            s.next_item().map_err(Some)
+        });
+        let item = match next {
+            Ok(Some(item)) => item,
+            Ok(None) => return Ok(None),
+            Err(Some(e)) => return Err(stream_error(py, &e)),
+            Err(None) => return Err(PyValueError::new_err("the stream failed earlier in another thread")),
+        };
+        let d = PyDict::new(py);
+        let [w1, h1] = item.size1;
+        let [w2, h2] = item.size2;
+        d.set_item("view1", array(py, item.view1, &[h1 as usize, w1 as usize, 3])?)?;
+        d.set_item("view2", array(py, item.view2, &[h2 as usize, w2 as usize, 3])?)?;
+        d.set_item("corr", array(py, item.corr, &[item.rows, 4])?)?;
+        d.set_item("count", item.count)?;
+        d.set_item("key", item.key)?;
+        d.set_item("key_b", item.key_b)?;
+        d.set_item("scene", item.scene)?;
+        d.set_item("pair", item.pair)?;
+        d.set_item("frames", (item.frames[0], item.frames[1]))?;
+        Ok(Some(d))
+    }
+}
+
+/// The match table of `scene` (of `role` in fold `fold` when given) as a
+/// dict of arrays: `frame_a`, `frame_b` (M,), `uv_a`, `uv_b` (M, K, 2),
+/// `z_a`, `z_b`, `valid` (M, K), `motion` (M, 3); and its `path`.
+#[pyfunction]
+#[pyo3(signature = (dataset, scene, fold=None, role="test"))]
+fn match_table<'py>(
+    py: Python<'py>,
+    dataset: PathBuf,
+    scene: &str,
+    fold: Option<u32>,
+    role: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    let ds = donkit_format::read::Dataset::open(&dataset).map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
+    let folds = ds.folds().map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
+    let entry = match (fold, &folds) {
+        (None, _) => None,
+        (Some(f), Some(doc)) => Some(doc.folds.iter().find(|e| e.fold == f).ok_or_else(|| {
+            dataset_error(py, format!("no fold {f} (the dataset has {})", doc.folds.len()), &ds.path("folds.json"))
+        })?),
+        (Some(_), None) => {
+            return Err(dataset_error(py, "the dataset has no folds".into(), &ds.path("folds.json")));
+        }
+    };
+    let path = donkit_dataset_tools::eval::data::table_path(&dataset, entry, role, scene);
+    let t = py
+        .detach(|| donkit_format::read::read_match_table(&path))
+        .map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
+    let (m, k) = (t.pairs(), t.keypoints);
+    let d = PyDict::new(py);
+    d.set_item("path", path.display().to_string())?;
+    d.set_item("frame_a", array(py, t.frame_a, &[m])?)?;
+    d.set_item("frame_b", array(py, t.frame_b, &[m])?)?;
+    d.set_item("uv_a", array(py, t.uv_a, &[m, k, 2])?)?;
+    d.set_item("uv_b", array(py, t.uv_b, &[m, k, 2])?)?;
+    d.set_item("z_a", array(py, t.z_a, &[m, k])?)?;
+    d.set_item("z_b", array(py, t.z_b, &[m, k])?)?;
+    d.set_item("valid", array(py, t.valid, &[m, k])?)?;
+    d.set_item("motion", array(py, t.motion.into_iter().flatten().collect(), &[m, 3])?)?;
+    Ok(d)
+}
+
+/// The `evaluate` binary's report (its `--json`), as a JSON string.
+#[pyfunction]
+#[pyo3(signature = (dataset, source, path=None, folds=None, val=false, scenes=None, round_truth=false, seed=0, threads=0))]
+#[allow(clippy::too_many_arguments, reason = "mirrors the evaluate binary's options")]
+fn evaluate_json(
+    py: Python<'_>,
+    dataset: PathBuf,
+    source: &str,
+    path: Option<PathBuf>,
+    folds: Option<Vec<u32>>,
+    val: bool,
+    scenes: Option<Vec<String>>,
+    round_truth: bool,
+    seed: u64,
+    threads: usize,
+) -> PyResult<String> {
+    use donkit_dataset_tools::eval::{self, EvalOptions, Role, Selection, Source};
+    let need_path = |what: &str| {
+        path.clone().ok_or_else(|| PyValueError::new_err(format!("source {what:?} needs a directory (path=)")))
+    };
+    let source = match source {
+        "predictions" => Source::Predictions(need_path(source)?),
+        "descriptors" => Source::Descriptors(need_path(source)?),
+        "patch" => Source::Patch(eval::baseline::PatchSettings::default()),
+        "random" => Source::Random { seed },
+        "truth" => Source::Truth,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "source {other:?}: want predictions, descriptors, patch, random or truth"
+            )))
+        }
+    };
+    let selection = match scenes {
+        Some(s) => Selection::Scenes(s),
+        None if val || folds.is_some() => {
+            Selection::Folds { role: if val { Role::Val } else { Role::Test }, only: folds }
+        }
+        None => Selection::Auto,
+    };
+    let mut opts = EvalOptions::new(&dataset, source);
+    opts.selection = selection;
+    opts.round_truth = round_truth;
+    let run = || -> Result<String, String> {
+        // A pool of the call's own: no thread outlives it into a later fork.
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| e.to_string())?;
+        let ev = pool.install(|| eval::evaluate(&opts)).map_err(|e| e.to_string())?;
+        serde_json::to_string(&ev.report).map_err(|e| e.to_string())
+    };
+    py.detach(run).map_err(|e| dataset_error(py, e, &dataset))
+}
+
+/// The module.
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PairStream>()?;
+    m.add_function(wrap_pyfunction!(match_table, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;
+    m.add("DatasetError", m.py().get_type::<DatasetError>())?;
+    m.add("FORMAT_VERSION", donkit_format::FORMAT_VERSION)?;
+    Ok(())
+}

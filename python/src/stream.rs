@@ -1,0 +1,452 @@
+//! One consumer's epoch: its slice of the plan, read shard member by
+//! member, shuffled within a bounded buffer, each pair rendered by the
+//! renderer of `preprocess --render-views`.
+//!
+//! Memory is bounded by the buffer: at most `buffer` frames (each its
+//! colour and the renderer's atlas) for synthetic pairs, and a cache of
+//! `buffer` decoded frames for geometric pairs.
+
+use crate::plan::{buffer_rng, FrameRef, Kind, Plan, Split, Unit};
+use donkit_format::layout::{member, member_name};
+use donkit_format::npy::{parse_npy, Dtype};
+use donkit_format::params::PairParams;
+use donkit_format::read::{Dataset, ReadError, Shard};
+use donkit_format::sample::aug_from_json;
+use donkit_format::settings::{AugSettings, ShardSettings};
+use donkit_format::tables::GeometricTable;
+use donkit_preprocess::aug::{sample_pair, ViewGeometry};
+use donkit_preprocess::render::ViewRenderer;
+use donkit_preprocess::rng::PairRng;
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+/// How a stream is set up.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamOptions {
+    /// Synthetic or geometric pairs.
+    pub kind: Kind,
+    /// Which part of the dataset.
+    pub split: Split,
+    /// Output size `[H, W]` of synthetic views (None: as stored).
+    pub size: Option<[u32; 2]>,
+    /// Draw new pairs (synthetic) instead of replaying the stored ones.
+    pub fresh: bool,
+    /// Seed of the fresh draws and of the shuffling.
+    pub seed: u64,
+    /// Epoch.
+    pub epoch: u64,
+    /// Shuffle shards and within the buffer.
+    pub shuffle: bool,
+    /// Frames (synthetic) or pairs (geometric) in the shuffle buffer.
+    pub buffer: usize,
+    /// This rank and the number of ranks.
+    pub rank: (usize, usize),
+    /// This worker of the rank and the rank's number of workers.
+    pub worker: (usize, usize),
+}
+
+/// One item: two images and their correspondences.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Item {
+    /// First image, H×W×3.
+    pub view1: Vec<u8>,
+    /// Its size `[W, H]`.
+    pub size1: [u32; 2],
+    /// Second image.
+    pub view2: Vec<u8>,
+    /// Its size `[W, H]`.
+    pub size2: [u32; 2],
+    /// (N, 4) `u′, v′, u″, v″` idx pixels, NaN past `count`.
+    pub corr: Vec<f32>,
+    /// N.
+    pub rows: usize,
+    /// Valid rows.
+    pub count: usize,
+    /// Sample key (of A for a geometric pair).
+    pub key: String,
+    /// Key of B (geometric pairs; equal to `key` for synthetic ones).
+    pub key_b: String,
+    /// Scene.
+    pub scene: String,
+    /// Pair index: in the frame (synthetic) or in the scene's table (geometric).
+    pub pair: usize,
+    /// Frame indices of the two images.
+    pub frames: [usize; 2],
+}
+
+/// Why an item cannot be made; every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum StreamError {
+    /// A dataset file is missing or damaged.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// A shard member that does not decode.
+    #[error("{}: member `{member}`: {reason}", path.display())]
+    Member {
+        /// The shard.
+        path: PathBuf,
+        /// The member.
+        member: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// Options that contradict the dataset.
+    #[error("{}: {reason}", path.display())]
+    Options {
+        /// The dataset's manifest.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl StreamError {
+    /// The file the error is about.
+    #[must_use]
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Read(e) => e.path(),
+            Self::Member { path, .. } | Self::Options { path, .. } => path,
+        }
+    }
+}
+
+/// A frame read from its shard.
+struct Loaded {
+    frame: usize,
+    width: u32,
+    height: u32,
+    rgb: Vec<u8>,
+    /// Stored pairs (replay).
+    aug: Vec<PairParams>,
+    /// Stored `corr.npy`, (P, N, 6).
+    corr: Vec<f32>,
+    renderer: Option<ViewRenderer>,
+    /// Pairs not yet served.
+    left: Vec<usize>,
+}
+
+/// One consumer's epoch.
+pub struct Stream {
+    ds: Dataset,
+    plan: Plan,
+    settings: ShardSettings,
+    pairs_per_frame: u32,
+    opts: StreamOptions,
+    aug: AugSettings,
+    units: VecDeque<Unit>,
+    rng: PairRng,
+    shard: Option<Shard>,
+    buffer: Vec<Loaded>,
+    geo_buffer: Vec<Unit>,
+    cache: VecDeque<(usize, u32, u32, Vec<u8>)>,
+    /// The geometric tables last read (at most two: a buffer spans a boundary).
+    tables: VecDeque<(usize, GeometricTable)>,
+}
+
+fn bad_member(shard: &Shard, name: &str, reason: String) -> StreamError {
+    StreamError::Member { path: shard.path().to_owned(), member: name.to_owned(), reason }
+}
+
+impl Stream {
+    /// Plan the epoch and take this consumer's slice; nothing is read yet
+    /// beyond the manifest, the folds and the frame (and geometric) tables.
+    pub fn new(root: &Path, opts: StreamOptions) -> Result<Self, StreamError> {
+        let ds = Dataset::open(root)?;
+        let manifest = ds.manifest()?;
+        let options = |reason: String| StreamError::Options { path: ds.path(donkit_format::layout::MANIFEST), reason };
+        for (what, (index, count)) in [("rank", opts.rank), ("worker", opts.worker)] {
+            if count == 0 || index >= count {
+                return Err(options(format!("{what} {index} of {count}: want 0 <= index < count")));
+            }
+        }
+        if opts.kind == Kind::Geometric && opts.fresh {
+            return Err(options("fresh draws are for synthetic pairs; geometric pairs are stored".into()));
+        }
+        let settings = manifest.settings.clone();
+        let mut aug = settings.aug.clone();
+        if opts.fresh {
+            if let Some(size) = opts.size {
+                aug.size = Some(size);
+            }
+        }
+        let plan = Plan::new(&ds, opts.kind, &opts.split)?;
+        let units = plan.slice(opts.seed, opts.epoch, opts.shuffle, opts.rank, opts.worker).into();
+        let rng = buffer_rng(opts.seed, opts.epoch, opts.rank, opts.worker);
+        Ok(Self {
+            ds,
+            plan,
+            settings,
+            pairs_per_frame: manifest.pairs_per_frame,
+            opts,
+            aug,
+            units,
+            rng,
+            shard: None,
+            buffer: Vec::new(),
+            geo_buffer: Vec::new(),
+            cache: VecDeque::new(),
+            tables: VecDeque::new(),
+        })
+    }
+
+    /// Items this consumer serves in the epoch.
+    #[must_use]
+    pub fn len(&self) -> usize {
+        match self.opts.kind {
+            Kind::Synthetic => self.units.len() * self.pairs_per_frame as usize,
+            Kind::Geometric => self.units.len(),
+        }
+    }
+
+    /// Units of the whole epoch (every consumer).
+    #[must_use]
+    pub fn epoch_units(&self) -> usize {
+        self.plan.units()
+    }
+
+    /// True when nothing is left.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.units.is_empty() && self.buffer.is_empty() && self.geo_buffer.is_empty()
+    }
+
+    fn shard(&mut self, rel: &str) -> Result<&mut Shard, StreamError> {
+        let path = self.ds.path(rel);
+        if self.shard.as_ref().is_none_or(|s| s.path() != path) {
+            self.shard = Some(Shard::open(&path)?);
+        }
+        Ok(self.shard.as_mut().expect("just opened"))
+    }
+
+    /// Decode frame `f`'s colour: (width, height, rgb8).
+    fn colour(&mut self, f: usize) -> Result<(u32, u32, Vec<u8>), StreamError> {
+        let fr: FrameRef = self.plan.frames[f].clone();
+        let shard = self.shard(&fr.shard)?;
+        let png = member_name(&fr.key, member::RGB_PNG);
+        let (name, bytes) = if let Some(b) = shard.read(&png)? {
+            (png, b)
+        } else {
+            let jpg = member_name(&fr.key, member::RGB_JPG);
+            let b = shard
+                .read(&jpg)?
+                .ok_or_else(|| bad_member(shard, &png, "no colour member (rgb.png or rgb.jpg)".into()))?;
+            (jpg, b)
+        };
+        let img =
+            image::load_from_memory(&bytes).map_err(|e| bad_member(shard, &name, format!("undecodable image: {e}")))?;
+        let rgb = img.to_rgb8();
+        Ok((rgb.width(), rgb.height(), rgb.into_raw()))
+    }
+
+    fn load(&mut self, f: usize) -> Result<Loaded, StreamError> {
+        let (width, height, rgb) = self.colour(f)?;
+        let key = self.plan.frames[f].key.clone();
+        let p = self.pairs_per_frame as usize;
+        let n = self.settings.correspondences;
+        let (aug, corr) = if self.opts.fresh {
+            (Vec::new(), Vec::new())
+        } else {
+            let shard = self.shard(&self.plan.frames[f].shard.clone())?;
+            let aug_name = member_name(&key, member::AUG);
+            let aug =
+                aug_from_json(&shard.require(&aug_name)?).map_err(|e| bad_member(shard, &aug_name, e.to_string()))?;
+            let corr_name = member_name(&key, member::CORR);
+            let a = parse_npy(&shard.require(&corr_name)?).map_err(|e| bad_member(shard, &corr_name, e.to_string()))?;
+            if a.dtype != Dtype::F32 || a.shape != [aug.len(), n, 6] {
+                return Err(bad_member(
+                    shard,
+                    &corr_name,
+                    format!(
+                        "{:?} {:?}, want float32 ({}, {n}, 6) as aug.json has {} pairs",
+                        a.dtype,
+                        a.shape,
+                        aug.len(),
+                        aug.len()
+                    ),
+                ));
+            }
+            if aug.len() != p {
+                return Err(bad_member(
+                    shard,
+                    &aug_name,
+                    format!("{} pairs, the manifest says {p} per frame", aug.len()),
+                ));
+            }
+            (aug, a.as_f32().unwrap_or_default())
+        };
+        Ok(Loaded { frame: f, width, height, rgb, aug, corr, renderer: None, left: (0..p).collect() })
+    }
+
+    fn pick(&mut self, n: usize) -> usize {
+        if self.opts.shuffle && n > 1 {
+            usize::try_from(self.rng.randint(0, i64::try_from(n).unwrap_or(i64::MAX))).unwrap_or(0)
+        } else {
+            0
+        }
+    }
+
+    /// The next item, or None at the end of the epoch.
+    pub fn next_item(&mut self) -> Result<Option<Item>, StreamError> {
+        match self.opts.kind {
+            Kind::Synthetic => self.next_synthetic(),
+            Kind::Geometric => self.next_geometric(),
+        }
+    }
+
+    fn next_synthetic(&mut self) -> Result<Option<Item>, StreamError> {
+        let cap = if self.opts.shuffle { self.opts.buffer.max(1) } else { 1 };
+        while self.buffer.len() < cap {
+            let Some(Unit::Frame(f)) = self.units.pop_front() else { break };
+            let l = self.load(f)?;
+            self.buffer.push(l);
+        }
+        if self.buffer.is_empty() {
+            return Ok(None);
+        }
+        let b = self.pick(self.buffer.len());
+        let k = self.pick(self.buffer[b].left.len());
+        let pair = self.buffer[b].left.remove(k);
+        let item = self.render(b, pair)?;
+        if self.buffer[b].left.is_empty() {
+            self.buffer.swap_remove(b);
+        }
+        Ok(Some(item))
+    }
+
+    fn render(&mut self, b: usize, pair: usize) -> Result<Item, StreamError> {
+        let fr = self.plan.frames[self.buffer[b].frame].clone();
+        let l = &mut self.buffer[b];
+        let (w, h) = (l.width, l.height);
+        let n = self.settings.correspondences;
+        let renderer = l.renderer.get_or_insert_with(|| ViewRenderer::new(w, h, &l.rgb));
+        let manifest = || self.ds.path(donkit_format::layout::MANIFEST);
+        let (v1, v2, g1, g2, corr, count) = if self.opts.fresh {
+            let p = u32::try_from(pair).unwrap_or(u32::MAX);
+            let mut rng = PairRng::fresh(self.opts.seed, self.opts.epoch, &fr.scene, &fr.hash, p);
+            let s = sample_pair(&mut rng, &self.aug, w, h, n, self.settings.view_tries);
+            let mut corr = vec![f32::NAN; n * 4];
+            for (j, r) in s.corr.rows.iter().enumerate() {
+                corr[j * 4..j * 4 + 4].copy_from_slice(&r[..4]);
+            }
+            let count = s.corr.rows.len();
+            (s.view1, s.view2, s.geom1, s.geom2, corr, count)
+        } else {
+            let pp = &l.aug[pair];
+            let geometry = |v, which: &str| {
+                ViewGeometry::new(v, w, h).ok_or_else(|| StreamError::Member {
+                    path: self.ds.path(&fr.shard),
+                    member: member_name(&fr.key, member::AUG),
+                    reason: format!("pair {pair}: {which} is not an invertible view"),
+                })
+            };
+            let (g1, g2) = (geometry(&pp.view1, "view1")?, geometry(&pp.view2, "view2")?);
+            if let Some([oh, ow]) = self.opts.size {
+                if g1.output != [ow, oh] || g2.output != [ow, oh] {
+                    return Err(StreamError::Options {
+                        path: manifest(),
+                        reason: format!(
+                            "size ({oh}, {ow}) asked, but the stored views are ({}, {}); pass fresh=True to draw views of another size",
+                            g1.output[1], g1.output[0]
+                        ),
+                    });
+                }
+            }
+            let mut corr = vec![f32::NAN; n * 4];
+            for j in 0..pp.count.min(n) {
+                let r = &l.corr[(pair * n + j) * 6..(pair * n + j) * 6 + 4];
+                corr[j * 4..j * 4 + 4].copy_from_slice(r);
+            }
+            (pp.view1.clone(), pp.view2.clone(), g1, g2, corr, pp.count.min(n))
+        };
+        // Each view into its own buffer: the Python side takes it over as the
+        // array's memory, without a copy.
+        let (mut view1, mut view2) = (Vec::new(), Vec::new());
+        renderer.render_into(&v1.jitter, &g1, &mut view1);
+        renderer.render_into(&v2.jitter, &g2, &mut view2);
+        Ok(Item {
+            view1,
+            size1: g1.output,
+            view2,
+            size2: g2.output,
+            corr,
+            rows: n,
+            count,
+            key: fr.key.clone(),
+            key_b: fr.key,
+            scene: fr.scene,
+            pair,
+            frames: [fr.frame_index; 2],
+        })
+    }
+
+    fn cached_colour(&mut self, f: usize) -> Result<(u32, u32, Vec<u8>), StreamError> {
+        if let Some((_, w, h, rgb)) = self.cache.iter().find(|c| c.0 == f) {
+            return Ok((*w, *h, rgb.clone()));
+        }
+        let (w, h, rgb) = self.colour(f)?;
+        if self.cache.len() >= self.opts.buffer.max(2) {
+            self.cache.pop_front();
+        }
+        self.cache.push_back((f, w, h, rgb.clone()));
+        Ok((w, h, rgb))
+    }
+
+    fn next_geometric(&mut self) -> Result<Option<Item>, StreamError> {
+        let cap = if self.opts.shuffle { self.opts.buffer.max(1) } else { 1 };
+        while self.geo_buffer.len() < cap {
+            let Some(u) = self.units.pop_front() else { break };
+            self.geo_buffer.push(u);
+        }
+        if self.geo_buffer.is_empty() {
+            return Ok(None);
+        }
+        let b = self.pick(self.geo_buffer.len());
+        let Unit::GeoPair { t, m } = self.geo_buffer.swap_remove(b) else {
+            unreachable!("geometric plans hold pairs only")
+        };
+        if !self.tables.iter().any(|(i, _)| *i == t) {
+            let table = self.ds.geometric_table(&self.plan.tables[t].rel)?;
+            if table.pairs() != self.plan.tables[t].frame_a.len() {
+                return Err(StreamError::Options {
+                    path: self.ds.path(&self.plan.tables[t].rel),
+                    reason: "the table changed while it was being read".into(),
+                });
+            }
+            if self.tables.len() >= 2 {
+                self.tables.pop_front();
+            }
+            self.tables.push_back((t, table));
+        }
+        let table = &self.tables.iter().find(|(i, _)| *i == t).expect("just read").1;
+        let scene = self.plan.tables[t].scene.clone();
+        let n = table.correspondences;
+        let (fa, fb) = (table.frame_a[m], table.frame_b[m]);
+        let count = usize::try_from(table.count[m]).unwrap_or(0).min(n);
+        let mut corr = vec![f32::NAN; n * 4];
+        for j in 0..count {
+            let o = (m * n + j) * 2;
+            corr[j * 4..j * 4 + 2].copy_from_slice(&table.uv_a[o..o + 2]);
+            corr[j * 4 + 2..j * 4 + 4].copy_from_slice(&table.uv_b[o..o + 2]);
+        }
+        let frame = |f: i32| usize::try_from(f).ok().and_then(|f| self.plan.frame_of.get(&(scene.clone(), f)).copied());
+        let (Some(ia), Some(ib)) = (frame(fa), frame(fb)) else { unreachable!("checked when the plan was made") };
+        let (wa, ha, view1) = self.cached_colour(ia)?;
+        let (wb, hb, view2) = self.cached_colour(ib)?;
+        let (a, b) = (&self.plan.frames[ia], &self.plan.frames[ib]);
+        Ok(Some(Item {
+            view1,
+            size1: [wa, ha],
+            view2,
+            size2: [wb, hb],
+            corr,
+            rows: n,
+            count,
+            key: a.key.clone(),
+            key_b: b.key.clone(),
+            scene,
+            pair: m,
+            frames: [a.frame_index, b.frame_index],
+        }))
+    }
+}

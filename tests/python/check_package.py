@@ -1,0 +1,243 @@
+#!/usr/bin/env python3
+"""Checks of the Python package `donkit` on a dataset made with
+--render-views and --folds, against independent readers (tarfile, Pillow,
+numpy) and, where it is installed, torchvision and torch's DataLoader.
+
+usage: check_package.py DATASET SCRATCH_DIR
+Prints JSON with what was checked; any failure raises (non-zero exit).
+"""
+import io
+import json
+import multiprocessing as mp
+import os
+import shutil
+import sys
+import tarfile
+
+import numpy as np
+from PIL import Image
+
+import donkit
+
+
+def stored_samples(root):
+    """Every sample of every shard, read with tarfile: key -> {suffix: bytes}."""
+    out = {}
+    for name in sorted(os.listdir(os.path.join(root, "shards"))):
+        if not name.endswith(".tar"):
+            continue
+        with tarfile.open(os.path.join(root, "shards", name)) as tf:
+            for m in tf.getmembers():
+                base = m.name.rsplit("/", 1)[-1]
+                key, suffix = base.split(".", 1)
+                out.setdefault(key, {})[suffix] = tf.extractfile(m).read()
+    return out
+
+
+def png(b):
+    return np.asarray(Image.open(io.BytesIO(b)).convert("RGB"))
+
+
+def check_views(root, samples):
+    """Replayed views equal the stored --render-views PNGs byte for byte, corr equals corr.npy."""
+    n = 0
+    for item in donkit.SyntheticPairs(root, split="all", shuffle=False):
+        s = samples[item["key"]]
+        p = item["pair"]
+        a, b = png(s[f"v{p}a.png"]), png(s[f"v{p}b.png"])
+        assert item["view1"].dtype == np.uint8 and item["view1"].shape == a.shape, (item["view1"].shape, a.shape)
+        assert np.array_equal(item["view1"], a), f"{item['key']} pair {p} view 1 differs from v{p}a.png"
+        assert np.array_equal(item["view2"], b), f"{item['key']} pair {p} view 2 differs from v{p}b.png"
+        corr = np.load(io.BytesIO(s["corr.npy"]))
+        count = json.loads(s["aug.json"])[p]["count"]
+        assert item["count"] == count
+        assert item["corr"].dtype == np.float32 and item["corr"].shape == (corr.shape[1], 4)
+        np.testing.assert_array_equal(item["corr"][:count], corr[p, :count, :4])
+        assert np.isnan(item["corr"][count:]).all()
+        n += 1
+    want = sum(len(json.loads(s["aug.json"])) for s in samples.values())
+    assert n == want, (n, want)
+    return n
+
+
+def collect(ds, rank, worker):
+    ds.rank, ds.worker = rank, worker
+    return [(it["key"], it["pair"]) for it in ds]
+
+
+def _consumer(args):
+    ds, rank, worker = args
+    return collect(ds, rank, worker)
+
+
+def check_loader(root, kind, fold):
+    """2 workers x 2 ranks serve every item once, under fork and under spawn
+    (torch's DataLoader when torch is installed; multiprocessing otherwise)."""
+    cls = donkit.SyntheticPairs if kind == "synthetic" else donkit.GeometricPairs
+    ds = cls(root, fold=fold, split="train", seed=3, epoch=1)
+    everything = collect(cls(root, fold=fold, split="train", seed=3, epoch=1), (0, 1), (0, 1))
+    assert len(everything) == len(set(everything)) and everything, "one consumer: each item once"
+    results = {}
+    try:
+        import torch  # noqa: F401
+        from torch.utils.data import DataLoader
+    except ImportError:
+        torch = None
+    for method in ("fork", "spawn"):
+        got = []
+        for r in range(2):
+            if torch is not None:
+                ds.rank, ds.worker = (r, 2), None
+                dl = DataLoader(ds, batch_size=None, num_workers=2, multiprocessing_context=method)
+                part = [(it["key"], int(it["pair"])) for it in dl]
+                assert len(part) == len(ds), (len(part), len(ds))
+                got += part
+            else:
+                with mp.get_context(method).Pool(2) as pool:
+                    for part in pool.map(_consumer, [(ds, (r, 2), (w, 2)) for w in range(2)]):
+                        got += part
+        assert len(got) == len(set(got)), f"{method}: {len(got) - len(set(got))} items served twice"
+        assert sorted(got) == sorted(everything), f"{method}: {len(set(everything) - set(got))} items missing"
+        results[method] = len(got)
+    return {"items": len(everything), "by": "torch DataLoader" if torch is not None else "multiprocessing", **results}
+
+
+def check_fresh(root):
+    def run(epoch, seed=5):
+        ds = donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=seed, epoch=epoch, size=(60, 80))
+        return [(it["key"], it["pair"], it["view1"].tobytes(), it["view2"].tobytes(), it["corr"].tobytes()) for it in ds]
+
+    a, again, other, reseeded = run(0), run(0), run(1), run(0, seed=6)
+    assert a == again, "fresh draws are deterministic in (seed, epoch)"
+    assert sorted(x[:2] for x in a) == sorted(x[:2] for x in other), "every epoch serves every item"
+    by_item = lambda r: {x[:2]: x[2:] for x in r}  # noqa: E731
+    ea, eo, er = by_item(a), by_item(other), by_item(reseeded)
+    differ = sum(ea[k] != eo[k] for k in ea)
+    assert differ == len(ea), f"epoch 1 repeats {len(ea) - differ} of epoch 0's pairs"
+    assert all(ea[k] != er[k] for k in ea), "another seed draws other pairs"
+    it = next(iter(donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=5, size=(60, 80))))
+    assert it["view1"].shape == (60, 80, 3) and it["view2"].shape == (60, 80, 3)
+    c = it["corr"][: it["count"]]
+    assert it["count"] > 0 and np.isfinite(c).all()
+    assert (c[:, 0] >= 0).all() and (c[:, 0] <= 79).all() and (c[:, 1] >= 0).all() and (c[:, 1] <= 59).all()
+    return {"items": len(a), "epochs_differ": differ}
+
+
+def check_damage(root, scratch):
+    """A damaged shard raises donkit.DatasetError naming the file (and the byte)."""
+    out = {}
+    shard_name = sorted(n for n in os.listdir(os.path.join(root, "shards")) if n.endswith(".tar"))[0]
+    for how in ("header", "truncated"):
+        copy = os.path.join(scratch, f"damaged-{how}")
+        shutil.rmtree(copy, ignore_errors=True)
+        shutil.copytree(root, copy)
+        path = os.path.join(copy, "shards", shard_name)
+        data = bytearray(open(path, "rb").read())
+        if how == "header":
+            # One byte of the second member's name: its header checksum fails.
+            size = int(bytes(data[124:136]).rstrip(b"\0 ").decode(), 8)
+            second = 512 + (size + 511) // 512 * 512
+            data[second + 10] ^= 0x55
+        else:
+            data = data[: len(data) // 2]
+        open(path, "wb").write(bytes(data))
+        try:
+            for _ in donkit.SyntheticPairs(copy, split="all", shuffle=False):
+                pass
+        except donkit.DatasetError as e:
+            assert shard_name in str(e), f"the message names the shard: {e}"
+            assert e.path.endswith(shard_name), e.path
+            assert "byte" in str(e), f"the message gives the offset: {e}"
+            out[how] = str(e)
+        else:
+            raise AssertionError(f"a {how} shard was read without an error")
+    try:
+        donkit.SyntheticPairs(root, fold=99, split="train")
+    except donkit.DatasetError as e:
+        assert "folds.json" in str(e) and "fold 99" in str(e), str(e)
+        out["fold"] = str(e)
+    else:
+        raise AssertionError("fold 99 accepted")
+    try:
+        next(iter(donkit.SyntheticPairs(root, split="all", size=(7, 9))))
+    except donkit.DatasetError as e:
+        assert "fresh=True" in str(e), str(e)
+    else:
+        raise AssertionError("a replay at another size than stored was accepted")
+    return out
+
+
+def check_tables(root):
+    t = donkit.MatchTable(root, "seq-a", fold=None)
+    z = np.load(os.path.join(root, "matches", "seq-a.npz"))
+    for name in ("frame_a", "frame_b", "uv_a", "uv_b", "z_a", "z_b", "valid", "motion"):
+        np.testing.assert_array_equal(getattr(t, name), z[name], err_msg=name)
+        assert getattr(t, name).dtype == z[name].dtype, name
+    return {"pairs": len(t), "keypoints": t.keypoints}
+
+
+def check_torchvision(root, samples):
+    """Where torchvision is installed: the package's replayed views against the
+    README's torchvision replay of aug.json (PSNR on clean pixels)."""
+    try:
+        import torch
+        import torchvision.transforms.functional as F
+        from torchvision.transforms import InterpolationMode as IM
+    except ImportError:
+        return "skipped: torchvision is not installed (the committed golden fixtures cover the renderer)"
+
+    def replay(img, v, jitter=True):
+        j = v["jitter"]
+        if jitter and j["applied"]:
+            ops = [lambda x: F.adjust_brightness(x, j["brightness"]), lambda x: F.adjust_contrast(x, j["contrast"]),
+                   lambda x: F.adjust_saturation(x, j["saturation"]), lambda x: F.adjust_hue(x, j["hue"])]
+            for op in j["order"]:
+                img = ops[op](img)
+        a, p, c = v["affine"], v["perspective"], v["crop"]
+        if a["applied"]:
+            img = F.affine(img, a["angle"], a["translate"], a["scale"], a["shear"], IM.BILINEAR, fill=0)
+        if p["applied"]:
+            img = F.perspective(img, p["startpoints"], p["endpoints"], IM.BILINEAR, fill=0)
+        if c["applied"]:
+            img = F.resized_crop(img, c["top"], c["left"], c["height"], c["width"], c["size"], IM.BILINEAR)
+        elif list(c["size"]) != list(img.shape[-2:]):
+            img = F.resize(img, c["size"], IM.BILINEAR)
+        return img
+
+    worst = 99.0
+    for i, item in enumerate(donkit.SyntheticPairs(root, split="all", shuffle=False)):
+        s = samples[item["key"]]
+        orig = torch.from_numpy(png(s["rgb.png"]).copy()).permute(2, 0, 1).float() / 255
+        v = json.loads(s["aug.json"])[item["pair"]]
+        for view, ours in (("view1", item["view1"]), ("view2", item["view2"])):
+            tv = replay(orig, v[view]).permute(1, 2, 0).numpy()
+            mask = replay(torch.ones_like(orig), v[view], jitter=False).permute(1, 2, 0).numpy().min(-1) >= 1.0
+            if mask.sum() < 50:
+                continue
+            err = (ours.astype(np.float64) / 255 - tv)[mask]
+            worst = min(worst, 10 * np.log10(1.0 / max(np.mean(err**2), 1e-12)))
+        if i >= 15:
+            break
+    assert worst >= 30.0, f"PSNR {worst:.1f} dB against torchvision's replay"
+    return {"min_psnr_db": round(worst, 1)}
+
+
+def main():
+    root, scratch = sys.argv[1], sys.argv[2]
+    samples = stored_samples(root)
+    report = {
+        "views": check_views(root, samples),
+        "loader_synthetic": check_loader(root, "synthetic", 0),
+        "loader_geometric": check_loader(root, "geometric", 0),
+        "fresh": check_fresh(root),
+        "damage": check_damage(root, scratch),
+        "tables": check_tables(root),
+        "torchvision": check_torchvision(root, samples),
+        "evaluate_random_3": donkit.evaluate(root, random=3),
+        "format_version": donkit.FORMAT_VERSION,
+    }
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,32 @@
+//! The Python package `donkit` (python/), used from Python on a dataset made
+//! with `--render-views` and `--folds`: `tests/python/check_package.py`
+//! checks it against tarfile, Pillow and numpy (and torchvision and torch's
+//! DataLoader where they are installed); here its evaluation is compared
+//! with the Rust one.
+
+use donkit_dataset_tools::eval::{evaluate, EvalOptions, Source};
+
+#[test]
+fn the_python_package_serves_what_the_dataset_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_rec, ds) = donkit_tests::small_dataset_with(dir.path(), |s| s.render_views = true);
+    let scratch = dir.path().join("scratch");
+    std::fs::create_dir_all(&scratch).unwrap();
+    let r = donkit_tests::run_python("check_package.py", &[&ds, &scratch]);
+    println!("{r:#}");
+    // 3 scenes of 6, 6 and 5 frames, 2 pairs each.
+    assert_eq!(r["views"], 34, "{r}");
+    for kind in ["loader_synthetic", "loader_geometric"] {
+        let items = r[kind]["items"].as_u64().unwrap();
+        assert!(items > 0, "{r}");
+        assert_eq!(r[kind]["fork"].as_u64(), Some(items), "{kind}: {r}");
+        assert_eq!(r[kind]["spawn"].as_u64(), Some(items), "{kind}: {r}");
+    }
+    assert_eq!(r["fresh"]["epochs_differ"], r["fresh"]["items"]);
+    for how in ["header", "truncated"] {
+        assert!(r["damage"][how].as_str().unwrap().contains("-000000.tar"), "{r}");
+    }
+    assert_eq!(r["format_version"], donkit_format::FORMAT_VERSION);
+    let ev = evaluate(&EvalOptions::new(&ds, Source::Random { seed: 3 })).unwrap();
+    assert_eq!(r["evaluate_random_3"], serde_json::to_value(&ev.report).unwrap(), "the evaluate binary's figures");
+}
