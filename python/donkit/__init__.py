@@ -112,6 +112,7 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
         self.rank = _pair("rank", rank)
         self.shuffle = bool(shuffle)
         self.buffer = int(buffer)
+        self._len: Optional[Tuple[Tuple[int, int], int]] = None
         # Check the options against the dataset now (a clear error before any
         # worker starts); the stream itself is opened in each worker.
         self._stream((0, 1), (0, 1))
@@ -150,7 +151,9 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
         """Items this rank serves in one epoch, all its workers together (the
         split among ranks does not depend on the number of workers)."""
         rank = self.rank if self.rank is not None else _rank_info()
-        return len(self._stream(rank, (0, 1)))
+        if self._len is None or self._len[0] != rank:  # the same every epoch: only the order changes
+            self._len = (rank, len(self._stream(rank, (0, 1))))
+        return self._len[1]
 
     def __repr__(self) -> str:
         return (

@@ -407,7 +407,7 @@ impl Stream {
         };
         if !self.tables.iter().any(|(i, _)| *i == t) {
             let table = self.ds.geometric_table(&self.plan.tables[t].rel)?;
-            if table.pairs() != self.plan.tables[t].frame_a.len() {
+            if table.frame_a != self.plan.tables[t].frame_a || table.frame_b != self.plan.tables[t].frame_b {
                 return Err(StreamError::Options {
                     path: self.ds.path(&self.plan.tables[t].rel),
                     reason: "the table changed while it was being read".into(),
