@@ -97,7 +97,8 @@ def scale_uv(uv, src_hw, dst_hw):
 def batches(args, fold, epoch_seed):
     kw = dict(fold=fold, split="train", seed=args.seed, epoch=epoch_seed)
     if args.method == "synthetic":
-        ds = donkit.SyntheticPairs(args.dataset, fresh=True, size=tuple(args.size), **kw)
+        aug = json.loads(args.aug) if args.aug else None
+        ds = donkit.SyntheticPairs(args.dataset, fresh=True, size=tuple(args.size), aug=aug, **kw)
     else:
         ds = donkit.GeometricPairs(args.dataset, **kw)
     return torch.utils.data.DataLoader(ds, batch_size=args.batch, num_workers=args.workers, drop_last=True)
@@ -204,6 +205,7 @@ def main():
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--size", type=int, nargs=2, default=[120, 160], metavar=("H", "W"))
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--aug", help='synthetic: augmentation settings to change, JSON (e.g. \'{"jitter": [0.2, 0.2, 0.2, 0]}\')')
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")

@@ -27,14 +27,7 @@ impl PairRng {
     /// The generator of pair `pair` of the frame with content hash `frame_hash` in `scene`.
     #[must_use]
     pub fn new(seed: u64, scene: &str, frame_hash: &[u8; 32], pair: u32) -> Self {
-        let mut h = blake3::Hasher::new();
-        h.update(b"donkit-aug-v1");
-        h.update(&seed.to_le_bytes());
-        h.update(&(scene.len() as u64).to_le_bytes());
-        h.update(scene.as_bytes());
-        h.update(frame_hash);
-        h.update(&pair.to_le_bytes());
-        Self(ChaCha12Rng::from_seed(*h.finalize().as_bytes()))
+        Self::keyed(b"donkit-aug-v1", &[seed], scene, frame_hash, pair)
     }
 
     /// The generator of a *fresh* pair (the Python package's `fresh=True`):
@@ -43,10 +36,16 @@ impl PairRng {
     /// pairs and from every other epoch's.
     #[must_use]
     pub fn fresh(seed: u64, epoch: u64, scene: &str, frame_hash: &[u8; 32], pair: u32) -> Self {
+        Self::keyed(b"donkit-fresh-v1", &[seed, epoch], scene, frame_hash, pair)
+    }
+
+    /// blake3(tag ‖ words ‖ scene length ‖ scene ‖ frame hash ‖ pair), integers little-endian.
+    fn keyed(tag: &[u8], words: &[u64], scene: &str, frame_hash: &[u8; 32], pair: u32) -> Self {
         let mut h = blake3::Hasher::new();
-        h.update(b"donkit-fresh-v1");
-        h.update(&seed.to_le_bytes());
-        h.update(&epoch.to_le_bytes());
+        h.update(tag);
+        for w in words {
+            h.update(&w.to_le_bytes());
+        }
         h.update(&(scene.len() as u64).to_le_bytes());
         h.update(scene.as_bytes());
         h.update(frame_hash);

@@ -20,31 +20,11 @@ import time
 import numpy as np
 import torch
 import torchvision
-import torchvision.transforms.functional as F
 from torch.utils.data import DataLoader
 from torchvision.io import decode_image
-from torchvision.transforms import InterpolationMode as IM
 
 import donkit
-
-
-def replay(img, v):  # the README's replay of one view from its aug.json entry
-    j = v["jitter"]
-    if j["applied"]:
-        ops = [lambda x: F.adjust_brightness(x, j["brightness"]), lambda x: F.adjust_contrast(x, j["contrast"]),
-               lambda x: F.adjust_saturation(x, j["saturation"]), lambda x: F.adjust_hue(x, j["hue"])]
-        for op in j["order"]:
-            img = ops[op](img)
-    a, p, c = v["affine"], v["perspective"], v["crop"]
-    if a["applied"]:
-        img = F.affine(img, a["angle"], a["translate"], a["scale"], a["shear"], IM.BILINEAR, fill=0)
-    if p["applied"]:
-        img = F.perspective(img, p["startpoints"], p["endpoints"], IM.BILINEAR, fill=0)
-    if c["applied"]:
-        img = F.resized_crop(img, c["top"], c["left"], c["height"], c["width"], c["size"], IM.BILINEAR)
-    elif list(c["size"]) != list(img.shape[-2:]):
-        img = F.resize(img, c["size"], IM.BILINEAR)
-    return img
+from donkit.reference import replay  # the README's replay
 
 
 def torchvision_rate(root, shard, pairs):

@@ -100,6 +100,7 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
         rank: Optional[Tuple[int, int]] = None,
         shuffle: bool = True,
         buffer: int = 8,
+        aug: Optional[Dict[str, Any]] = None,
     ) -> None:
         self.dataset = os.fspath(dataset)
         self.fold = fold
@@ -112,6 +113,7 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
         self.rank = _pair("rank", rank)
         self.shuffle = bool(shuffle)
         self.buffer = int(buffer)
+        self.aug = None if aug is None else json.dumps(dict(aug))
         self._len: Optional[Tuple[Tuple[int, int], int]] = None
         # Check the options against the dataset now (a clear error before any
         # worker starts); the stream itself is opened in each worker.
@@ -141,6 +143,7 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
             self.buffer,
             rank,
             worker,
+            self.aug,
         )
 
     def __iter__(self) -> Iterator[Dict[str, Any]]:
@@ -169,7 +172,9 @@ class SyntheticPairs(_Pairs):
     ``fresh=True`` draws new views and correspondences with the dataset's
     augmentation settings, deterministic in (seed, epoch, frame, pair);
     ``size=(H, W)`` sets the views' size of fresh draws (replayed views keep
-    the stored size).
+    the stored size); ``aug={...}`` replaces fields of the dataset's
+    augmentation settings for fresh draws (``AugSettings`` names, e.g.
+    ``{"jitter": [0.2, 0.2, 0.2, 0.0]}`` for no hue shift).
     """
 
     _kind = "synthetic"

@@ -21,6 +21,7 @@
 //!     split: Split::Fold { fold: 0, role: "train".into() },
 //!     size: None,
 //!     fresh: true,
+//!     aug: None,
 //!     seed: 7,
 //!     epoch: 0,
 //!     shuffle: true,
@@ -97,7 +98,7 @@ struct PairStream {
 #[pymethods]
 impl PairStream {
     #[new]
-    #[pyo3(signature = (dataset, kind, fold, split, size, fresh, seed, epoch, shuffle, buffer, rank, worker))]
+    #[pyo3(signature = (dataset, kind, fold, split, size, fresh, seed, epoch, shuffle, buffer, rank, worker, aug=None))]
     #[allow(clippy::too_many_arguments, reason = "mirrors the Python constructor's keyword arguments")]
     fn new(
         py: Python<'_>,
@@ -113,6 +114,7 @@ impl PairStream {
         buffer: usize,
         rank: (usize, usize),
         worker: (usize, usize),
+        aug: Option<String>,
     ) -> PyResult<Self> {
         let kind = match kind {
             "synthetic" => Kind::Synthetic,
@@ -124,6 +126,7 @@ impl PairStream {
             split: split_of(fold, split)?,
             size: size.map(|(h, w)| [h, w]),
             fresh,
+            aug,
             seed,
             epoch,
             shuffle,

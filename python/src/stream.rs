@@ -31,6 +31,9 @@ pub struct StreamOptions {
     pub size: Option<[u32; 2]>,
     /// Draw new pairs (synthetic) instead of replaying the stored ones.
     pub fresh: bool,
+    /// Augmentation settings of the fresh draws that replace the dataset's,
+    /// a JSON object of `AugSettings` fields (e.g. `{"jitter": [0.2, 0.2, 0.2, 0]}`).
+    pub aug: Option<String>,
     /// Seed of the fresh draws and of the shuffling.
     pub seed: u64,
     /// Epoch.
@@ -116,6 +119,7 @@ struct Loaded {
     frame: usize,
     width: u32,
     height: u32,
+    /// The decoded frame, until its renderer is made.
     rgb: Vec<u8>,
     /// Stored pairs (replay).
     aug: Vec<PairParams>,
@@ -144,6 +148,20 @@ pub struct Stream {
     tables: VecDeque<(usize, GeometricTable)>,
 }
 
+/// `base` with the fields of the JSON object `changes` replaced, checked.
+fn merged_aug(base: &AugSettings, changes: &str) -> Result<AugSettings, String> {
+    let mut v = serde_json::to_value(base).map_err(|e| e.to_string())?;
+    let serde_json::Value::Object(c) = serde_json::from_str(changes).map_err(|e| e.to_string())? else {
+        return Err("not a JSON object".into());
+    };
+    if let serde_json::Value::Object(m) = &mut v {
+        m.extend(c);
+    }
+    let aug: AugSettings = serde_json::from_value(v).map_err(|e| e.to_string())?;
+    ShardSettings { aug: aug.clone(), ..ShardSettings::default() }.validate().map_err(|e| e.to_string())?;
+    Ok(aug)
+}
+
 fn bad_member(shard: &Shard, name: &str, reason: String) -> StreamError {
     StreamError::Member { path: shard.path().to_owned(), member: name.to_owned(), reason }
 }
@@ -163,7 +181,13 @@ impl Stream {
         if opts.kind == Kind::Geometric && opts.fresh {
             return Err(options("fresh draws are for synthetic pairs; geometric pairs are stored".into()));
         }
-        let settings = manifest.settings.clone();
+        let mut settings = manifest.settings.clone();
+        if let Some(changes) = &opts.aug {
+            if !opts.fresh {
+                return Err(options("aug= changes the fresh draws; stored pairs replay as they were drawn".into()));
+            }
+            settings.aug = merged_aug(&settings.aug, changes).map_err(|e| options(format!("aug={changes}: {e}")))?;
+        }
         let mut aug = settings.aug.clone();
         if opts.fresh {
             if let Some(size) = opts.size {
@@ -319,7 +343,11 @@ impl Stream {
         let l = &mut self.buffer[b];
         let (w, h) = (l.width, l.height);
         let n = self.settings.correspondences;
-        let renderer = l.renderer.get_or_insert_with(|| ViewRenderer::new(w, h, &l.rgb));
+        if l.renderer.is_none() {
+            // The atlas is all the views need: the decoded frame goes.
+            l.renderer = Some(ViewRenderer::new(w, h, &std::mem::take(&mut l.rgb)));
+        }
+        let renderer = l.renderer.as_ref().expect("just made");
         let manifest = || self.ds.path(donkit_format::layout::MANIFEST);
         let (v1, v2, g1, g2, corr, count) = if self.opts.fresh {
             let p = u32::try_from(pair).unwrap_or(u32::MAX);

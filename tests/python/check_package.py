@@ -34,6 +34,18 @@ def stored_samples(root):
     return out
 
 
+def stored_samples_key(root, key):
+    """The stored colour of sample `key` (rgb.png), read with tarfile."""
+    for name in sorted(os.listdir(os.path.join(root, "shards"))):
+        if name.endswith(".tar"):
+            with tarfile.open(os.path.join(root, "shards", name)) as tf:
+                try:
+                    return tf.extractfile(f"{key}.rgb.png").read()
+                except KeyError:
+                    continue
+    raise KeyError(key)
+
+
 def png(b):
     return np.asarray(Image.open(io.BytesIO(b)).convert("RGB"))
 
@@ -120,6 +132,20 @@ def check_fresh(root):
     c = it["corr"][: it["count"]]
     assert it["count"] > 0 and np.isfinite(c).all()
     assert (c[:, 0] >= 0).all() and (c[:, 0] <= 79).all() and (c[:, 1] >= 0).all() and (c[:, 1] <= 59).all()
+    # No augmentation at all: both views are the frame itself, and each
+    # correspondence joins a pixel to itself.
+    plain = donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=5, aug={"p": [0, 0, 0, 0]}, shuffle=False)
+    it = next(iter(plain))
+    frame = png(stored_samples_key(root, it["key"]))
+    assert np.array_equal(it["view1"], frame) and np.array_equal(it["view2"], frame)
+    c = it["corr"][: it["count"]]
+    np.testing.assert_array_equal(c[:, :2], c[:, 2:])
+    try:
+        donkit.SyntheticPairs(root, fold=0, fresh=True, aug={"jiter": [0, 0, 0, 0]})
+    except donkit.DatasetError as e:
+        assert "jiter" in str(e), str(e)
+    else:
+        raise AssertionError("an unknown augmentation setting was accepted")
     return {"items": len(a), "epochs_differ": differ}
 
 
@@ -181,28 +207,10 @@ def check_torchvision(root, samples):
     README's torchvision replay of aug.json (PSNR on clean pixels)."""
     try:
         import torch
-        import torchvision.transforms.functional as F
-        from torchvision.transforms import InterpolationMode as IM
+        import torchvision  # noqa: F401
+        from donkit.reference import replay
     except ImportError:
         return "skipped: torchvision is not installed (the committed golden fixtures cover the renderer)"
-
-    def replay(img, v, jitter=True):
-        j = v["jitter"]
-        if jitter and j["applied"]:
-            ops = [lambda x: F.adjust_brightness(x, j["brightness"]), lambda x: F.adjust_contrast(x, j["contrast"]),
-                   lambda x: F.adjust_saturation(x, j["saturation"]), lambda x: F.adjust_hue(x, j["hue"])]
-            for op in j["order"]:
-                img = ops[op](img)
-        a, p, c = v["affine"], v["perspective"], v["crop"]
-        if a["applied"]:
-            img = F.affine(img, a["angle"], a["translate"], a["scale"], a["shear"], IM.BILINEAR, fill=0)
-        if p["applied"]:
-            img = F.perspective(img, p["startpoints"], p["endpoints"], IM.BILINEAR, fill=0)
-        if c["applied"]:
-            img = F.resized_crop(img, c["top"], c["left"], c["height"], c["width"], c["size"], IM.BILINEAR)
-        elif list(c["size"]) != list(img.shape[-2:]):
-            img = F.resize(img, c["size"], IM.BILINEAR)
-        return img
 
     def blur(x):  # σ = 1.5 px Gaussian (radius 4), separable, zero outside
         t = torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1)[:, None].float()
