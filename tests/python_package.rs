@@ -8,6 +8,12 @@ use donkit_dataset_tools::eval::{evaluate, EvalOptions, Source};
 
 #[test]
 fn the_python_package_serves_what_the_dataset_holds() {
+    let probe = std::process::Command::new(donkit_tests::python()).args(["-c", "import donkit"]).output().unwrap();
+    assert!(
+        probe.status.success(),
+        "the venv has no `donkit` package: `bash .ci/test-all` installs it (or `pip install ./python`):\n{}",
+        String::from_utf8_lossy(&probe.stderr)
+    );
     let dir = tempfile::tempdir().unwrap();
     let (_rec, ds) = donkit_tests::small_dataset_with(dir.path(), |s| s.render_views = true);
     let scratch = dir.path().join("scratch");
