@@ -51,7 +51,7 @@ use std::sync::Mutex;
 use stream::{Stream, StreamError, StreamOptions};
 
 pyo3::create_exception!(
-    _native,
+    donkit,
     DatasetError,
     PyValueError,
     "A dataset file that is missing, damaged or contradicts the options; `path` names it and the message says where in it."
