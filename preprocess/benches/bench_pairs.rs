@@ -44,6 +44,9 @@ struct Args {
     /// An rgb image to render instead of the built-in textured 640×480 frame.
     #[arg(long)]
     image: Option<std::path::PathBuf>,
+    /// Runs per measured rate (the best is reported).
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
     /// Also measure the literal reference renderer (slow) on this many pairs.
     #[arg(long, default_value_t = 0)]
     reference_pairs: usize,
@@ -79,8 +82,13 @@ enum Work {
     Reference,
 }
 
-/// Pairs per second of `work` on `threads` threads.
-fn rate(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(u32, u32, Vec<u8>)) -> f64 {
+/// Pairs per second of `work` on `threads` threads: the best of `runs`
+/// runs (wall time; the machine's other load only ever slows a run down).
+fn rate(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(u32, u32, Vec<u8>), runs: usize) -> f64 {
+    (0..runs.max(1)).map(|_| rate_once(threads, pairs, per_frame, work, img)).fold(0.0, f64::max)
+}
+
+fn rate_once(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(u32, u32, Vec<u8>)) -> f64 {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
     let (w, h, px) = img;
     let frames = pairs.div_ceil(per_frame);
@@ -88,27 +96,38 @@ fn rate(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(u32, 
     let bytes: usize = pool.install(|| {
         (0..frames)
             .into_par_iter()
-            .map(|f| {
-                let renderer = matches!(work, Work::Views | Work::ViewsStored).then(|| ViewRenderer::new(*w, *h, px));
-                let mut view = Vec::new();
-                let mut bytes = 0;
-                for i in f * per_frame..((f + 1) * per_frame).min(pairs) {
-                    let p = pair(i, *w, *h);
-                    bytes += p.corr.rows.len();
-                    for (v, g) in [(&p.view1, &p.geom1), (&p.view2, &p.geom2)] {
-                        match work {
-                            Work::Correspondences => continue,
-                            Work::Views | Work::ViewsStored => {
-                                renderer.as_ref().expect("renderer").render_into(&v.jitter, g, &mut view);
-                            }
-                            Work::Reference => view = render_view_reference(*w, *h, px, &v.jitter, g),
+            .map_init(
+                || None::<ViewRenderer>,
+                |spare, f| {
+                    // One renderer per thread, reset for each frame, as `build_sample` does.
+                    let renderer = matches!(work, Work::Views | Work::ViewsStored).then(|| match spare.take() {
+                        Some(mut r) => {
+                            r.reset(*w, *h, px);
+                            r
                         }
-                        let how = if work == Work::ViewsStored { ViewPng::Stored } else { ViewPng::Fast };
-                        bytes += encode_view_png_with(g.output[0], g.output[1], &view, how).len();
+                        None => ViewRenderer::new(*w, *h, px),
+                    });
+                    let mut view = Vec::new();
+                    let mut bytes = 0;
+                    for i in f * per_frame..((f + 1) * per_frame).min(pairs) {
+                        let p = pair(i, *w, *h);
+                        bytes += p.corr.rows.len();
+                        for (v, g) in [(&p.view1, &p.geom1), (&p.view2, &p.geom2)] {
+                            match work {
+                                Work::Correspondences => continue,
+                                Work::Views | Work::ViewsStored => {
+                                    renderer.as_ref().expect("renderer").render_into(&v.jitter, g, &mut view);
+                                }
+                                Work::Reference => view = render_view_reference(*w, *h, px, &v.jitter, g),
+                            }
+                            let how = if work == Work::ViewsStored { ViewPng::Stored } else { ViewPng::Fast };
+                            bytes += encode_view_png_with(g.output[0], g.output[1], &view, how).len();
+                        }
                     }
-                }
-                bytes
-            })
+                    *spare = renderer;
+                    bytes
+                },
+            )
             .sum()
     });
     std::hint::black_box(bytes);
@@ -135,20 +154,32 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
     };
     let mut pairs = Vec::with_capacity(n);
     let t_pairs = time(&mut || pairs.extend((0..n).map(|i| pair(i, *w, *h))));
-    let mut renderer = None;
-    let reps = 5;
-    let t_prep = time(&mut || {
+    let reps = 10;
+    let t_new = time(&mut || {
         for _ in 0..reps {
-            renderer = Some(ViewRenderer::new(*w, *h, px));
+            std::hint::black_box(ViewRenderer::new(*w, *h, px));
         }
     }) / reps as f64;
-    let r = renderer.expect("renderer");
+    let mut r = ViewRenderer::new(*w, *h, px);
+    let t_prep = time(&mut || {
+        for _ in 0..reps {
+            r.reset(*w, *h, px);
+        }
+    }) / reps as f64;
     let views: Vec<_> = pairs.iter().flat_map(|p| [(&p.view1, &p.geom1), (&p.view2, &p.geom2)]).collect();
-    let mut out = Vec::with_capacity(views.len());
-    let t_render = time(&mut || out.extend(views.iter().map(|(v, g)| r.render(&v.jitter, g))));
+    // Into one reused buffer, as the pipeline renders (then copied out for the PNG rows).
+    let mut buf = Vec::new();
+    let t_render = time(&mut || {
+        for (v, g) in &views {
+            r.render_into(&v.jitter, g, &mut buf);
+            std::hint::black_box(&buf);
+        }
+    });
+    let out: Vec<Vec<u8>> = views.iter().map(|(v, g)| r.render(&v.jitter, g)).collect();
     let t_base = time(&mut || {
         for (v, g) in &views {
-            std::hint::black_box(r.render_with(&v.jitter, g, Kernel::Baseline));
+            r.render_into_with(&v.jitter, g, Kernel::Baseline, &mut buf);
+            std::hint::black_box(&buf);
         }
     });
     let mut png_bytes = 0;
@@ -169,7 +200,8 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
     let per_pair = t_pairs / n as f64 + 2.0 * (t_render + t_png) / nv + t_prep / per_frame as f64;
     vec![
         ("sample a pair + 2048 correspondences, ms/pair".into(), ms(t_pairs, n as f64)),
-        ("prepare a frame's renderer (pyramid atlas), ms/frame".into(), ms(t_prep, 1.0)),
+        ("prepare a frame's renderer (pyramid atlas; `reset`, buffers reused), ms/frame".into(), ms(t_prep, 1.0)),
+        ("prepare a frame's renderer (`new`, fresh buffers), ms/frame".into(), ms(t_new, 1.0)),
         (format!("render one view ({:?} kernel), ms/view", Kernel::best()), ms(t_render, nv)),
         ("render one view (baseline kernel), ms/view".into(), ms(t_base, nv)),
         ("valid pixels per view".into(), format!("{:.0}", valid as f64 / nv)),
@@ -203,7 +235,7 @@ fn run() -> anyhow::Result<ExitCode> {
     }
     let rates: Vec<_> = rows
         .iter()
-        .map(|&(work, n)| (work, rate(1, n, per_frame, work, &img), rate(2, n, per_frame, work, &img)))
+        .map(|&(work, n)| (work, rate(1, n, per_frame, work, &img, a.runs), rate(2, n, per_frame, work, &img, a.runs)))
         .collect();
     println!(
         "| work ({}x{}, {CORR} correspondences, {per_frame} pairs per frame) | pairs/s, 1 thread | pairs/s, 2 threads | scaling |",

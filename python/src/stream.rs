@@ -146,6 +146,9 @@ pub struct Stream {
     cache: VecDeque<(usize, u32, u32, Vec<u8>)>,
     /// The geometric tables last read (at most two: a buffer spans a boundary).
     tables: VecDeque<(usize, GeometricTable)>,
+    /// A renderer of a frame already served, reset for the next frame (its
+    /// atlas buffers reused: no allocation, no page faults).
+    spare: Option<ViewRenderer>,
 }
 
 /// `base` with the fields of the JSON object `changes` replaced, checked.
@@ -211,6 +214,7 @@ impl Stream {
             geo_buffer: Vec::new(),
             cache: VecDeque::new(),
             tables: VecDeque::new(),
+            spare: None,
         })
     }
 
@@ -333,7 +337,8 @@ impl Stream {
         let pair = self.buffer[b].left.remove(k);
         let item = self.render(b, pair)?;
         if self.buffer[b].left.is_empty() {
-            self.buffer.swap_remove(b);
+            let done = self.buffer.swap_remove(b);
+            self.spare = done.renderer.or(self.spare.take());
         }
         Ok(Some(item))
     }
@@ -345,7 +350,14 @@ impl Stream {
         let n = self.settings.correspondences;
         if l.renderer.is_none() {
             // The atlas is all the views need: the decoded frame goes.
-            l.renderer = Some(ViewRenderer::new(w, h, &std::mem::take(&mut l.rgb)));
+            let rgb = std::mem::take(&mut l.rgb);
+            l.renderer = Some(match self.spare.take() {
+                Some(mut r) => {
+                    r.reset(w, h, &rgb);
+                    r
+                }
+                None => ViewRenderer::new(w, h, &rgb),
+            });
         }
         let renderer = l.renderer.as_ref().expect("just made");
         let manifest = || self.ds.path(donkit_format::layout::MANIFEST);

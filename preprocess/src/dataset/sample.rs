@@ -37,6 +37,12 @@ pub enum SampleError {
     },
 }
 
+thread_local! {
+    /// The renderer of this thread's previous frame, kept for the next one
+    /// (one atlas per worker thread: bounded by the thread count).
+    static SPARE_RENDERER: std::cell::Cell<Option<crate::render::ViewRenderer>> = const { std::cell::Cell::new(None) };
+}
+
 fn bad(what: &'static str) -> impl Fn(String) -> SampleError {
     move |reason| SampleError::Message { what, reason }
 }
@@ -145,9 +151,17 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     let mut aug = Vec::with_capacity(p as usize);
     let mut shortfalls = 0;
     let mut rendered = Vec::new();
-    // One renderer per frame (its level-of-detail atlas), shared by the P pairs.
+    // One renderer per frame (its level-of-detail atlas), shared by the P
+    // pairs: the thread's renderer of its previous frame, reset (its buffers
+    // reused, so no page faults), or a new one.
     let renderer = if s.render_views {
-        pixels.as_ref().map(|px| crate::render::ViewRenderer::new(rec.width, rec.height, px))
+        pixels.as_ref().map(|px| match SPARE_RENDERER.with(std::cell::Cell::take) {
+            Some(mut r) => {
+                r.reset(rec.width, rec.height, px);
+                r
+            }
+            None => crate::render::ViewRenderer::new(rec.width, rec.height, px),
+        })
     } else {
         None
     };
@@ -175,6 +189,9 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
                 rendered.push((member_name(&key, &view_member(i as usize, second)), png));
             }
         }
+    }
+    if let Some(r) = renderer {
+        SPARE_RENDERER.with(|c| c.set(Some(r)));
     }
     members.push((member_name(&key, member::CORR), Array::f32(&[p as usize, n, 6], &corr).to_npy()));
     members.push((member_name(&key, member::VFO), Array::f64(&[p as usize, 2, 3, 3], &vfo).to_npy()));

@@ -73,7 +73,8 @@ fn shr_round_even(num: u32, shift: u32) -> u32 {
 /// One frame prepared for rendering any number of its views: the box
 /// pyramid as packed 10-bit texels in one padded atlas, and what the
 /// contrast means need. Build it once per frame and share it between the
-/// frame's pairs ([`ViewRenderer::render`] takes `&self`).
+/// frame's pairs ([`ViewRenderer::render`] takes `&self`); a worker that
+/// goes from frame to frame keeps one and [`ViewRenderer::reset`]s it.
 #[derive(Debug, Clone)]
 pub struct ViewRenderer {
     width: u32,
@@ -92,39 +93,47 @@ pub struct ViewRenderer {
     /// A coarse level in float planes (level 2, 4×4 box means), where the
     /// contrast mean after other operations is estimated.
     coarse: [Vec<f32>; 3],
+    /// Box-sum buffers of the preparation, kept for [`ViewRenderer::reset`].
+    sums: [Vec<[u32; 3]>; 2],
 }
 
 impl ViewRenderer {
     /// Prepare a `width`×`height` rgb8 frame (`3·width·height` bytes).
     #[must_use]
     pub fn new(width: u32, height: u32, rgb8: &[u8]) -> Self {
+        let mut r = Self {
+            width: 0,
+            height: 0,
+            stride: 0,
+            two_hp: 0,
+            levels: 0,
+            tex: Vec::new(),
+            gray_mean: 0.0,
+            coarse: [Vec::new(), Vec::new(), Vec::new()],
+            sums: [Vec::new(), Vec::new()],
+        };
+        r.reset(width, height, rgb8);
+        r.sums = [Vec::new(), Vec::new()]; // kept only by a renderer that is reset
+        r
+    }
+
+    /// Prepare another frame in place, reusing this renderer's buffers (no
+    /// new allocation, and so no page faults, for frames of the same size;
+    /// the preparation's box sums, a quarter of the atlas, are kept for the
+    /// next reset): the same state as [`ViewRenderer::new`] of that frame.
+    pub fn reset(&mut self, width: u32, height: u32, rgb8: &[u8]) {
         assert!(width > 0 && height > 0, "empty frame");
         assert_eq!(rgb8.len(), width as usize * height as usize * 3, "rgb8 buffer of a {width}x{height} frame");
-        // Box sums per level, with the reference's edge replication for odd sizes.
+        // Level sizes, with the reference's edge replication for odd sizes.
         let mut sizes = vec![(width as usize, height as usize)];
-        let mut sums: Vec<Vec<[u32; 3]>> =
-            vec![rgb8.chunks_exact(3).map(|p| [p[0].into(), p[1].into(), p[2].into()]).collect()];
-        while sums.len() < LEVELS {
+        while sizes.len() < LEVELS {
             let (w, h) = *sizes.last().expect("non-empty");
             if w <= 1 && h <= 1 {
                 break;
             }
-            let (nw, nh) = (w.div_ceil(2).max(1), h.div_ceil(2).max(1));
-            let prev = sums.last().expect("non-empty");
-            let mut next = vec![[0u32; 3]; nw * nh];
-            for y in 0..nh {
-                let (y0, y1) = ((2 * y).min(h - 1), (2 * y + 1).min(h - 1));
-                for x in 0..nw {
-                    let (x0, x1) = ((2 * x).min(w - 1), (2 * x + 1).min(w - 1));
-                    let (a, b, c, d) = (prev[y0 * w + x0], prev[y0 * w + x1], prev[y1 * w + x0], prev[y1 * w + x1]);
-                    next[y * nw + x] =
-                        [a[0] + b[0] + c[0] + d[0], a[1] + b[1] + c[1] + d[1], a[2] + b[2] + c[2] + d[2]];
-                }
-            }
-            sums.push(next);
-            sizes.push((nw, nh));
+            sizes.push((w.div_ceil(2).max(1), h.div_ceil(2).max(1)));
         }
-        let levels = sums.len();
+        let levels = sizes.len();
         // Atlas: the levels stacked in one column of stride w0 + 1, level l
         // at row 2hp − 2hp/2^l. hp ≥ h0 + 64 and a multiple of 32 leaves
         // every level (ceil(h0/2^l) + 1 rows) its hp/2^l rows.
@@ -136,38 +145,81 @@ impl ViewRenderer {
             2 * hp < 1 << 22 && (2 * hp * stride) < 1 << 31,
             "a {width}x{height} frame is too large for the renderer's atlas"
         );
-        let mut tex = vec![0u32; stride * 2 * hp];
-        for (l, (&(w, h), s)) in sizes.iter().zip(&sums).enumerate() {
-            let oy = 2 * hp - ((2 * hp) >> l);
-            let shift = 2 * l as u32;
-            let texel = |v: [u32; 3]| {
-                let q = |c: u32| shr_round_even(TEXEL_SCALE * c, shift);
-                pack(q(v[0]), q(v[1]), q(v[2]))
-            };
-            if l == 0 {
-                for yy in 0..=h {
-                    let src = &rgb8[yy.min(h - 1) * w * 3..(yy.min(h - 1) + 1) * w * 3];
-                    let row = &mut tex[(oy + yy) * stride..(oy + yy) * stride + w];
-                    for (t, p) in row.iter_mut().zip(src.chunks_exact(3)) {
-                        *t = pack(
-                            TEXEL_SCALE * u32::from(p[0]),
-                            TEXEL_SCALE * u32::from(p[1]),
-                            TEXEL_SCALE * u32::from(p[2]),
-                        );
-                    }
-                    tex[(oy + yy) * stride + w] = tex[(oy + yy) * stride + w - 1];
-                }
-                continue;
+        let tex = &mut self.tex;
+        tex.clear();
+        tex.resize(stride * 2 * hp, 0);
+        // Level 0: the frame's bytes, with one replicated row and column.
+        for yy in 0..=h0 {
+            let src = &rgb8[yy.min(h0 - 1) * w0 * 3..][..w0 * 3];
+            let row = &mut tex[yy * stride..][..=w0];
+            for (t, p) in row.iter_mut().zip(src.chunks_exact(3)) {
+                *t = pack(TEXEL_SCALE * u32::from(p[0]), TEXEL_SCALE * u32::from(p[1]), TEXEL_SCALE * u32::from(p[2]));
             }
-            for yy in 0..=h {
-                let sy = yy.min(h - 1);
-                let start = (oy + yy) * stride;
-                let row = &mut tex[start..=start + w];
-                for (xx, t) in row.iter_mut().enumerate() {
-                    *t = texel(s[sy * w + xx.min(w - 1)]);
+            row[w0] = row[w0 - 1];
+        }
+        // Box sums level by level (level 1 straight from the bytes), each
+        // written into the atlas as it is made; two buffers alternate.
+        let [mut prev, mut next] = std::mem::take(&mut self.sums);
+        let lc = 2.min(levels - 1);
+        let den = 255.0 * f64::from(1u32 << (2 * lc));
+        for plane in &mut self.coarse {
+            plane.clear();
+        }
+        if lc == 0 {
+            for p in rgb8.chunks_exact(3) {
+                for (plane, &c) in self.coarse.iter_mut().zip(p) {
+                    plane.push((f64::from(c) / den) as f32);
                 }
             }
         }
+        for l in 1..levels {
+            let ((w, h), (nw, nh)) = (sizes[l - 1], sizes[l]);
+            next.clear();
+            next.resize(nw * nh, [0; 3]);
+            for y in 0..nh {
+                let (y0, y1) = ((2 * y).min(h - 1), (2 * y + 1).min(h - 1));
+                let out = &mut next[y * nw..][..nw];
+                if l == 1 {
+                    let (r0, r1) = (&rgb8[y0 * w * 3..][..w * 3], &rgb8[y1 * w * 3..][..w * 3]);
+                    for (x, o) in out.iter_mut().enumerate() {
+                        let (x0, x1) = (2 * x * 3, (2 * x + 1).min(w - 1) * 3);
+                        for k in 0..3 {
+                            o[k] = u32::from(r0[x0 + k])
+                                + u32::from(r0[x1 + k])
+                                + u32::from(r1[x0 + k])
+                                + u32::from(r1[x1 + k]);
+                        }
+                    }
+                } else {
+                    let (r0, r1) = (&prev[y0 * w..][..w], &prev[y1 * w..][..w]);
+                    for (x, o) in out.iter_mut().enumerate() {
+                        let (x0, x1) = (2 * x, (2 * x + 1).min(w - 1));
+                        let (a, b, c, d) = (r0[x0], r0[x1], r1[x0], r1[x1]);
+                        *o = [a[0] + b[0] + c[0] + d[0], a[1] + b[1] + c[1] + d[1], a[2] + b[2] + c[2] + d[2]];
+                    }
+                }
+            }
+            let oy = 2 * hp - ((2 * hp) >> l);
+            let shift = 2 * l as u32;
+            let q = |c: u32| shr_round_even(TEXEL_SCALE * c, shift);
+            for yy in 0..=nh {
+                let src = &next[yy.min(nh - 1) * nw..][..nw];
+                let row = &mut tex[(oy + yy) * stride..][..=nw];
+                for (t, v) in row.iter_mut().zip(src) {
+                    *t = pack(q(v[0]), q(v[1]), q(v[2]));
+                }
+                row[nw] = row[nw - 1];
+            }
+            if l == lc {
+                for v in &next {
+                    for (plane, &c) in self.coarse.iter_mut().zip(v) {
+                        plane.push((f64::from(c) / den) as f32);
+                    }
+                }
+            }
+            std::mem::swap(&mut prev, &mut next);
+        }
+        self.sums = [prev, next];
         let n = f64::from(width) * f64::from(height);
         // Channel sums in 48 byte lanes (16 pixels; lane j is channel j % 3).
         let mut lanes = [0u64; 48];
@@ -186,12 +238,8 @@ impl ViewRenderer {
         for (j, l) in lanes.iter().enumerate() {
             chan[j % 3] += l;
         }
-        let gray_mean = (f64::from(gray(chan[0] as f32, chan[1] as f32, chan[2] as f32)) / (255.0 * n)) as f32;
-        let lc = 2.min(levels - 1);
-        let den = 255.0 * f64::from(1u32 << (2 * lc));
-        let plane = |k: usize| sums[lc].iter().map(|p| (f64::from(p[k]) / den) as f32).collect::<Vec<f32>>();
-        let coarse = [plane(0), plane(1), plane(2)];
-        Self { width, height, stride, two_hp, levels, tex, gray_mean, coarse }
+        self.gray_mean = (f64::from(gray(chan[0] as f32, chan[1] as f32, chan[2] as f32)) / (255.0 * n)) as f32;
+        (self.width, self.height, self.stride, self.two_hp, self.levels) = (width, height, stride, two_hp, levels);
     }
 
     /// Frame width.
@@ -266,7 +314,8 @@ impl ViewRenderer {
         self.render_into_with(j, g, Kernel::best(), out);
     }
 
-    fn render_into_with(&self, j: &Jitter, g: &ViewGeometry, kernel: Kernel, out: &mut Vec<u8>) {
+    /// [`ViewRenderer::render_into`] with the pixel loops of a given instruction set.
+    pub fn render_into_with(&self, j: &Jitter, g: &ViewGeometry, kernel: Kernel, out: &mut Vec<u8>) {
         assert_eq!(g.input, [self.width, self.height], "view geometry of another frame size");
         let [ow, oh] = g.output;
         out.clear();
@@ -351,8 +400,6 @@ impl ViewRenderer {
             let la = floor_small(lv);
             let lb = if la < top { la + 1 } else { top };
             s.t[i] = lv - la as f32;
-            s.la[i] = la as u32;
-            s.lb[i] = lb as u32;
             let (ka, fxa, fya) = level_tap(p0, p1, la, stride, two_hp);
             let (kb, fxb, fyb) = level_tap(p0, p1, lb, stride, two_hp);
             s.k_a[i] = ka;
@@ -472,8 +519,6 @@ impl Kernel {
 #[derive(Clone)]
 struct Scratch {
     t: [f32; CHUNK],
-    la: [u32; CHUNK],
-    lb: [u32; CHUNK],
     k_a: [u32; CHUNK],
     k_b: [u32; CHUNK],
     /// Bilinear fractions (x, y) of both levels.
@@ -491,8 +536,6 @@ impl Default for Scratch {
     fn default() -> Self {
         Self {
             t: [0.0; CHUNK],
-            la: [0; CHUNK],
-            lb: [0; CHUNK],
             k_a: [0; CHUNK],
             k_b: [0; CHUNK],
             f_a: [[0.0; CHUNK]; 2],
@@ -803,5 +846,22 @@ mod tests {
         let out = ViewRenderer::new(w, h, &img).render(&v.jitter, &g);
         let spread = out.iter().map(|&x| i32::from(x) - 128).map(i32::abs).max().unwrap();
         assert!(spread <= 2, "zoomed-out checkerboard not grey: {spread}");
+    }
+    /// A renderer reset onto frames of other sizes is the renderer `new`
+    /// makes of each (odd sizes, single rows and columns, 1×1).
+    #[test]
+    fn reset_is_new() {
+        let mut reused = ViewRenderer::new(3, 3, &[7u8; 27]);
+        for (w, h) in [(161u32, 119u32), (1, 1), (2, 1), (1, 2), (3, 5), (37, 2), (7, 200), (162, 100)] {
+            let img = frame(w, h);
+            let a = ViewRenderer::new(w, h, &img);
+            reused.reset(w, h, &img);
+            assert_eq!(
+                (a.width, a.height, a.stride, a.two_hp, a.levels),
+                (reused.width, reused.height, reused.stride, reused.two_hp, reused.levels)
+            );
+            assert!(a.tex == reused.tex && a.coarse == reused.coarse, "{w}x{h}");
+            assert_eq!(a.gray_mean.to_bits(), reused.gray_mean.to_bits());
+        }
     }
 }
