@@ -7,7 +7,9 @@
 //! inequalities of every stage and confirmed at its ends with the exact
 //! per-pixel test of [`super::render_view_pyr`], so the fill is the same.
 //! Inside the interval, in chunks of `CHUNK` pixels: the source point and
-//! the level of detail are computed for the whole chunk (vectorised), the
+//! the level of detail are computed for the whole chunk (vectorised, in
+//! several short loops: each keeps its values in registers, where one long
+//! loop spilled them, 20 % of the render's time), the
 //! 2×2 taps of both pyramid levels are fetched (packed 10-bit texels, one
 //! `u32` each, from one padded atlas), then unpacked, interpolated with
 //! float weights, blended between the levels, jittered in the sampled order
@@ -380,7 +382,12 @@ impl ViewRenderer {
             let fi = i as i32 as f32;
             let (hx, hy, hw) = (hx0 + fi * m00, hy0 + fi * m10, hw0 + fi * m20);
             let inv = 1.0 / hw;
-            let (p0, p1) = (hx * inv, hy * inv);
+            s.p[0][i] = hx * inv;
+            s.p[1][i] = hy * inv;
+            s.inv[i] = inv;
+        }
+        for i in 0..CHUNK {
+            let (p0, p1, inv) = (s.p[0][i], s.p[1][i], s.inv[i]);
             // Footprint from the analytic Jacobian of the homography.
             let dxu = (m00 - p0 * m20) * inv;
             let dyu = (m10 - p1 * m20) * inv;
@@ -398,14 +405,21 @@ impl ViewRenderer {
             let lv = if lv > lv_max { lv_max } else { lv };
             // floor(lv) (a float → int cast would not vectorise).
             let la = floor_small(lv);
-            let lb = if la < top { la + 1 } else { top };
             s.t[i] = lv - la as f32;
-            let (ka, fxa, fya) = level_tap(p0, p1, la, stride, two_hp);
-            let (kb, fxb, fyb) = level_tap(p0, p1, lb, stride, two_hp);
+            s.la[i] = la;
+        }
+        // The taps of both levels (a second loop: fewer live values).
+        for i in 0..CHUNK {
+            let (ka, fxa, fya) = level_tap(s.p[0][i], s.p[1][i], s.la[i], stride, two_hp);
             s.k_a[i] = ka;
-            s.k_b[i] = kb;
             s.f_a[0][i] = fxa;
             s.f_a[1][i] = fya;
+        }
+        for i in 0..CHUNK {
+            let la = s.la[i];
+            let lb = if la < top { la + 1 } else { top };
+            let (kb, fxb, fyb) = level_tap(s.p[0][i], s.p[1][i], lb, stride, two_hp);
+            s.k_b[i] = kb;
             s.f_b[0][i] = fxb;
             s.f_b[1][i] = fyb;
         }
@@ -521,6 +535,10 @@ struct Scratch {
     t: [f32; CHUNK],
     k_a: [u32; CHUNK],
     k_b: [u32; CHUNK],
+    /// Source points and the lower level, between the two loops of `chunk`.
+    p: [[f32; CHUNK]; 2],
+    inv: [f32; CHUNK],
+    la: [i32; CHUNK],
     /// Bilinear fractions (x, y) of both levels.
     f_a: [[f32; CHUNK]; 2],
     f_b: [[f32; CHUNK]; 2],
@@ -538,6 +556,9 @@ impl Default for Scratch {
             t: [0.0; CHUNK],
             k_a: [0; CHUNK],
             k_b: [0; CHUNK],
+            p: [[0.0; CHUNK]; 2],
+            inv: [0.0; CHUNK],
+            la: [0; CHUNK],
             f_a: [[0.0; CHUNK]; 2],
             f_b: [[0.0; CHUNK]; 2],
             taps_a: [[0; CHUNK]; 4],
@@ -554,23 +575,26 @@ impl Scratch {
     #[inline(always)]
     fn finish(&mut self, n: usize, j: &Jitter, mean: f32, out: &mut [u8]) {
         let (r, g, b) = (&mut self.r, &mut self.g, &mut self.b);
+        let bil = |q: &[[u32; CHUNK]; 4], i: usize, sh: u32, fx: f32, fy: f32| {
+            let c = |k: usize| ((q[k][i] >> sh) & LANE_MASK) as i32 as f32;
+            let top = c(0) + (c(1) - c(0)) * fx;
+            let bot = c(2) + (c(3) - c(2)) * fx;
+            top + (bot - top) * fy
+        };
+        // Level a into the channels, then level b blended in (two loops:
+        // fewer live values each).
         for i in 0..CHUNK {
-            let t = self.t[i];
-            let (ta, tb) = (&self.taps_a, &self.taps_b);
-            let (fxa, fya, fxb, fyb) = (self.f_a[0][i], self.f_a[1][i], self.f_b[0][i], self.f_b[1][i]);
-            let mix = |sh: u32| {
-                let c = |q: &[[u32; CHUNK]; 4], k: usize| ((q[k][i] >> sh) & LANE_MASK) as i32 as f32;
-                let bil = |q, fx: f32, fy: f32| {
-                    let top = c(q, 0) + (c(q, 1) - c(q, 0)) * fx;
-                    let bot = c(q, 2) + (c(q, 3) - c(q, 2)) * fx;
-                    top + (bot - top) * fy
-                };
-                let (a, b) = (bil(ta, fxa, fya), bil(tb, fxb, fyb));
-                (a + (b - a) * t) * TO_UNIT
-            };
-            r[i] = mix(0);
-            g[i] = mix(LANE);
-            b[i] = mix(2 * LANE);
+            let (fx, fy) = (self.f_a[0][i], self.f_a[1][i]);
+            r[i] = bil(&self.taps_a, i, 0, fx, fy);
+            g[i] = bil(&self.taps_a, i, LANE, fx, fy);
+            b[i] = bil(&self.taps_a, i, 2 * LANE, fx, fy);
+        }
+        for i in 0..CHUNK {
+            let (t, fx, fy) = (self.t[i], self.f_b[0][i], self.f_b[1][i]);
+            for (c, sh) in [(&mut r[i], 0), (&mut g[i], LANE), (&mut b[i], 2 * LANE)] {
+                let (a, bb) = (*c, bil(&self.taps_b, i, sh, fx, fy));
+                *c = (a + (bb - a) * t) * TO_UNIT;
+            }
         }
         if j.applied {
             for &op in &j.order {
