@@ -44,7 +44,13 @@ pub fn encode_view_png_with(width: u32, height: u32, rgb8: &[u8], how: ViewPng) 
         ViewPng::Fast => (CompressionType::Fast, FilterType::Sub),
         ViewPng::Stored => (CompressionType::Uncompressed, FilterType::NoFilter),
     };
-    let mut out = Vec::new();
+    // Room for the whole file up front (fast: rendered views compress to
+    // about a third; stored: the bytes plus block headers), so the encoder's
+    // output does not grow by reallocation and copy.
+    let mut out = Vec::with_capacity(match how {
+        ViewPng::Fast => rgb8.len() / 2,
+        ViewPng::Stored => rgb8.len() + rgb8.len() / 1024 * 8 + height as usize + 1024,
+    });
     PngEncoder::new_with_quality(&mut out, c, f)
         .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
         .expect("PNG encoding into memory of a consistent buffer");

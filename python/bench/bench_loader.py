@@ -9,6 +9,9 @@ Needs torch and torchvision (never in CI: run it in a venv of your own):
 
 Prints JSON: pairs/s for donkit (fresh draws and stored replay) with 1 and
 2 workers, and for the torchvision replay in one process; and the ratios.
+Also the DataLoader's own ceiling: a worker that yields constant arrays of
+the same shapes (no reading, no rendering), so what remains is torch moving
+the batches (collate into fresh shared memory, the queue).
 """
 import argparse
 import io
@@ -66,6 +69,28 @@ def donkit_rate(root, fold, workers, pairs, fresh, batch):
     return done / (time.perf_counter() - t)
 
 
+class _Constant(torch.utils.data.IterableDataset):
+    """Items of the pairs' shapes with no work at all: what torch's
+    DataLoader alone costs to move a batch from a worker (collate into fresh
+    shared memory, the queue), the ceiling of any dataset's rate per worker."""
+
+    def __iter__(self):
+        v = np.zeros((480, 640, 3), np.uint8)
+        c = np.zeros((2048, 4), np.float32)
+        while True:
+            yield {"view1": v.copy(), "view2": v.copy(), "corr": c.copy(), "count": 0, "key": "k", "pair": 0}
+
+
+def transfer_rate(workers, pairs, batch):
+    dl = DataLoader(_Constant(), batch_size=batch, num_workers=workers, prefetch_factor=4)
+    it = iter(dl)
+    next(it)
+    done, t = 0, time.perf_counter()
+    while done < pairs:
+        done += next(it)["view1"].shape[0]
+    return done / (time.perf_counter() - t)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset")
@@ -84,6 +109,7 @@ def main():
         "size": [480, 640],
         "correspondences": 2048,
     }
+    out["dataloader_transfer_only_1_worker_pairs_per_s"] = round(transfer_rate(1, a.pairs, a.batch), 1)
     tv = torchvision_rate(a.dataset, shard, a.tv_pairs)
     out["torchvision_replay_pairs_per_s"] = round(tv, 2)
     for fresh in (True, False):
