@@ -187,8 +187,7 @@ class GeometricPairs(_Pairs):
     _kind = "geometric"
 
     def __init__(self, dataset: "os.PathLike[str] | str", fold: Optional[int] = None, split: str = "train", **kw: Any):
-        if kw.get("fresh"):
-            raise ValueError("GeometricPairs: fresh draws are for synthetic pairs; geometric pairs are stored")
+        # (fresh=True is refused by the stream itself, with the manifest's path.)
         super().__init__(dataset, fold=fold, split=split, **kw)
 
 

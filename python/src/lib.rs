@@ -143,11 +143,6 @@ impl PairStream {
         self.inner.lock().map_or(0, |s| s.len())
     }
 
-    /// Units (frames or geometric pairs) of the whole epoch, every consumer.
-    fn epoch_units(&self) -> usize {
-        self.inner.lock().map_or(0, |s| s.epoch_units())
-    }
-
     fn __iter__(slf: PyRef<'_, Self>) -> PyRef<'_, Self> {
         slf
     }

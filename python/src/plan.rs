@@ -204,12 +204,6 @@ impl Plan {
         Ok(plan)
     }
 
-    /// Units of the whole epoch.
-    #[must_use]
-    pub fn units(&self) -> usize {
-        self.groups.iter().map(Vec::len).sum()
-    }
-
     /// The units of worker `worker.0` of `worker.1` of rank `rank.0` of
     /// `rank.1` in epoch `epoch`: groups in a seeded order (canonical order
     /// when not shuffled), concatenated, cut into `rank.1` contiguous,

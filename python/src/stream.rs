@@ -227,12 +227,6 @@ impl Stream {
         }
     }
 
-    /// Units of the whole epoch (every consumer).
-    #[must_use]
-    pub fn epoch_units(&self) -> usize {
-        self.plan.units()
-    }
-
     /// True when nothing is left.
     #[must_use]
     pub fn is_empty(&self) -> bool {

@@ -190,6 +190,12 @@ def check_damage(root, scratch):
         assert "fresh=True" in str(e), str(e)
     else:
         raise AssertionError("a replay at another size than stored was accepted")
+    try:
+        donkit.GeometricPairs(root, split="all", fresh=True)
+    except donkit.DatasetError as e:
+        assert "geometric pairs are stored" in str(e) and "manifest.json" in str(e), str(e)
+    else:
+        raise AssertionError("fresh geometric pairs accepted")
     return out
 
 
