@@ -171,6 +171,9 @@ pub struct EvalOptions {
     pub round_truth: bool,
     /// Motion bins.
     pub bins: MotionBins,
+    /// A progress bar on stderr (B frames searched, or tables), with an estimate of the whole run's time once the
+    /// first part is done.
+    pub progress: bool,
 }
 
 impl EvalOptions {
@@ -183,6 +186,7 @@ impl EvalOptions {
             source,
             round_truth: false,
             bins: MotionBins::default(),
+            progress: false,
         }
     }
 }
@@ -399,6 +403,7 @@ fn predict_from_descriptors(
     unit: &Unit,
     t: &MatchTable,
     frames: &FrameTable,
+    bar: &Bar,
 ) -> Result<Vec<f32>, EvalError> {
     let k = t.keypoints;
     let group = |ids: &[i32]| {
@@ -493,6 +498,7 @@ fn predict_from_descriptors(
                 Ok(slots.into_iter().zip(hits).map(|((m, kk), h)| (m, kk, h, img.width)).collect())
             })
             .collect();
+        bar.step(groups.len() as u64);
         for g in got {
             for (m, kk, h, w) in g? {
                 let i = (m * k + kk) * 2;
@@ -504,7 +510,64 @@ fn predict_from_descriptors(
     Ok(pred)
 }
 
-fn predictions(opts: &EvalOptions, unit: &Unit, t: &MatchTable) -> Result<Vec<f32>, EvalError> {
+/// The progress of an evaluation: a bar of its work (see [`work_of`]) and,
+/// once 2 % of it is done, an estimate of the whole run's time when that is
+/// a minute or more.
+struct Bar {
+    pb: indicatif::ProgressBar,
+    start: std::time::Instant,
+    estimated: std::cell::Cell<bool>,
+    what: &'static str,
+}
+
+impl Bar {
+    fn new(enabled: bool, len: u64, what: &'static str) -> Self {
+        Self {
+            pb: donkit_preprocess::progress::progress(enabled, len, what),
+            start: std::time::Instant::now(),
+            estimated: std::cell::Cell::new(!enabled),
+            what,
+        }
+    }
+
+    fn step(&self, n: u64) {
+        self.pb.inc(n);
+        let (pos, len) = (self.pb.position(), self.pb.length().unwrap_or(0));
+        let elapsed = self.start.elapsed().as_secs_f64();
+        if self.estimated.get() || pos == 0 || pos * 50 < len || elapsed < 1.0 {
+            return;
+        }
+        self.estimated.set(true);
+        let total_s = elapsed * len as f64 / pos as f64;
+        if total_s >= 60.0 {
+            self.pb.suspend(|| {
+                eprintln!(
+                    "evaluate: {len} {} to go through, about {:.0} min in all (the first {pos} took {elapsed:.0} s)",
+                    self.what,
+                    total_s / 60.0
+                );
+            });
+        }
+    }
+}
+
+/// The work of one table, the unit of the progress bar: for descriptor
+/// sources its distinct B frames (each searched once for all its pairs'
+/// keypoints, the bulk of the time; reading the A frames' descriptors at
+/// the keypoints first is a small part), otherwise the table itself.
+fn work_of(source: &Source, t: &MatchTable) -> u64 {
+    match source {
+        Source::Descriptors(_) | Source::Patch(_) => {
+            t.frame_b.iter().collect::<std::collections::BTreeSet<_>>().len() as u64
+        }
+        _ => 1,
+    }
+}
+
+fn predictions(opts: &EvalOptions, unit: &Unit, t: &MatchTable, bar: &Bar) -> Result<Vec<f32>, EvalError> {
+    if !matches!(opts.source, Source::Descriptors(_) | Source::Patch(_)) {
+        bar.step(1);
+    }
     match &opts.source {
         Source::Predictions(dir) => read_predictions(dir, unit, t),
         Source::Truth => Ok(t.uv_b.clone()),
@@ -532,7 +595,7 @@ fn predictions(opts: &EvalOptions, unit: &Unit, t: &MatchTable) -> Result<Vec<f3
         }
         Source::Descriptors(_) | Source::Patch(_) => {
             let frames = FrameTable::read(&opts.dataset, &unit.scene)?;
-            predict_from_descriptors(opts, unit, t, &frames)
+            predict_from_descriptors(opts, unit, t, &frames, bar)
         }
     }
 }
@@ -573,13 +636,23 @@ pub fn keypoint_errors(
 pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation, EvalError> {
     opts.bins.validate()?;
     let (list, role) = units(opts)?;
+    let bar = if opts.progress {
+        let mut work = 0;
+        for unit in &list {
+            work += work_of(&opts.source, &data::read_table(&unit.table)?);
+        }
+        let what = if matches!(opts.source, Source::Descriptors(_) | Source::Patch(_)) { "B frames" } else { "tables" };
+        Bar::new(true, work, what)
+    } else {
+        Bar::new(false, 0, "")
+    };
     let mut errors_px = Vec::new();
     let mut pairs = Vec::new();
     let mut scenes = Vec::new();
     let mut scene_summaries = Vec::new();
     for (si, unit) in list.iter().enumerate() {
         let t = data::read_table(&unit.table)?;
-        let pred = predictions(opts, unit, &t)?;
+        let pred = predictions(opts, unit, &t, &bar)?;
         let errs = keypoint_errors(&t, &pred, opts.round_truth, &unit.table)?;
         let start = errors_px.len();
         for (m, e) in errs.into_iter().enumerate() {
@@ -597,6 +670,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation, EvalError> {
             summary: Summary::of(&errors_px[start..]),
         });
     }
+    bar.pb.finish_and_clear();
     let mut sorted = errors_px.clone();
     sorted.sort_unstable_by(f64::total_cmp);
     let mut fold_ids: Vec<u32> = scenes.iter().filter_map(|s| s.0).collect();
@@ -951,6 +1025,29 @@ mod tests {
         let frames = donkit_format::frames::FramesTable { scene: "s".into(), frames: vec![row(0), row(1)] };
         std::fs::write(dir.join("frames/s.json"), frames.to_json()).unwrap();
         t
+    }
+
+    /// The progress bar's work: each distinct B frame once for descriptor
+    /// sources, one per table otherwise; and a run with the bar
+    /// on gives the same figures as without.
+    #[test]
+    fn progress_counts_frames_and_changes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut t = tiny(dir.path());
+        t.frame_a = vec![0, 0, 1, 2];
+        t.frame_b = vec![1, 1, 1, 0];
+        let patch = Source::Patch(baseline::PatchSettings::default());
+        assert_eq!(work_of(&patch, &t), 2);
+        assert_eq!(work_of(&Source::Descriptors(dir.path().into()), &t), 2);
+        assert_eq!(work_of(&Source::Truth, &t), 1);
+        let t = tiny(dir.path());
+        let mut opts = EvalOptions::new(dir.path(), Source::Truth);
+        opts.selection = Selection::Scenes(vec!["s".into()]);
+        let quiet = evaluate(&opts).unwrap();
+        opts.progress = true;
+        let shown = evaluate(&opts).unwrap();
+        assert_eq!(quiet.errors_px, shown.errors_px);
+        assert_eq!(shown.pairs.len(), t.pairs());
     }
 
     #[test]

@@ -30,6 +30,7 @@ row-major index)\n\
 Scenes: with DATASET/folds.json, every fold's test scenes (--val: validation scenes; --fold: only \
 those folds); else every matches/*.npz; --scene picks tables by scene id."
 )]
+#[allow(clippy::struct_excessive_bools, reason = "command-line switches, each independent of the others")]
 struct Cli {
     /// Dataset root (what `preprocess shard` wrote).
     dataset: PathBuf,
@@ -86,6 +87,10 @@ struct Cli {
     /// `heatmap --desc DIR` or to evaluate them back with `--desc DIR`.
     #[arg(long, value_name = "DIR")]
     write_desc: Option<PathBuf>,
+    /// No progress bar (drawn on stderr when that is a terminal) and no
+    /// estimate of the run's time (printed for a run of a minute or more).
+    #[arg(long)]
+    quiet: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -151,7 +156,14 @@ fn run() -> anyhow::Result<ExitCode> {
     } else {
         Selection::Auto
     };
-    let opts = EvalOptions { dataset: cli.dataset.clone(), selection, source, round_truth: cli.round, bins };
+    let opts = EvalOptions {
+        dataset: cli.dataset.clone(),
+        selection,
+        source,
+        round_truth: cli.round,
+        bins,
+        progress: !cli.quiet,
+    };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).build()?;
     let ev = pool.install(|| eval::evaluate(&opts))?;
     let table = ev.report.table();
