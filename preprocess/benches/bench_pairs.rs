@@ -100,13 +100,8 @@ fn rate_once(threads: usize, pairs: usize, per_frame: usize, work: Work, img: &(
                 || None::<ViewRenderer>,
                 |spare, f| {
                     // One renderer per thread, reset for each frame, as `build_sample` does.
-                    let renderer = matches!(work, Work::Views | Work::ViewsStored).then(|| match spare.take() {
-                        Some(mut r) => {
-                            r.reset(*w, *h, px);
-                            r
-                        }
-                        None => ViewRenderer::new(*w, *h, px),
-                    });
+                    let renderer = matches!(work, Work::Views | Work::ViewsStored)
+                        .then(|| ViewRenderer::reuse(spare.take(), *w, *h, px));
                     let mut view = Vec::new();
                     let mut bytes = 0;
                     for i in f * per_frame..((f + 1) * per_frame).min(pairs) {

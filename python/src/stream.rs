@@ -345,13 +345,7 @@ impl Stream {
         if l.renderer.is_none() {
             // The atlas is all the views need: the decoded frame goes.
             let rgb = std::mem::take(&mut l.rgb);
-            l.renderer = Some(match self.spare.take() {
-                Some(mut r) => {
-                    r.reset(w, h, &rgb);
-                    r
-                }
-                None => ViewRenderer::new(w, h, &rgb),
-            });
+            l.renderer = Some(ViewRenderer::reuse(self.spare.take(), w, h, &rgb));
         }
         let renderer = l.renderer.as_ref().expect("just made");
         let manifest = || self.ds.path(donkit_format::layout::MANIFEST);

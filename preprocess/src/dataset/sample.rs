@@ -155,12 +155,8 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     // pairs: the thread's renderer of its previous frame, reset (its buffers
     // reused, so no page faults), or a new one.
     let renderer = if s.render_views {
-        pixels.as_ref().map(|px| match SPARE_RENDERER.with(std::cell::Cell::take) {
-            Some(mut r) => {
-                r.reset(rec.width, rec.height, px);
-                r
-            }
-            None => crate::render::ViewRenderer::new(rec.width, rec.height, px),
+        pixels.as_ref().map(|px| {
+            crate::render::ViewRenderer::reuse(SPARE_RENDERER.with(std::cell::Cell::take), rec.width, rec.height, px)
         })
     } else {
         None

@@ -119,6 +119,19 @@ impl ViewRenderer {
         r
     }
 
+    /// `spare` reset onto the frame, or a new renderer when there is none:
+    /// how a worker going from frame to frame keeps one renderer.
+    #[must_use]
+    pub fn reuse(spare: Option<Self>, width: u32, height: u32, rgb8: &[u8]) -> Self {
+        match spare {
+            Some(mut r) => {
+                r.reset(width, height, rgb8);
+                r
+            }
+            None => Self::new(width, height, rgb8),
+        }
+    }
+
     /// Prepare another frame in place, reusing this renderer's buffers (no
     /// new allocation, and so no page faults, for frames of the same size;
     /// the preparation's box sums, a quarter of the atlas, are kept for the
@@ -408,7 +421,7 @@ impl ViewRenderer {
             s.t[i] = lv - la as f32;
             s.la[i] = la;
         }
-        // The taps of both levels (a second loop: fewer live values).
+        // The taps of each level, a loop per level (few live values each).
         for i in 0..CHUNK {
             let (ka, fxa, fya) = level_tap(s.p[0][i], s.p[1][i], s.la[i], stride, two_hp);
             s.k_a[i] = ka;
