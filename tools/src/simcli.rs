@@ -8,7 +8,8 @@ use donkit_sim::sheet::{contact_sheet, Rgb8};
 use std::path::Path;
 
 /// The default scene list: `sequences` orbit scenes, one stills scene with
-/// `stills` configurations and the three invariance scenes.
+/// `stills` configurations, the three invariance scenes, two novel-object
+/// scenes and a held-out scene.
 #[must_use]
 pub fn scenes_from_counts(sequences: u32, frames: u32, stills: u32) -> Vec<SceneSpec> {
     default_scenes(sequences, frames, stills)

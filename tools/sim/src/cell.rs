@@ -14,7 +14,7 @@
 
 use crate::motion::{frames, PathKind, Robot, WristPath};
 use crate::render::{render, RenderedFrame};
-use crate::scene::{Scene, SceneConfig};
+use crate::scene::{ObjectFamily, Scene, SceneConfig};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
 use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole};
@@ -109,6 +109,8 @@ pub struct SceneSpec {
     pub frames: u32,
     /// Scene seed (objects and layout).
     pub seed: u64,
+    /// The family of the heap's objects.
+    pub objects: ObjectFamily,
     /// Stills: every n-th configuration is captured twice (an exact
     /// duplicate, as a double trigger would give); 0 = never.
     pub repeat_every: u32,
@@ -127,6 +129,7 @@ impl SceneSpec {
             path,
             frames,
             seed,
+            objects: ObjectFamily::Standard,
             repeat_every: 0,
             offset_ns: 0,
         }
@@ -219,7 +222,7 @@ impl SimScene {
             spec: spec.clone(),
             robot: Robot::default(),
             path: WristPath { kind: spec.path, duration_s, phase, target: [0.0, 0.0, settings.scene.floor_z_m + 0.03] },
-            scene: Scene::heap(&settings.scene, seed, seed),
+            scene: Scene::heap_of(&settings.scene, spec.objects, seed, seed),
         }
     }
 
@@ -266,7 +269,12 @@ impl SimScene {
     #[must_use]
     pub fn still_scene(&self, c: u32) -> Scene {
         let seed = self.spec.seed ^ self.settings.seed.rotate_left(32);
-        Scene::heap(&self.settings.scene, seed, seed.wrapping_add(1 + u64::from(c)).wrapping_mul(0x9e37_79b9))
+        Scene::heap_of(
+            &self.settings.scene,
+            self.spec.objects,
+            seed,
+            seed.wrapping_add(1 + u64::from(c)).wrapping_mul(0x9e37_79b9),
+        )
     }
 
     /// Exact ground truth of frame `i` (renders it).
@@ -499,8 +507,8 @@ pub fn encode_png_rgb8(width: u32, height: u32, rgb: &[u8]) -> Vec<u8> {
 }
 
 /// The default set of scenes of the demo: `sequences` orbit scenes of the
-/// wrist camera (role fold), one stills scene of the bin camera, and the
-/// three invariance recordings.
+/// wrist camera (role fold), one stills scene of the bin camera, the three
+/// invariance recordings, two novel-object scenes and a held-out scene.
 #[must_use]
 pub fn default_scenes(sequences: u32, frames: u32, stills: u32) -> Vec<SceneSpec> {
     let mut v = Vec::new();
@@ -528,6 +536,23 @@ pub fn default_scenes(sequences: u32, frames: u32, stills: u32) -> Vec<SceneSpec
         let mut spec = SceneSpec::sequence(&format!("inv-{}", path.as_str()), path, frames, 500 + i as u64);
         spec.role = SceneRole::Invariance(axis);
         spec.offset_ns = (u64::from(sequences) + 1 + i as u64) * gap;
+        v.push(spec);
+    }
+    // The method's other evaluation sets: two scenes of novel objects
+    // (shapes and textures no fold scene has) and a held-out scene of the
+    // standard objects; all three get tables and never enter a fold.
+    for (i, (id, role, objects)) in [
+        ("novel-00", SceneRole::Novel, ObjectFamily::Novel),
+        ("novel-01", SceneRole::Novel, ObjectFamily::Novel),
+        ("holdout-00", SceneRole::Holdout, ObjectFamily::Standard),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut spec = SceneSpec::sequence(id, PathKind::Orbit, frames, 700 + i as u64);
+        spec.role = role;
+        spec.objects = objects;
+        spec.offset_ns = (u64::from(sequences) + 4 + i as u64) * gap;
         v.push(spec);
     }
     v

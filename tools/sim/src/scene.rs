@@ -38,6 +38,23 @@ pub enum Shape {
         /// Half height (metres).
         half_height: f64,
     },
+    /// A sphere (only in the novel-object family).
+    Sphere {
+        /// Radius (metres).
+        radius: f64,
+    },
+}
+
+/// Which objects a heap is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ObjectFamily {
+    /// Boxes and cylinders with the four texture patterns of the fold scenes.
+    #[default]
+    Standard,
+    /// Objects of shapes and textures the standard family never has:
+    /// spheres, flat discs and long sticks, with ring and grid patterns
+    /// (the method's novel-object scenes).
+    Novel,
 }
 
 impl Shape {
@@ -45,6 +62,7 @@ impl Shape {
         match *self {
             Self::Cuboid { half } => dot(half, half).sqrt(),
             Self::Cylinder { radius, half_height } => (radius * radius + half_height * half_height).sqrt(),
+            Self::Sphere { radius } => radius,
         }
     }
 
@@ -113,6 +131,24 @@ impl Shape {
                     }
                 }
                 best
+            }
+            Self::Sphere { radius } => {
+                // |o + t d|² = r², the nearer root in front of the origin (the far
+                // one from inside).
+                let a = dot(d, d);
+                let b = dot(o, d);
+                let c = dot(o, o) - radius * radius;
+                let disc = b * b - a * c;
+                if disc < 0.0 || a < 1e-300 {
+                    return None;
+                }
+                let (near, far) = ((-b - disc.sqrt()) / a, (-b + disc.sqrt()) / a);
+                let t = if near > EPS { near } else { far };
+                if t <= EPS {
+                    return None;
+                }
+                let p = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+                Some((t, [p[0] / radius, p[1] / radius, p[2] / radius]))
             }
         }
     }
@@ -216,6 +252,10 @@ fn hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
 }
 
 fn random_texture(rng: &mut SimRng, saturated: bool) -> Texture {
+    random_texture_of(rng, saturated, ObjectFamily::Standard)
+}
+
+fn random_texture_of(rng: &mut SimRng, saturated: bool, family: ObjectFamily) -> Texture {
     let h = rng.unit() as f32;
     let (s0, s1) = if saturated { (0.5, 0.9) } else { (0.05, 0.2) };
     Texture {
@@ -225,7 +265,10 @@ fn random_texture(rng: &mut SimRng, saturated: bool) -> Texture {
         ],
         accent: hsv(h + rng.range(0.3, 0.7) as f32, rng.range(0.3, 1.0) as f32, rng.range(0.1, 1.0) as f32),
         scale_m: rng.range(0.006, 0.02) as f32,
-        pattern: rng.below(4) as u8,
+        pattern: match family {
+            ObjectFamily::Standard => rng.below(4) as u8,
+            ObjectFamily::Novel => 4 + rng.below(2) as u8,
+        },
         seed: rng.next_u64() as u32,
     }
 }
@@ -278,6 +321,12 @@ impl Scene {
     /// placement from `layout_seed` (same objects, re-shuffled heap).
     #[must_use]
     pub fn heap(config: &SceneConfig, objects_seed: u64, layout_seed: u64) -> Self {
+        Self::heap_of(config, ObjectFamily::Standard, objects_seed, layout_seed)
+    }
+
+    /// [`Scene::heap`] with objects of `family`.
+    #[must_use]
+    pub fn heap_of(config: &SceneConfig, family: ObjectFamily, objects_seed: u64, layout_seed: u64) -> Self {
         let mut scene = Self::empty(config, objects_seed);
         let mut shapes = SimRng::new(objects_seed, "shapes");
         let mut layout = SimRng::new(layout_seed, "layout");
@@ -285,21 +334,40 @@ impl Scene {
         // Footprints placed so far: (x, y, radius, top z).
         let mut placed: Vec<(f64, f64, f64, f64)> = Vec::new();
         for k in 0..config.objects {
-            let tex = random_texture(&mut shapes, true);
-            let cyl = shapes.unit() < 0.35;
-            let shape = if cyl {
-                Shape::Cylinder { radius: shapes.range(0.02, 0.045), half_height: shapes.range(0.02, 0.06) }
-            } else {
-                Shape::Cuboid {
-                    half: [shapes.range(0.025, 0.07), shapes.range(0.02, 0.05), shapes.range(0.012, 0.035)],
+            let tex = random_texture_of(&mut shapes, true, family);
+            let shape = match family {
+                ObjectFamily::Standard => {
+                    if shapes.unit() < 0.35 {
+                        Shape::Cylinder { radius: shapes.range(0.02, 0.045), half_height: shapes.range(0.02, 0.06) }
+                    } else {
+                        Shape::Cuboid {
+                            half: [shapes.range(0.025, 0.07), shapes.range(0.02, 0.05), shapes.range(0.012, 0.035)],
+                        }
+                    }
+                }
+                ObjectFamily::Novel => {
+                    let r = shapes.unit();
+                    if r < 0.45 {
+                        Shape::Sphere { radius: shapes.range(0.022, 0.045) }
+                    } else if r < 0.75 {
+                        // Flat discs, thinner than any standard cylinder.
+                        Shape::Cylinder { radius: shapes.range(0.035, 0.06), half_height: shapes.range(0.005, 0.01) }
+                    } else {
+                        // Long sticks, longer and thinner than any standard box.
+                        Shape::Cuboid {
+                            half: [shapes.range(0.08, 0.11), shapes.range(0.01, 0.016), shapes.range(0.008, 0.012)],
+                        }
+                    }
                 }
             };
+            let cyl = matches!(shape, Shape::Cylinder { .. }) && family == ObjectFamily::Standard;
             // Orientation: yaw, and for cylinders lying or upright.
             let yaw = layout.range(0.0, std::f64::consts::TAU);
             let lying = cyl && layout.unit() < 0.5;
             let mut q = Quat::from_axis_angle([0.0, 0.0, 1.0], yaw);
             let (foot_r, half_z) = match shape {
                 Shape::Cuboid { half } => ((half[0] * half[0] + half[1] * half[1]).sqrt(), half[2]),
+                Shape::Sphere { radius } => (radius, radius),
                 Shape::Cylinder { radius, half_height } => {
                     if lying {
                         q = q * Quat::from_axis_angle([1.0, 0.0, 0.0], std::f64::consts::FRAC_PI_2);
@@ -414,6 +482,48 @@ mod tests {
         let b: Vec<_> = s2.objects().map(|o| o.shape).collect();
         assert_eq!(a, b);
         assert_ne!(s.objects().next().unwrap().world_from_object, s2.objects().next().unwrap().world_from_object);
+    }
+
+    #[test]
+    fn sphere_hits() {
+        let s = Shape::Sphere { radius: 2.0 };
+        let (t, n) = s.intersect([0.0, 0.0, 5.0], [0.0, 0.0, -1.0]).unwrap();
+        assert!((t - 3.0).abs() < 1e-12 && (n[2] - 1.0).abs() < 1e-12);
+        // Grazing misses, and from inside the first hit is the far side.
+        assert!(s.intersect([2.1, 0.0, 5.0], [0.0, 0.0, -1.0]).is_none());
+        let (t, _) = s.intersect([0.0, 0.0, 0.0], [1.0, 0.0, 0.0]).unwrap();
+        assert!((t - 2.0).abs() < 1e-12, "{t}");
+        // A ray pointing away misses.
+        assert!(s.intersect([0.0, 0.0, 5.0], [0.0, 0.0, 1.0]).is_none());
+    }
+
+    #[test]
+    fn novel_objects_share_no_shape_or_pattern_with_the_standard_family() {
+        let cfg = SceneConfig::default();
+        let standard_like = |sh: &Shape| match *sh {
+            Shape::Cuboid { half } => {
+                (0.025..0.07).contains(&half[0]) && (0.02..0.05).contains(&half[1]) && (0.012..0.035).contains(&half[2])
+            }
+            Shape::Cylinder { radius, half_height } => {
+                (0.02..0.045).contains(&radius) && (0.02..0.06).contains(&half_height)
+            }
+            Shape::Sphere { .. } => false,
+        };
+        let mut kinds = std::collections::HashSet::new();
+        for seed in 0..20 {
+            let std_heap = Scene::heap(&cfg, seed, seed);
+            assert!(std_heap.objects().all(|o| standard_like(&o.shape) && o.texture.pattern < 4));
+            let novel = Scene::heap_of(&cfg, ObjectFamily::Novel, seed, seed);
+            assert_eq!(novel.objects().count(), cfg.objects);
+            for o in novel.objects() {
+                assert!(!standard_like(&o.shape), "{:?}", o.shape);
+                assert!(o.texture.pattern >= 4);
+                kinds.insert(std::mem::discriminant(&o.shape));
+                let t = o.world_from_object.translation;
+                assert!(t[0].abs() < cfg.bin_half[0] && t[1].abs() < cfg.bin_half[1] && t[2] > cfg.floor_z_m);
+            }
+        }
+        assert_eq!(kinds.len(), 3, "spheres, discs and sticks all occur");
     }
 
     #[test]

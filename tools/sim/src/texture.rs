@@ -20,7 +20,8 @@ pub struct Texture {
     pub accent: [f32; 3],
     /// Feature size of the noise, metres.
     pub scale_m: f32,
-    /// Pattern kind (0: blobs, 1: stripes, 2: dots, 3: checker).
+    /// Pattern kind (0: blobs, 1: stripes, 2: dots, 3: checker; the novel
+    /// objects' 4: rings, 5: grid).
     pub pattern: u8,
     /// Hash seed of the noise lattice.
     pub seed: u32,
@@ -89,13 +90,23 @@ impl Texture {
                 let d = g.iter().map(|x| (x - x.round()).powi(2)).sum::<f32>().sqrt();
                 ((0.3 - d) * 20.0).clamp(0.0, 1.0)
             }
-            _ => {
+            3 => {
                 let k = (q[0] * 1.2).floor() as i32 + (q[1] * 1.2).floor() as i32 + (q[2] * 1.2).floor() as i32;
                 if k.rem_euclid(2) == 0 {
                     0.8
                 } else {
                     0.0
                 }
+            }
+            4 => {
+                // Concentric rings about the object's centre.
+                let r = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt() * 1.3;
+                ((r - r.floor() - 0.55) * 9.0).clamp(0.0, 1.0)
+            }
+            _ => {
+                // A thin grid of lines along the object's x and y axes.
+                let line = |x: f32| ((x * 0.9 - (x * 0.9).round()).abs() - 0.08) * -25.0;
+                line(q[0]).max(line(q[1])).clamp(0.0, 1.0)
             }
         };
         c = mix(c, self.accent, pat);
