@@ -253,3 +253,112 @@ fn patch_baseline_lies_between_ground_truth_and_random() {
         println!("preprocess wrote no non-empty match tables: only the exact tables were evaluated");
     }
 }
+
+/// A dataset with a scene of every role: three fold scenes, a novel-object
+/// scene, a held-out scene, a twist invariance scene, and a held-out stills
+/// scene of the bin camera (no depth, so no table).
+fn dataset_of_every_role(rec: &Path, out: &Path) {
+    use donkit_schemas::meta::{InvarianceAxis, SceneRole};
+    use donkit_sim::scene::ObjectFamily;
+    let mut s = cell();
+    s.bin.intrinsics = Intrinsics::new(96, 64, 88.0, 88.0, 48.0, 32.0);
+    let mut specs: Vec<SceneSpec> =
+        SCENES.iter().map(|&(id, path, seed)| SceneSpec::sequence(id, path, FRAMES, seed)).collect();
+    let mut novel = SceneSpec::sequence("ev-n", PathKind::Orbit, FRAMES, 11);
+    novel.role = SceneRole::Novel;
+    novel.objects = ObjectFamily::Novel;
+    let mut holdout = SceneSpec::sequence("ev-h", PathKind::Orbit, FRAMES, 12);
+    holdout.role = SceneRole::Holdout;
+    let mut twist = SceneSpec::sequence("ev-t", PathKind::Twist, FRAMES, 13);
+    twist.role = SceneRole::Invariance(InvarianceAxis::Twist);
+    let mut stills = SceneSpec::stills("ev-s", 3, 14);
+    stills.role = SceneRole::Holdout;
+    specs.extend([novel, holdout, twist, stills]);
+    for (i, spec) in specs.iter_mut().enumerate() {
+        spec.offset_ns = i as u64 * 3_600_000_000_000;
+        let sim = SimScene::new(&s, spec);
+        write_scene(&sim, &rec.join(format!("{}.mcap", spec.id.as_str())), McapOptions::default()).unwrap();
+    }
+    let mut settings = ShardSettings {
+        seed: 5,
+        pairs: Pairs::Fixed(1),
+        correspondences: 50,
+        samples_per_shard: 4,
+        folds: Some(3),
+        ..ShardSettings::default()
+    };
+    settings.tables.geometric_pairs = 0;
+    settings.tables.match_pairs = PAIRS;
+    settings.tables.match_keypoints = KEYPOINTS;
+    settings.tables.fixed_base_keypoints = KEYPOINTS;
+    run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings, progress: false }).unwrap();
+}
+
+#[test]
+fn evaluation_sets_select_scenes_by_role_and_compare_sources_side_by_side() {
+    use donkit_dataset_tools::eval::sets::{compare, present, EvalSet, NamedSource};
+    let rec = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    dataset_of_every_role(rec.path(), out.path());
+    let sets = present(out.path(), &EvalSet::parse_list("all").unwrap()).unwrap();
+    let sources: Vec<NamedSource> = ["truth", "chance=random:3"]
+        .iter()
+        .map(|s| NamedSource::parse(s, &PatchSettings::default()).unwrap())
+        .collect();
+    let base = EvalOptions::new(out.path(), Source::Truth);
+    let cmp = compare(&base, &sets, &sources).unwrap();
+    let names: Vec<&str> = cmp.sets.iter().map(|t| t.set.as_str()).collect();
+    // No zoom or tilt recording: `all` keeps the sets the dataset has; naming one it lacks is an error.
+    assert_eq!(names, ["folds", "novel", "holdout", "invariance:twist"]);
+    let e = compare(&base, &EvalSet::parse_list("invariance:zoom").unwrap(), &sources).unwrap_err().to_string();
+    assert!(e.contains("`invariance:zoom` has no scene"), "{e}");
+    let wanted = [
+        (EvalSet::Folds, vec!["ev-a (fold 0)", "ev-b (fold 1)", "ev-c (fold 2)"], vec![]),
+        (EvalSet::Novel, vec!["ev-n"], vec![]),
+        (EvalSet::Holdout, vec!["ev-h"], vec!["ev-s"]),
+        (EvalSet::Invariance(None), vec!["ev-t"], vec![]),
+    ];
+    for (set, scenes, skipped) in wanted {
+        let cmp = compare(&base, &[set], &sources).unwrap();
+        let t = &cmp.sets[0];
+        assert_eq!(t.scenes, scenes, "{}", t.set);
+        assert_eq!(t.skipped.iter().map(|s| s.scene.as_str()).collect::<Vec<_>>(), skipped, "{}", t.set);
+        assert_eq!(t.columns.iter().map(|c| c.name.as_str()).collect::<Vec<_>>(), ["truth", "chance"]);
+        let (truth, chance) = (&t.columns[0], &t.columns[1]);
+        assert!(truth.pairs > 0 && truth.summary.count > 0, "{}: {truth:?}", t.set);
+        assert_eq!((truth.summary.mean_px, truth.summary.auc), (Some(0.0), Some(1.0)), "{}", t.set);
+        assert_eq!(chance.summary.count, truth.summary.count);
+        assert!(chance.summary.median_px.unwrap() > 20.0, "{}: {chance:?}", t.set);
+        // Each column is the single-source evaluation of the set.
+        let mut o = EvalOptions::new(out.path(), Source::Random { seed: 3 });
+        o.selection = Selection::Set(set);
+        let single = evaluate(&o).unwrap().report;
+        assert_eq!(single.overall, chance.summary, "{}", t.set);
+        assert_eq!(single.set.as_deref(), Some(set.name().as_str()));
+        let md = cmp.markdown();
+        assert!(md.starts_with(&format!("### {}\n", t.set)) && md.contains("| | truth | chance |"), "{md}");
+        for s in &t.skipped {
+            assert!(md.contains(&format!("Not evaluated: {}", s.scene)) && s.reason.contains("depth"), "{md}");
+        }
+    }
+    // The fold set is what the default selection evaluates.
+    let auto = evaluate(&EvalOptions::new(out.path(), Source::Random { seed: 3 })).unwrap().report;
+    let folds = compare(&base, &[EvalSet::Folds], &sources).unwrap();
+    assert_eq!(auto.overall, folds.sets[0].columns[1].summary);
+    // The novel scene's table is its own: different frames from every fold scene's.
+    let novel = MatchTable::from_npz(&std::fs::read(out.path().join("matches/ev-n.npz")).unwrap()).unwrap();
+    let fold_a = MatchTable::from_npz(&std::fs::read(out.path().join("matches/ev-a.npz")).unwrap()).unwrap();
+    assert_ne!(novel.uv_a, fold_a.uv_a);
+    // JSON carries the same figures.
+    let json: serde_json::Value = serde_json::to_value(&cmp).unwrap();
+    assert_eq!(json["sets"][1]["set"], "novel");
+    assert_eq!(json["sets"][1]["columns"][0]["summary"]["auc"], 1.0);
+    // A set with no scene says which scenes there are.
+    let other = tempfile::tempdir().unwrap();
+    let rec2 = tempfile::tempdir().unwrap();
+    dataset(rec2.path(), other.path());
+    let mut o = EvalOptions::new(other.path(), Source::Truth);
+    o.selection = Selection::Set(EvalSet::Novel);
+    let e = evaluate(&o).unwrap_err().to_string();
+    assert!(e.contains("`novel`") && e.contains("ev-a (fold)"), "{e}");
+}

@@ -35,4 +35,6 @@ fn the_python_package_serves_what_the_dataset_holds() {
     assert_eq!(r["format_version"], donkit_format::FORMAT_VERSION);
     let ev = evaluate(&EvalOptions::new(&ds, Source::Random { seed: 3 })).unwrap();
     assert_eq!(r["evaluate_random_3"], serde_json::to_value(&ev.report).unwrap(), "the evaluate binary's figures");
+    assert_eq!(r["sets"]["errors"], serde_json::json!(["all", "nope"]), "{}", r["sets"]);
+    assert_eq!(r["sets"]["fold_set_scenes"], ev.report.scenes.len(), "{}", r["sets"]);
 }

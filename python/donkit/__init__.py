@@ -227,10 +227,13 @@ def evaluate(
     scenes: Optional[Sequence[str]] = None,
     round_truth: bool = False,
     threads: int = 0,
+    set: Optional[str] = None,
 ) -> Dict[str, Any]:
     """The ``evaluate`` binary's report (what its ``--json`` writes), for
     exactly one source: a directory of ``predictions`` or ``descriptors``,
-    ``baseline="patch"``, ``random=seed`` or ``truth=True``."""
+    ``baseline="patch"``, ``random=seed`` or ``truth=True``; ``set`` picks
+    an evaluation set by role (``"folds"``, ``"novel"``, ``"holdout"``,
+    ``"invariance"`` or ``"invariance:<twist|zoom|tilt>"``)."""
     sources = [
         (name, value)
         for name, value in (
@@ -259,5 +262,6 @@ def evaluate(
         bool(round_truth),
         seed,
         int(threads),
+        set,
     )
     return json.loads(text)

@@ -217,7 +217,7 @@ fn match_table<'py>(
 
 /// The `evaluate` binary's report (its `--json`), as a JSON string.
 #[pyfunction]
-#[pyo3(signature = (dataset, source, path=None, folds=None, val=false, scenes=None, round_truth=false, seed=0, threads=0))]
+#[pyo3(signature = (dataset, source, path=None, folds=None, val=false, scenes=None, round_truth=false, seed=0, threads=0, set=None))]
 #[allow(clippy::too_many_arguments, reason = "mirrors the evaluate binary's options")]
 fn evaluate_json(
     py: Python<'_>,
@@ -230,7 +230,9 @@ fn evaluate_json(
     round_truth: bool,
     seed: u64,
     threads: usize,
+    set: Option<String>,
 ) -> PyResult<String> {
+    use donkit_dataset_tools::eval::sets::EvalSet;
     use donkit_dataset_tools::eval::{self, EvalOptions, Role, Selection, Source};
     let need_path = |what: &str| {
         path.clone().ok_or_else(|| PyValueError::new_err(format!("source {what:?} needs a directory (path=)")))
@@ -247,12 +249,27 @@ fn evaluate_json(
             )))
         }
     };
-    let selection = match scenes {
-        Some(s) => Selection::Scenes(s),
-        None if val || folds.is_some() => {
+    let eval_set = match set.as_deref().map(EvalSet::parse_list).transpose() {
+        Ok(None) => None,
+        Ok(Some(v)) if v.len() == 1 => Some(v[0]),
+        Ok(Some(_)) => {
+            return Err(PyValueError::new_err(
+                "set=\"all\": one set per call (the evaluate binary's --set all compares them)",
+            ))
+        }
+        Err(e) => return Err(PyValueError::new_err(e.to_string())),
+    };
+    let selection = match (scenes, eval_set) {
+        (Some(_), Some(_)) => return Err(PyValueError::new_err("scenes= and set= both select tables: give one")),
+        (Some(s), None) => Selection::Scenes(s),
+        (None, set) if val || folds.is_some() => {
+            if set.is_some_and(|s| s != EvalSet::Folds) {
+                return Err(PyValueError::new_err("folds=/val= choose fold scenes: they need set=\"folds\" or no set"));
+            }
             Selection::Folds { role: if val { Role::Val } else { Role::Test }, only: folds }
         }
-        None => Selection::Auto,
+        (None, Some(set)) => Selection::Set(set),
+        (None, None) => Selection::Auto,
     };
     let mut opts = EvalOptions::new(&dataset, source);
     opts.selection = selection;

@@ -264,6 +264,25 @@ def check_torchvision(root, samples):
     return out
 
 
+def check_sets(root):
+    """`set=` selects tables by role: the fold set is the default selection;
+    unknown names and `all` are errors that say why."""
+    base = donkit.evaluate(root, random=3)
+    folds = donkit.evaluate(root, random=3, set="folds")
+    assert folds["set"] == "folds" and "set" not in base, (folds.get("set"), base.get("set"))
+    assert folds["overall"] == base["overall"] and folds["scenes"] == base["scenes"]
+    errors = {}
+    for bad, want in (("nope", "unknown evaluation set `nope`"), ("all", "one set per call")):
+        try:
+            donkit.evaluate(root, random=3, set=bad)
+        except ValueError as e:
+            assert want in str(e), (bad, str(e))
+            errors[bad] = str(e)
+        else:
+            raise AssertionError(f"set={bad!r} was accepted")
+    return {"fold_set_scenes": len(folds["scenes"]), "errors": sorted(errors)}
+
+
 def main():
     root, scratch = sys.argv[1], sys.argv[2]
     samples = stored_samples(root)
@@ -276,6 +295,7 @@ def main():
         "tables": check_tables(root),
         "torchvision": check_torchvision(root, samples),
         "evaluate_random_3": donkit.evaluate(root, random=3),
+        "sets": check_sets(root),
         "format_version": donkit.FORMAT_VERSION,
     }
     print(json.dumps(report))

@@ -35,6 +35,7 @@ pub mod baseline;
 pub mod data;
 pub mod desc;
 pub mod metrics;
+pub mod sets;
 
 use crate::plot::{self, Chart, Series, Style, PALETTE};
 use data::{DataError, FoldEntry, Folds, FrameRow, FrameTable, MatchTable};
@@ -153,6 +154,9 @@ pub enum Selection {
     },
     /// These scenes' tables, outside any fold.
     Scenes(Vec<String>),
+    /// The scenes of an evaluation set by their role in the manifest (the
+    /// fold set: every fold's test scenes).
+    Set(sets::EvalSet),
     /// Folds if the dataset has `folds.json`, else every `matches/*.npz`.
     Auto,
 }
@@ -271,6 +275,12 @@ pub struct Report {
     pub source: String,
     /// Which role of the folds, when folds were used.
     pub role: Option<Role>,
+    /// The evaluation set, when one was selected.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub set: Option<String>,
+    /// Scenes of the set that have no table to evaluate.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<sets::Skipped>,
     /// Whether (u_b, v_b) were rounded to integer pixels.
     pub round_truth: bool,
     /// Pairs evaluated.
@@ -300,7 +310,59 @@ pub struct Evaluation {
     pub scenes: Vec<(Option<u32>, String)>,
 }
 
-fn units(opts: &EvalOptions) -> Result<(Vec<Unit>, Option<Role>), EvalError> {
+/// The tables of a set of scenes by role (not the fold set), and the
+/// scenes of the set without one.
+fn set_units(ds: &Path, set: sets::EvalSet) -> Result<(Vec<Unit>, Vec<sets::Skipped>), EvalError> {
+    let manifest = donkit_format::read::Dataset::open(ds).and_then(|d| d.manifest()).map_err(DataError::from)?;
+    let mut scenes: Vec<_> = manifest.scenes.iter().filter(|s| set.has(s.role)).collect();
+    scenes.sort_unstable_by(|a, b| a.id.as_bytes().cmp(b.id.as_bytes()));
+    let (mut list, mut skipped) = (Vec::new(), Vec::new());
+    for sc in scenes {
+        let table = data::table_path(ds, None, "", &sc.id);
+        if table.is_file() {
+            list.push(Unit { fold: None, scene: sc.id.clone(), table });
+        } else {
+            let reason = if sc.table_frames == 0 {
+                "no frame with registered depth, a pose and a calibration".to_owned()
+            } else {
+                format!("no match table {}", table.strip_prefix(ds).unwrap_or(&table).display())
+            };
+            skipped.push(sets::Skipped { scene: sc.id.clone(), reason });
+        }
+    }
+    if list.is_empty() {
+        let roles: Vec<String> = manifest.scenes.iter().map(|s| format!("{} ({})", s.id, s.role.as_str())).collect();
+        return Err(EvalError::Selection {
+            reason: format!(
+                "the set `{}` has no scene with a match table in {} (scenes: {}{})",
+                set.name(),
+                ds.display(),
+                roles.join(", "),
+                if skipped.is_empty() {
+                    String::new()
+                } else {
+                    format!("; {} of the set without a table", skipped.len())
+                }
+            ),
+        });
+    }
+    Ok((list, skipped))
+}
+
+/// The tables to evaluate, the fold role they were taken from, and the scenes of a set without a table.
+struct Units {
+    list: Vec<Unit>,
+    role: Option<Role>,
+    skipped: Vec<sets::Skipped>,
+}
+
+fn units(opts: &EvalOptions) -> Result<Units, EvalError> {
+    if let Selection::Set(set) = opts.selection {
+        if set != sets::EvalSet::Folds {
+            let (list, skipped) = set_units(&opts.dataset, set)?;
+            return Ok(Units { list, role: None, skipped });
+        }
+    }
     let ds = &opts.dataset;
     let folds = data::read_folds(ds)?;
     let by_scene = |s: &str| Unit { fold: None, scene: s.to_owned(), table: data::table_path(ds, None, "", s) };
@@ -328,12 +390,13 @@ fn units(opts: &EvalOptions) -> Result<(Vec<Unit>, Option<Role>), EvalError> {
     };
     let (list, role) = match (&opts.selection, &folds) {
         (Selection::Folds { role, only }, Some(f)) => (from_folds(f, *role, only.as_ref())?, Some(*role)),
-        (Selection::Folds { .. }, None) => {
+        (Selection::Folds { .. } | Selection::Set(_), None) => {
             return Err(EvalError::Selection {
                 reason: format!("{} has no folds.json (run preprocess with --folds, or name scenes)", ds.display()),
             })
         }
-        (Selection::Auto, Some(f)) => (from_folds(f, Role::Test, None)?, Some(Role::Test)),
+        // The fold set is every fold's test scenes, as the default.
+        (Selection::Auto | Selection::Set(_), Some(f)) => (from_folds(f, Role::Test, None)?, Some(Role::Test)),
         (Selection::Scenes(s), _) => (s.iter().map(|s| by_scene(s)).collect(), None),
         (Selection::Auto, None) => {
             let dir = ds.join("matches");
@@ -349,7 +412,7 @@ fn units(opts: &EvalOptions) -> Result<(Vec<Unit>, Option<Role>), EvalError> {
     if list.is_empty() {
         return Err(EvalError::Selection { reason: format!("no match tables selected in {}", ds.display()) });
     }
-    Ok((list, role))
+    Ok(Units { list, role, skipped: Vec::new() })
 }
 
 /// Deterministic 64-bit mixing (splitmix64's finaliser).
@@ -635,7 +698,7 @@ pub fn keypoint_errors(
 /// Run the evaluation.
 pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation, EvalError> {
     opts.bins.validate()?;
-    let (list, role) = units(opts)?;
+    let Units { list, role, skipped } = units(opts)?;
     let bar = if opts.progress {
         let mut work = 0;
         for unit in &list {
@@ -726,6 +789,11 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Evaluation, EvalError> {
     let report = Report {
         source: opts.source.describe(),
         role,
+        set: match opts.selection {
+            Selection::Set(s) => Some(s.name()),
+            _ => None,
+        },
+        skipped,
         round_truth: opts.round_truth,
         pairs: pairs.len(),
         overall: Summary::of_sorted(&sorted),
@@ -781,6 +849,12 @@ impl Report {
             self.role.map_or(String::new(), |r| format!(", fold {} scenes", r.key())),
             if self.round_truth { ", (u_b, v_b) rounded to integer pixels" } else { "" }
         );
+        if let Some(set) = &self.set {
+            let _ = writeln!(out, "set: {set}");
+        }
+        for s in &self.skipped {
+            let _ = writeln!(out, "not evaluated: {} ({})", s.scene, s.reason);
+        }
         let _ = write!(
             out,
             "{:<24} {:>6} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7}",

@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::Parser;
 use donkit_dataset_tools::eval::baseline::PatchSettings;
 use donkit_dataset_tools::eval::metrics::{parse_edges, MotionBins};
+use donkit_dataset_tools::eval::sets::{self, EvalSet, NamedSource};
 use donkit_dataset_tools::eval::{self, EvalOptions, Role, Selection, Source};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -28,7 +29,14 @@ row-major index)\n\
   --random SEED    uniformly random pixels of B\n\
   --truth          the ground truth itself (all errors 0; a self-check)\n\n\
 Scenes: with DATASET/folds.json, every fold's test scenes (--val: validation scenes; --fold: only \
-those folds); else every matches/*.npz; --scene picks tables by scene id."
+those folds); else every matches/*.npz; --scene picks tables by scene id; --set picks the scenes \
+of an evaluation set by their role in the manifest: folds (every fold's test scenes), novel, \
+holdout, invariance or invariance:<twist|zoom|tilt>, all (each of these, invariance by axis).\n\n\
+The paper's comparison: --compare SOURCE... evaluates several sources (patch, truth, random[:SEED], \
+desc:DIR, pred:DIR, each optionally NAME=...) on every --set and prints, per set, one table with a \
+row per figure (mean, median, q75/q90/q95, PCK@3/5/10/25/50, AUC) and a column per source, as \
+Markdown (also --markdown FILE); --json writes the same as JSON. Several --set, or --markdown, \
+give that table for a single source too."
 )]
 #[allow(clippy::struct_excessive_bools, reason = "command-line switches, each independent of the others")]
 struct Cli {
@@ -64,6 +72,15 @@ struct Cli {
     /// Evaluate these scenes' tables, outside any fold (repeatable).
     #[arg(long)]
     scene: Vec<String>,
+    /// Evaluation sets: folds, novel, holdout, invariance, invariance:<axis>, all (repeatable, or comma-separated).
+    #[arg(long, value_name = "SET", value_delimiter = ',')]
+    set: Vec<String>,
+    /// Sources side by side: patch, truth, random[:SEED], desc:DIR, pred:DIR, each optionally NAME=...
+    #[arg(long, value_name = "SOURCE", num_args = 1..)]
+    compare: Vec<String>,
+    /// Write the comparison table(s) as Markdown to FILE.
+    #[arg(long, value_name = "FILE")]
+    markdown: Option<PathBuf>,
     /// Round (u_b, v_b) to integer pixels, for figures comparable with the method's.
     #[arg(long)]
     round: bool,
@@ -106,8 +123,13 @@ fn main() -> ExitCode {
     }
 }
 
+fn write_out(path: &std::path::Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
+    let patch = PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() };
     let mut sources = Vec::new();
     if let Some(d) = &cli.pred {
         sources.push(Source::Predictions(d.clone()));
@@ -116,9 +138,7 @@ fn run() -> anyhow::Result<ExitCode> {
         sources.push(Source::Descriptors(d.clone()));
     }
     match cli.baseline.as_deref() {
-        Some("patch") => {
-            sources.push(Source::Patch(PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() }));
-        }
+        Some("patch") => sources.push(Source::Patch(patch.clone())),
         Some(b) => anyhow::bail!("--baseline {b}: the built-in baseline is `patch`"),
         None => {}
     }
@@ -128,13 +148,33 @@ fn run() -> anyhow::Result<ExitCode> {
     if cli.truth {
         sources.push(Source::Truth);
     }
-    let [source] = <[Source; 1]>::try_from(sources).map_err(|s| {
-        anyhow::anyhow!("give exactly one of --pred, --desc, --baseline, --random, --truth ({} given)", s.len())
-    })?;
-    anyhow::ensure!(
-        cli.write_desc.is_none() || matches!(source, Source::Patch(_)),
-        "--write-desc needs --baseline patch"
-    );
+    let mut eval_sets = Vec::new();
+    for s in &cli.set {
+        let listed = EvalSet::parse_list(s)?;
+        // `all`: the sets the dataset has.
+        let listed = if s == "all" { sets::present(&cli.dataset, &listed)? } else { listed };
+        for set in listed {
+            if !eval_sets.contains(&set) {
+                eval_sets.push(set);
+            }
+        }
+    }
+    let comparing = !cli.compare.is_empty() || cli.markdown.is_some() || eval_sets.len() > 1;
+    let named: Vec<NamedSource> = if cli.compare.is_empty() {
+        sources.iter().cloned().map(NamedSource::unnamed).collect()
+    } else {
+        anyhow::ensure!(
+            sources.is_empty(),
+            "--compare names every source: drop --pred, --desc, --baseline, --random and --truth"
+        );
+        cli.compare.iter().map(|c| NamedSource::parse(c, &patch)).collect::<Result<_, _>>()?
+    };
+    if named.len() != 1 && cli.compare.is_empty() {
+        anyhow::bail!(
+            "give exactly one of --pred, --desc, --baseline, --random, --truth ({} given), or several sources with --compare",
+            named.len()
+        );
+    }
     let mut bins = MotionBins::default();
     if let Some(s) = &cli.twist_bins {
         bins.twist_deg = parse_edges("twist", s)?;
@@ -145,17 +185,69 @@ fn run() -> anyhow::Result<ExitCode> {
     if let Some(s) = &cli.zoom_bins {
         bins.zoom = parse_edges("zoom", s)?;
     }
+    let folds = (cli.val || !cli.fold.is_empty()).then(|| Selection::Folds {
+        role: if cli.val { Role::Val } else { Role::Test },
+        only: (!cli.fold.is_empty()).then(|| cli.fold.clone()),
+    });
+    anyhow::ensure!(
+        folds.is_none() || eval_sets.is_empty() || eval_sets.contains(&EvalSet::Folds),
+        "--fold/--val choose fold scenes: add --set folds, or drop them"
+    );
     let selection = if !cli.scene.is_empty() {
-        anyhow::ensure!(cli.fold.is_empty() && !cli.val, "--scene evaluates tables outside folds: drop --fold/--val");
+        anyhow::ensure!(folds.is_none(), "--scene evaluates tables outside folds: drop --fold/--val");
+        anyhow::ensure!(
+            eval_sets.is_empty() && !comparing,
+            "--scene picks tables by id: drop --set, --compare and --markdown"
+        );
         Selection::Scenes(cli.scene.clone())
-    } else if cli.val || !cli.fold.is_empty() {
-        Selection::Folds {
-            role: if cli.val { Role::Val } else { Role::Test },
-            only: (!cli.fold.is_empty()).then(|| cli.fold.clone()),
-        }
+    } else if let Some(f) = folds {
+        f
+    } else if let [set] = eval_sets[..] {
+        Selection::Set(set)
     } else {
         Selection::Auto
     };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).build()?;
+    if comparing {
+        anyhow::ensure!(
+            cli.plots.is_none() && cli.write_desc.is_none(),
+            "--plots and --write-desc are for a single source and set: drop them with --compare, --markdown or several --set"
+        );
+        if eval_sets.is_empty() {
+            eval_sets.push(EvalSet::Folds);
+        }
+        let base = EvalOptions {
+            dataset: cli.dataset.clone(),
+            selection,
+            source: named[0].source.clone(),
+            round_truth: cli.round,
+            bins,
+            progress: !cli.quiet,
+        };
+        let cmp = pool.install(|| sets::compare(&base, &eval_sets, &named))?;
+        let md = cmp.markdown();
+        let json = serde_json::to_string_pretty(&cmp)? + "\n";
+        match &cli.json {
+            Some(p) if p.as_os_str() == "-" => {
+                eprint!("{md}");
+                print!("{json}");
+            }
+            Some(p) => {
+                print!("{md}");
+                write_out(p, &json)?;
+            }
+            None => print!("{md}"),
+        }
+        if let Some(p) = &cli.markdown {
+            write_out(p, &md)?;
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let source = named.into_iter().next().expect("exactly one source").source;
+    anyhow::ensure!(
+        cli.write_desc.is_none() || matches!(source, Source::Patch(_)),
+        "--write-desc needs --baseline patch"
+    );
     let opts = EvalOptions {
         dataset: cli.dataset.clone(),
         selection,
@@ -164,7 +256,6 @@ fn run() -> anyhow::Result<ExitCode> {
         bins,
         progress: !cli.quiet,
     };
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).build()?;
     let ev = pool.install(|| eval::evaluate(&opts))?;
     let table = ev.report.table();
     let json = serde_json::to_string_pretty(&ev.report)? + "\n";
@@ -175,7 +266,7 @@ fn run() -> anyhow::Result<ExitCode> {
         }
         Some(p) => {
             print!("{table}");
-            std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
+            write_out(p, &json)?;
         }
         None => print!("{table}"),
     }
