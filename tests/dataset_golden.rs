@@ -7,6 +7,11 @@
 //! move changed no byte, and it stays as the tripwire for any later change
 //! of bytes (which must bump the format version, docs/DATASET_FORMAT.md).
 //!
+//! On 2026-12-17 the two manifests were re-blessed, and only they: their
+//! scene fingerprints now carry the producer's revision (`PRODUCER_REVISION`,
+//! docs/DATASET_FORMAT.md), bumped for the tables' back-facing test, which
+//! changes no byte of these small datasets' tables.
+//!
 //! To remake the fixture after an intended change: `DONKIT_BLESS=1 cargo
 //! test -p donkit-tests --test dataset_golden`, and say why in the commit.
 //! `DONKIT_GOLDEN_KEEP=DIR` keeps the recordings and settings, so another

@@ -361,6 +361,26 @@ pub mod truth {
         }
     }
 
+    /// Whether the world point `p` (on a surface of the scene) is seen by
+    /// the camera of `tb`, exactly: the ray from B's centre towards `p`
+    /// first hits the scene at `p` (within 10 µm), and `p` projects inside
+    /// B's image (sequences: the heap of [`SimScene::scene`]).
+    #[must_use]
+    pub fn visible_exactly(sim: &SimScene, tb: &donkit_sim::cell::FrameTruth, p: [f64; 3]) -> bool {
+        let c = tb.world_from_camera.translation;
+        let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        let dist = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let pb = tb.world_from_camera.inverse().transform_point(p);
+        let inside = tb.intrinsics.project(pb).is_some_and(|[u, v]| {
+            u >= -0.5 && v >= -0.5 && u < f64::from(tb.frame.width) - 0.5 && v < f64::from(tb.frame.height) - 0.5
+        });
+        inside
+            && sim.scene.cast(c, [d[0] / dist, d[1] / dist, d[2] / dist]).is_some_and(|h| {
+                let e = [h.point[0] - c[0], h.point[1] - c[1], h.point[2] - c[2]];
+                (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt() >= dist - 1e-5
+            })
+    }
+
     /// Score one row: keypoints `uv_a` in frame `fa` against their matches
     /// `uv_b` in frame `fb` (NaN = not visible), through the true poses and
     /// the camera's lens model; `objects` also counts keypoints off objects.
@@ -383,12 +403,148 @@ pub mod truth {
             let p = ta.frame.world_xyz[i];
             let pb = b_from_world.transform_point(p);
             let [ub, vb] = tb.intrinsics.project(pb).unwrap();
-            let j = (vb.round() as usize).min(tb.frame.height as usize - 1) * w + (ub.round() as usize).min(w - 1);
-            if (tb.frame.depth_m[j] - pb[2]).abs() > 0.01 {
-                s.leaks += 1;
-            } else {
+            if visible_exactly(sim, &tb, p) {
                 s.errs.push(((b[0] - ub).powi(2) + (b[1] - vb).powi(2)).sqrt());
+            } else {
+                s.leaks += 1;
             }
         }
+    }
+}
+
+/// The occlusion check of the geometric tables against the simulator's
+/// exact visibility: which object pixels of A the check keeps in B, how
+/// many of those B does not actually see (leaks), how many of the truly
+/// visible ones it keeps (recall), and the pixel error of the kept ones.
+pub mod occlusion {
+    use donkit_format::settings::Tolerance;
+    use donkit_preprocess::geometric::{b_from_a, project, Depth, Projection, View};
+    use donkit_sim::cell::{FrameTruth, SimScene};
+    use donkit_sim::scene::ID_FIRST_OBJECT;
+
+    /// Counts over all pairs measured.
+    #[derive(Debug, Default, Clone)]
+    pub struct Figures {
+        /// Frame pairs.
+        pub pairs: usize,
+        /// Object pixels of A (on the stride grid) exactly visible in B.
+        pub visible: usize,
+        /// Object pixels the check keeps.
+        pub kept: usize,
+        /// Kept pixels B does not see.
+        pub leaks: usize,
+        /// Pixel errors of the kept, visible pixels.
+        pub errs: Vec<f64>,
+    }
+
+    impl Figures {
+        /// Leaks as a fraction of the kept pixels.
+        #[must_use]
+        pub fn leak_fraction(&self) -> f64 {
+            self.leaks as f64 / self.kept.max(1) as f64
+        }
+        /// Kept visible pixels as a fraction of the visible ones.
+        #[must_use]
+        pub fn recall(&self) -> f64 {
+            (self.kept - self.leaks) as f64 / self.visible.max(1) as f64
+        }
+        /// The `q` quantile of the errors (0 with none).
+        #[must_use]
+        pub fn quantile(&self, q: f64) -> f64 {
+            let mut e = self.errs.clone();
+            e.sort_by(f64::total_cmp);
+            e.get(((e.len().max(1) - 1) as f64 * q).round() as usize).copied().unwrap_or(0.0)
+        }
+        /// One line of figures.
+        #[must_use]
+        pub fn line(&self) -> String {
+            format!(
+                "{} pairs, kept {} of {} visible object pixels (recall {:.2} %, {:.0} per pair), leaks {} = {:.3} % of kept, median {:.3} px, p99 {:.3} px",
+                self.pairs,
+                self.kept,
+                self.visible,
+                self.recall() * 100.0,
+                self.kept as f64 / self.pairs.max(1) as f64,
+                self.leaks,
+                self.leak_fraction() * 100.0,
+                self.quantile(0.5),
+                self.quantile(0.99)
+            )
+        }
+        /// Add another set of figures.
+        pub fn add(&mut self, o: &Self) {
+            self.pairs += o.pairs;
+            self.visible += o.visible;
+            self.kept += o.kept;
+            self.leaks += o.leaks;
+            self.errs.extend_from_slice(&o.errs);
+        }
+    }
+
+    /// The depth image as preprocess decodes the published `16UC1` frame.
+    #[must_use]
+    pub fn published_depth(sim: &SimScene, t: &FrameTruth) -> Depth {
+        let mm = donkit_sim::render::depth_mm(&sim.measured_depth_m(t));
+        Depth {
+            width: t.frame.width,
+            height: t.frame.height,
+            z_m: mm.iter().map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 }).collect(),
+        }
+    }
+
+    /// Measure the check on frame pairs `(a, b)` of a sequence scene, over
+    /// A's object pixels on a `stride` grid, with tolerance `tol`.
+    ///
+    /// # Panics
+    /// If a frame index is out of range.
+    #[must_use]
+    pub fn measure(sim: &SimScene, pairs: &[(u32, u32)], stride: u32, tol: &Tolerance) -> Figures {
+        let mut frames: std::collections::BTreeMap<u32, (FrameTruth, Depth)> = std::collections::BTreeMap::new();
+        for &(a, b) in pairs {
+            for i in [a, b] {
+                frames.entry(i).or_insert_with(|| {
+                    let t = sim.truth(i);
+                    let d = published_depth(sim, &t);
+                    (t, d)
+                });
+            }
+        }
+        let mut f = Figures { pairs: pairs.len(), ..Figures::default() };
+        for &(a, b) in pairs {
+            let ((ta, da), (tb, db)) = (&frames[&a], &frames[&b]);
+            let va = View { k: &ta.intrinsics, world_from_camera: ta.world_from_camera, depth: da };
+            let vb = View { k: &tb.intrinsics, world_from_camera: tb.world_from_camera, depth: db };
+            let rel = b_from_a(&va, &vb);
+            let b_from_world = tb.world_from_camera.inverse();
+            let w = ta.frame.width;
+            for v in (0..ta.frame.height).step_by(stride as usize) {
+                for u in (0..w).step_by(stride as usize) {
+                    let i = (v * w + u) as usize;
+                    if ta.frame.object_id[i] < ID_FIRST_OBJECT {
+                        continue;
+                    }
+                    let p = ta.frame.world_xyz[i];
+                    let seen = super::truth::visible_exactly(sim, tb, p);
+                    f.visible += usize::from(seen);
+                    if let Projection::Visible { u: ub, v: vb, .. } = project(&va, &vb, &rel, u, v, tol) {
+                        f.kept += 1;
+                        if seen {
+                            let [tu, tv] = tb.intrinsics.project(b_from_world.transform_point(p)).unwrap();
+                            f.errs.push((ub - tu).hypot(vb - tv));
+                        } else {
+                            f.leaks += 1;
+                        }
+                    }
+                }
+            }
+        }
+        f
+    }
+
+    /// Pairs of a sequence of `frames` frames: every `(i, j)` with
+    /// `min_gap ≤ j − i ≤ max_gap`.
+    #[must_use]
+    pub fn pairs(frames: u32, min_gap: u32, max_gap: u32) -> Vec<(u32, u32)> {
+        (0..frames).flat_map(|i| (i + min_gap..=(i + max_gap).min(frames - 1)).map(move |j| (i, j))).collect()
     }
 }

@@ -1,7 +1,8 @@
 //! The geometric tables `preprocess shard` writes, against the simulated
 //! cell's exact ground truth: match tables agree with the true
 //! correspondence (median ≤ 0.25 px, 99th percentile ≤ 1 px), occluded
-//! points do not leak (< 0.5 %), keypoints lie on objects (≥ 99 %), the
+//! points do not leak (≤ 0.1 % of kept keypoints hidden in B by the exact
+//! ray cast, on exact and on noisy depth), keypoints lie on objects (≥ 99 %), the
 //! fixed-base mode keeps A's keypoints and masks what B does not see, and
 //! the camera poses resolved through the transform tree agree with the true
 //! ones.
@@ -97,7 +98,7 @@ fn match_tables_and_geometric_pairs_agree_with_the_exact_truth() {
     );
     assert_eq!(sc.n, 80 * 200);
     assert!(med <= 0.25 && p99 <= 1.0, "median {med}, p99 {p99}");
-    assert!(leak < 0.005, "leak {leak}");
+    assert!(leak <= 0.001, "leak {leak}");
     assert!(off <= 0.01, "keypoints off objects: {off}");
     // Motion: twist/tilt from the true poses, zoom ≈ the depth ratio.
     let motion = t["motion"].to_f64();
@@ -179,4 +180,61 @@ fn camera_poses_through_the_transform_tree_agree_with_the_truth() {
     }
     eprintln!("worst pose error: {:.2e} m, {:.2e} rad", worst.0, worst.1);
     assert!(worst.0 < 1e-4 && worst.1 < 1e-4, "{worst:?}");
+}
+
+/// The occlusion check itself against exact visibility, on object pixels
+/// of the orbit scene over wide and narrow baselines, on exact depth and on
+/// noisy depth (σ = 0.004 · Z², a D435-class sensor): at most 0.1 % of the
+/// kept pixels are hidden in B, and the check keeps most visible ones.
+#[test]
+fn the_occlusion_check_leaks_at_most_a_tenth_of_a_percent_on_exact_and_noisy_depth() {
+    use donkit_format::settings::Tolerance;
+    use donkit_tests::occlusion::{measure, pairs};
+    let spec = SceneSpec::sequence("orbit", PathKind::Orbit, 24, 21);
+    for (noise, min_recall, max_median, max_p99) in [(0.0, 0.8, 0.25, 1.0), (0.004, 0.7, 0.3, 1.5)] {
+        let mut c = cell();
+        c.depth_noise_per_m = noise;
+        let sim = SimScene::new(&c, &spec);
+        let ps: Vec<_> = pairs(24, 1, 23).into_iter().step_by(5).collect();
+        let f = measure(&sim, &ps, 2, &Tolerance::default());
+        eprintln!("depth noise {noise} Z² m: {}", f.line());
+        assert!(f.pairs > 40 && f.visible > 100_000, "{}", f.line());
+        assert!(f.leak_fraction() <= 0.001, "{}", f.line());
+        assert!(f.recall() >= min_recall, "{}", f.line());
+        assert!(f.quantile(0.5) <= max_median && f.quantile(0.99) <= max_p99, "{}", f.line());
+    }
+}
+
+/// The tables `preprocess` writes from noisy depth keep leaks at the same
+/// standard.
+#[test]
+fn match_tables_from_noisy_depth_keep_leaks_under_a_tenth_of_a_percent() {
+    let dir = tempfile::tempdir().unwrap();
+    let (rec, out) = (dir.path().join("rec"), dir.path().join("out"));
+    std::fs::create_dir_all(&rec).unwrap();
+    let mut c = cell();
+    c.depth_noise_per_m = 0.004;
+    let sim = SimScene::new(&c, &SceneSpec::sequence("orbit", PathKind::Orbit, 16, 21));
+    write_scene(&sim, &rec.join("orbit.mcap"), McapOptions::default()).unwrap();
+    let mut s = settings();
+    s.tables.geometric_pairs = 0;
+    run(&RunOptions { inputs: vec![rec.clone()], output: out.clone(), settings: s, progress: false }).unwrap();
+    let t = tables(&out.join("matches/orbit.npz"));
+    let (fa, fb, uva, uvb) = (t["frame_a"].to_f64(), t["frame_b"].to_f64(), t["uv_a"].to_f64(), t["uv_b"].to_f64());
+    let mut sc = Score::default();
+    for p in 0..fa.len() {
+        let row = p * 400..p * 400 + 400;
+        score_row(&sim, fa[p] as u32, fb[p] as u32, &uva[row.clone()], &uvb[row], &mut sc, true);
+    }
+    let leak = sc.leaks as f64 / sc.n as f64;
+    eprintln!(
+        "noisy matches: {} keypoints, median {:.3} px, p99 {:.3} px, leak {:.3} %",
+        sc.n,
+        sc.q(0.5),
+        sc.q(0.99),
+        leak * 100.0
+    );
+    assert_eq!(sc.n, 80 * 200);
+    assert!(leak <= 0.001, "leak {leak}");
+    assert!(sc.q(0.5) <= 0.3 && sc.q(0.99) <= 1.5, "median {}, p99 {}", sc.q(0.5), sc.q(0.99));
 }

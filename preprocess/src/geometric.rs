@@ -1,6 +1,7 @@
 //! Geometric correspondences between registered RGB-D frames
 //! (geometry.md): back-project with depth and K, move through the world
-//! frame, reject points behind B or outside its image, test occlusion
+//! frame, reject points behind B, on surfaces that face away from B (the
+//! normal of A's local depth plane) or outside its image, test occlusion
 //! against B's measured depth at the four bilinear taps with a
 //! depth-dependent tolerance, and reject mixed pixels on depth
 //! discontinuities in A with a local plane fit.
@@ -77,6 +78,8 @@ pub enum Projection {
     Unknown,
     /// Some valid tap in B disagrees: hidden by something else.
     Occluded,
+    /// The surface at the pixel faces away from B (hidden by its own solid).
+    BackFacing,
 }
 
 /// Does the 3×3 neighbourhood of (u, v) in `d` fit a plane within `tol`?
@@ -84,7 +87,14 @@ pub enum Projection {
 /// wrongly reject slanted surfaces).
 #[must_use]
 pub fn fits_plane(d: &Depth, u: u32, v: u32, tol: &Tolerance) -> bool {
-    let Some(z0) = d.at(u, v) else { return false };
+    fitted_plane(d, u, v, tol).is_some()
+}
+
+/// The local plane `z = a·du + b·dv + c` of the 3×3 neighbourhood of
+/// (u, v), as `[a, b, c]`, when it fits within `tol` (see [`fits_plane`]).
+#[must_use]
+pub fn fitted_plane(d: &Depth, u: u32, v: u32, tol: &Tolerance) -> Option<[f64; 3]> {
+    let z0 = d.at(u, v)?;
     // Least squares z = a·du + b·dv + c over the valid neighbours.
     let (mut s_uu, mut s_vv, mut s_uv, mut s_u, mut s_v, mut s_z, mut s_uz, mut s_vz, mut n) =
         (0.0f64, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -113,7 +123,7 @@ pub fn fits_plane(d: &Depth, u: u32, v: u32, tol: &Tolerance) -> bool {
         }
     }
     if m < 6 {
-        return false;
+        return None;
     }
     // Solve the 3×3 normal equations.
     let a = [[s_uu, s_uv, s_u], [s_uv, s_vv, s_v], [s_u, s_v, n]];
@@ -124,7 +134,7 @@ pub fn fits_plane(d: &Depth, u: u32, v: u32, tol: &Tolerance) -> bool {
     };
     let d0 = det(&a);
     if d0.abs() < 1e-12 {
-        return false;
+        return None;
     }
     let col = |i: usize| {
         let mut m = a;
@@ -135,20 +145,53 @@ pub fn fits_plane(d: &Depth, u: u32, v: u32, tol: &Tolerance) -> bool {
     };
     let (pa, pb, pc) = (col(0), col(1), col(2));
     let t = tol.at(z0);
-    pts[..m].iter().all(|&(fu, fv, z)| (pa * fu + pb * fv + pc - z).abs() <= t)
+    pts[..m].iter().all(|&(fu, fv, z)| (pa * fu + pb * fv + pc - z).abs() <= t).then_some([pa, pb, pc])
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+
+/// The surface normal at (u, v) in A's frame from the local depth plane,
+/// turned towards camera A (through the lens model: the plane's points one
+/// pixel either side are back-projected along their own rays).
+fn surface_normal(k: &Intrinsics, u: u32, v: u32, plane: [f64; 3], x: [f64; 3]) -> [f64; 3] {
+    let [pa, pb, pc] = plane;
+    let at = |du: f64, dv: f64| k.back_project(f64::from(u) + du, f64::from(v) + dv, pc + pa * du + pb * dv);
+    let n = cross(sub(at(1.0, 0.0), at(-1.0, 0.0)), sub(at(0.0, 1.0), at(0.0, -1.0)));
+    if dot(n, x) > 0.0 {
+        [-n[0], -n[1], -n[2]]
+    } else {
+        n
+    }
 }
 
 /// Project pixel (u, v) of A into B with every check of geometry.md.
 #[must_use]
 pub fn project(a: &View<'_>, b: &View<'_>, b_from_a: &Pose, u: u32, v: u32, tol: &Tolerance) -> Projection {
     let Some(z) = a.depth.at(u, v) else { return Projection::NoDepth };
-    if !fits_plane(a.depth, u, v, tol) {
-        return Projection::Discontinuity;
-    }
+    let Some(plane) = fitted_plane(a.depth, u, v, tol) else { return Projection::Discontinuity };
     let xa = a.k.back_project(f64::from(u), f64::from(v), z);
     let xb = b_from_a.transform_point(xa);
     if xb[2] <= 0.0 {
         return Projection::Behind;
+    }
+    // A surface that faces away from B is hidden from it by the rest of its
+    // own solid, however close B's depth comes (near an edge, the adjacent
+    // face is within the tolerance).
+    let n_b = b_from_a.transform_vector(surface_normal(a.k, u, v, plane, xa));
+    // NaN (a degenerate plane) is not facing either.
+    let facing = -dot(n_b, xb);
+    if facing.is_nan() || facing <= 0.0 {
+        return Projection::BackFacing;
     }
     let Some([ub, vb]) = b.k.project(xb) else { return Projection::Behind };
     let (w, h) = (f64::from(b.k.width), f64::from(b.k.height));
@@ -263,5 +306,42 @@ mod tests {
         dh.z_m.iter_mut().for_each(|z| *z = f32::NAN);
         let h = View { k: &k, world_from_camera: ca, depth: &dh };
         assert_eq!(project(&a, &h, &b_from_a(&a, &h), 16, 12, &tol), Projection::Unknown);
+    }
+
+    #[test]
+    fn a_surface_facing_away_from_b_is_hidden_even_where_depths_agree() {
+        // A looks down on the plane z = 0; B looks up at it from below, at
+        // grazing and steep angles: its depth of the plane agrees with every
+        // projected point (as the adjacent face of a box does near an edge),
+        // but it sees the plane's back.
+        let k = Intrinsics::new(32, 24, 30.0, 30.0, 15.5, 11.5);
+        let ca = Pose::look_at([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let da = plane_depth(32, 24, &k, &ca, 0.0);
+        let a = View { k: &k, world_from_camera: ca, depth: &da };
+        let tol = Tolerance::default();
+        for eye in [[0.1, 0.0, -1.0], [0.8, 0.2, -0.15]] {
+            let cb = Pose::look_at(eye, [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+            let db = plane_depth(32, 24, &k, &cb, 0.0);
+            let b = View { k: &k, world_from_camera: cb, depth: &db };
+            let rel = b_from_a(&a, &b);
+            let mut hidden = 0;
+            for v in 1..23 {
+                for u in 1..31 {
+                    let r = project(&a, &b, &rel, u, v, &tol);
+                    assert!(!matches!(r, Projection::Visible { .. }), "{eye:?} ({u}, {v}): {r:?}");
+                    hidden += usize::from(r == Projection::BackFacing);
+                }
+            }
+            assert!(hidden > 600, "{eye:?}: {hidden}");
+        }
+        // The same plane from above stays visible (as everywhere in a_plane_seen_from_two_cameras_matches_exactly).
+        let k2 = Intrinsics::new(64, 48, 60.0, 60.0, 31.7, 23.4);
+        let da2 = plane_depth(64, 48, &k2, &ca, 0.0);
+        let a2 = View { k: &k2, world_from_camera: ca, depth: &da2 };
+        let cg = Pose::look_at([0.2, 0.1, 0.9], [0.02, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let dg = plane_depth(64, 48, &k2, &cg, 0.0);
+        let g = View { k: &k2, world_from_camera: cg, depth: &dg };
+        let r = project(&a2, &g, &b_from_a(&a2, &g), 32, 24, &tol);
+        assert!(matches!(r, Projection::Visible { .. }), "{r:?}");
     }
 }

@@ -28,9 +28,18 @@ pub fn write_atomic(dir: &Path, rel: &str, bytes: &[u8]) -> Result<OutputFile, P
 }
 
 /// Fingerprint of a scene's outputs: format, settings, pairs per frame, inputs.
+/// The revision of what the producer writes for given inputs and settings,
+/// within one format version: bumped when the same inputs would give other
+/// bytes (so that a re-run rebuilds instead of reusing the old outputs).
+/// 1: the tables' back-facing test (2026-12-17).
+pub const PRODUCER_REVISION: u32 = 1;
+
 fn fingerprint(scene: &Scene, s: &ShardSettings, p: u32) -> String {
     let mut h = blake3::Hasher::new();
     h.update(format!("donkit-dataset v{DATASET_FORMAT_VERSION}").as_bytes());
+    if PRODUCER_REVISION > 0 {
+        h.update(format!(" r{PRODUCER_REVISION}").as_bytes());
+    }
     h.update(&donkit_format::json::to_vec(s));
     h.update(&p.to_le_bytes());
     for f in &scene.files {

@@ -78,6 +78,12 @@ pub struct CellSettings {
     pub bin: CameraSpec,
     /// Publish stills as PNG `CompressedImage` instead of `rgb8` `RawImage`.
     pub compress_stills: bool,
+    /// Depth noise of the published depth images: Gaussian with
+    /// σ = `depth_noise_per_m` · Z² (metres, Z in metres), as a stereo or
+    /// structured-light sensor's error grows with the square of the range
+    /// (about 0.004 for a RealSense D435-class camera); seeded per frame.
+    /// 0 = exact depth (the ground truth is always exact).
+    pub depth_noise_per_m: f64,
 }
 
 impl Default for CellSettings {
@@ -90,6 +96,7 @@ impl Default for CellSettings {
             wrist: CameraSpec::wrist_default(),
             bin: CameraSpec::bin_default(3),
             compress_stills: false,
+            depth_noise_per_m: 0.0,
         }
     }
 }
@@ -366,6 +373,34 @@ impl SimScene {
         }
     }
 
+    /// The depth the camera publishes for `truth`, metres (NaN = no return):
+    /// the exact depth plus the cell's depth noise, the same for the same
+    /// frame every time (seeded by the scene and the frame's own stamp).
+    #[must_use]
+    pub fn measured_depth_m(&self, truth: &FrameTruth) -> Vec<f64> {
+        let k = self.settings.depth_noise_per_m;
+        if k <= 0.0 {
+            return truth.frame.depth_m.clone();
+        }
+        let seed = (self.spec.seed ^ self.settings.seed.rotate_left(32)) ^ truth.stamp_ns.rotate_left(7);
+        let mut rng = crate::rng::SimRng::new(seed, "depth-noise");
+        truth
+            .frame
+            .depth_m
+            .iter()
+            .map(|&z| {
+                // Box–Muller: one standard normal per pixel (the sine half is dropped).
+                let (u1, u2) = (1.0 - rng.unit(), rng.unit());
+                let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                if z.is_finite() && z > 0.0 {
+                    (z + k * z * z * n).max(1e-3)
+                } else {
+                    z
+                }
+            })
+            .collect()
+    }
+
     fn image_messages(&self, truth: &FrameTruth, stamp_ns: u64) -> Vec<SimMessage> {
         let cam = self.camera();
         let t = CameraTopics::new(&cam.name);
@@ -406,9 +441,15 @@ impl SimScene {
             };
             out.push(mk(t.color_image(), MessageKind::RawImage, msg::encode(&m)));
         }
+        let noisy = (self.settings.depth_noise_per_m > 0.0).then(|| self.measured_depth_m(truth));
+        let depth_m = noisy.as_deref().unwrap_or(&f.depth_m);
         let (encoding, step, data): (&str, u32, Vec<u8>) = match self.spec.kind {
-            SceneKind::Sequence => ("16UC1", f.width * 2, f.depth_mm().iter().flat_map(|d| d.to_le_bytes()).collect()),
-            SceneKind::Stills => ("32FC1", f.width * 4, f.depth_m32().iter().flat_map(|d| d.to_le_bytes()).collect()),
+            SceneKind::Sequence => {
+                ("16UC1", f.width * 2, crate::render::depth_mm(depth_m).iter().flat_map(|d| d.to_le_bytes()).collect())
+            }
+            SceneKind::Stills => {
+                ("32FC1", f.width * 4, depth_m.iter().flat_map(|&d| (d as f32).to_le_bytes()).collect())
+            }
         };
         let m = RawImage {
             timestamp: ts,
@@ -585,6 +626,41 @@ mod tests {
             let s = sim.frame_stamp_ns(i);
             assert!(tf.iter().any(|&t| t <= s) && tf.iter().any(|&t| t >= s));
         }
+    }
+
+    #[test]
+    fn depth_noise_grows_with_z_squared_and_repeats_per_frame() {
+        let mut s = small();
+        let spec = SceneSpec::sequence("s", PathKind::Orbit, 3, 1);
+        let exact = SimScene::new(&s, &spec);
+        let t = exact.truth(1);
+        assert_eq!(exact.measured_depth_m(&t), t.frame.depth_m, "no noise by default");
+        s.depth_noise_per_m = 0.004;
+        let sim = SimScene::new(&s, &spec);
+        let (n1, n2) = (sim.measured_depth_m(&t), sim.measured_depth_m(&t));
+        assert_eq!(n1, n2, "the same frame gets the same noise");
+        assert_ne!(n1, sim.measured_depth_m(&sim.truth(2)), "another frame other noise");
+        // Normalised residuals: mean ≈ 0, standard deviation ≈ 1.
+        let r: Vec<f64> = t
+            .frame
+            .depth_m
+            .iter()
+            .zip(&n1)
+            .filter(|(z, _)| z.is_finite())
+            .map(|(z, m)| (m - z) / (0.004 * z * z))
+            .collect();
+        let mean = r.iter().sum::<f64>() / r.len() as f64;
+        let sd = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / r.len() as f64).sqrt();
+        assert!(r.len() > 4000 && mean.abs() < 0.05 && (sd - 1.0).abs() < 0.05, "{} {mean} {sd}", r.len());
+        // What is published is the noisy depth in millimetres.
+        let msgs: Vec<_> = sim.messages().filter(|m| m.topic == "/wrist_camera/depth/image").collect();
+        let img = msg::decode::<RawImage>(MessageKind::RawImage, &msgs[0].data).unwrap();
+        let want: Vec<u8> = crate::render::depth_mm(&sim.measured_depth_m(&sim.truth(0)))
+            .iter()
+            .flat_map(|d| d.to_le_bytes())
+            .collect();
+        assert_eq!(img.data, want);
+        assert_ne!(img.data, sim.truth(0).frame.depth_mm().iter().flat_map(|d| d.to_le_bytes()).collect::<Vec<u8>>());
     }
 
     #[test]

@@ -18,6 +18,15 @@ use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
 use rayon::prelude::*;
 
+/// Depth in metres as `16UC1` millimetres (rounded; 0 = no return; > 65.535 m clamps to none).
+#[must_use]
+pub fn depth_mm(depth_m: &[f64]) -> Vec<u16> {
+    depth_m
+        .iter()
+        .map(|&z| if z.is_finite() && z > 0.0 && z < 65.5 { (z * 1000.0).round() as u16 } else { 0 })
+        .collect()
+}
+
 /// One rendered frame with its exact ground truth.
 #[derive(Debug, Clone)]
 pub struct RenderedFrame {
@@ -39,10 +48,7 @@ impl RenderedFrame {
     /// Depth as `16UC1` millimetres (rounded; 0 = no return; > 65.535 m clamps to none).
     #[must_use]
     pub fn depth_mm(&self) -> Vec<u16> {
-        self.depth_m
-            .iter()
-            .map(|&z| if z.is_finite() && z > 0.0 && z < 65.5 { (z * 1000.0).round() as u16 } else { 0 })
-            .collect()
+        depth_mm(&self.depth_m)
     }
     /// Depth as `32FC1` metres (NaN = no return).
     #[must_use]

@@ -34,6 +34,9 @@ struct Cli {
     /// Bin configurations of the stills scene.
     #[arg(long, default_value_t = 12)]
     stills: u32,
+    /// Depth noise of the cameras: Gaussian σ = K·Z² metres (0.004 is a D435-class sensor; 0 = exact depth).
+    #[arg(long, value_name = "K", default_value_t = 0.0)]
+    depth_noise: f64,
     /// Playback speed of the cell (0 = as fast as possible).
     #[arg(long, default_value_t = 0.0)]
     speed: f64,
@@ -63,6 +66,7 @@ fn run() -> anyhow::Result<ExitCode> {
     let t0 = Instant::now();
     let mut settings = CellSettings::default();
     settings.wrist.rate_hz = cli.wrist_rate;
+    settings.depth_noise_per_m = cli.depth_noise;
     let scenes = simcli::scenes_from_counts(cli.sequences, cli.frames, cli.stills);
     let rec_dir = cli.out.join("recordings");
     std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;

@@ -35,6 +35,9 @@ struct SceneArgs {
     /// Publish stills as PNG CompressedImage.
     #[arg(long)]
     compress_stills: bool,
+    /// Depth noise: Gaussian σ = K·Z² metres (0.004 is a D435-class sensor; 0 = exact depth).
+    #[arg(long, value_name = "K", default_value_t = 0.0)]
+    depth_noise: f64,
 }
 
 #[derive(Subcommand)]
@@ -100,6 +103,7 @@ fn settings(a: &SceneArgs) -> CellSettings {
         seed: a.seed,
         bin: donkit_sim::cell::CameraSpec::bin_default(a.downscale),
         compress_stills: a.compress_stills,
+        depth_noise_per_m: a.depth_noise,
         ..CellSettings::default()
     }
 }
