@@ -72,10 +72,10 @@ struct Cli {
     /// Evaluate these scenes' tables, outside any fold (repeatable).
     #[arg(long)]
     scene: Vec<String>,
-    /// Evaluation sets: folds, novel, holdout, invariance, invariance:<axis>, all (repeatable, or comma-separated).
+    /// Evaluation sets: `folds`, `novel`, `holdout`, `invariance`, `invariance:<axis>`, `all` (repeatable, or comma-separated).
     #[arg(long, value_name = "SET", value_delimiter = ',')]
     set: Vec<String>,
-    /// Sources side by side: patch, truth, random[:SEED], desc:DIR, pred:DIR, each optionally NAME=...
+    /// Sources side by side: `patch`, `truth`, `random[:SEED]`, `desc:DIR`, `pred:DIR`, each optionally `NAME=`...
     #[arg(long, value_name = "SOURCE", num_args = 1..)]
     compare: Vec<String>,
     /// Write the comparison table(s) as Markdown to FILE.
