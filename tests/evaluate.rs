@@ -145,6 +145,12 @@ fn dataset(rec: &Path, out: &Path) {
     for sim in sims() {
         write_scene(&sim, &rec.join(format!("{}.mcap", sim.spec.id.as_str())), McapOptions::default()).unwrap();
     }
+    run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings: settings(), progress: false })
+        .unwrap();
+}
+
+/// The preprocessing settings of these tests: 3 folds, PAIRS × KEYPOINTS tables, no geometric pairs.
+fn settings() -> ShardSettings {
     let mut settings = ShardSettings {
         seed: 5,
         pairs: Pairs::Fixed(1),
@@ -156,7 +162,8 @@ fn dataset(rec: &Path, out: &Path) {
     settings.tables.geometric_pairs = 0;
     settings.tables.match_pairs = PAIRS;
     settings.tables.match_keypoints = KEYPOINTS;
-    run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings, progress: false }).unwrap();
+    settings.tables.fixed_base_keypoints = KEYPOINTS;
+    settings
 }
 
 fn eval_with(out: &Path, source: Source, threads: usize) -> Evaluation {
@@ -279,19 +286,8 @@ fn dataset_of_every_role(rec: &Path, out: &Path) {
         let sim = SimScene::new(&s, spec);
         write_scene(&sim, &rec.join(format!("{}.mcap", spec.id.as_str())), McapOptions::default()).unwrap();
     }
-    let mut settings = ShardSettings {
-        seed: 5,
-        pairs: Pairs::Fixed(1),
-        correspondences: 50,
-        samples_per_shard: 4,
-        folds: Some(3),
-        ..ShardSettings::default()
-    };
-    settings.tables.geometric_pairs = 0;
-    settings.tables.match_pairs = PAIRS;
-    settings.tables.match_keypoints = KEYPOINTS;
-    settings.tables.fixed_base_keypoints = KEYPOINTS;
-    run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings, progress: false }).unwrap();
+    run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings: settings(), progress: false })
+        .unwrap();
 }
 
 #[test]

@@ -127,6 +127,23 @@ fn write_out(path: &std::path::Path, text: &str) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// The table on stdout, and the JSON into `json` (`-`: the JSON on
+/// stdout and the table on stderr).
+fn emit(table: &str, json: &str, json_to: Option<&std::path::Path>) -> anyhow::Result<()> {
+    match json_to {
+        Some(p) if p.as_os_str() == "-" => {
+            eprint!("{table}");
+            println!("{json}");
+        }
+        Some(p) => {
+            print!("{table}");
+            write_out(p, &format!("{json}\n"))?;
+        }
+        None => print!("{table}"),
+    }
+    Ok(())
+}
+
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     let patch = PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() };
@@ -226,18 +243,7 @@ fn run() -> anyhow::Result<ExitCode> {
         };
         let cmp = pool.install(|| sets::compare(&base, &eval_sets, &named))?;
         let md = cmp.markdown();
-        let json = serde_json::to_string_pretty(&cmp)? + "\n";
-        match &cli.json {
-            Some(p) if p.as_os_str() == "-" => {
-                eprint!("{md}");
-                print!("{json}");
-            }
-            Some(p) => {
-                print!("{md}");
-                write_out(p, &json)?;
-            }
-            None => print!("{md}"),
-        }
+        emit(&md, &serde_json::to_string_pretty(&cmp)?, cli.json.as_deref())?;
         if let Some(p) = &cli.markdown {
             write_out(p, &md)?;
         }
@@ -257,19 +263,7 @@ fn run() -> anyhow::Result<ExitCode> {
         progress: !cli.quiet,
     };
     let ev = pool.install(|| eval::evaluate(&opts))?;
-    let table = ev.report.table();
-    let json = serde_json::to_string_pretty(&ev.report)? + "\n";
-    match &cli.json {
-        Some(p) if p.as_os_str() == "-" => {
-            eprint!("{table}");
-            print!("{json}");
-        }
-        Some(p) => {
-            print!("{table}");
-            write_out(p, &json)?;
-        }
-        None => print!("{table}"),
-    }
+    emit(&ev.report.table(), &serde_json::to_string_pretty(&ev.report)?, cli.json.as_deref())?;
     if let (Some(dir), Source::Patch(s)) = (&cli.write_desc, &opts.source) {
         let mut seen = std::collections::BTreeSet::new();
         for sc in ev.report.scenes.iter().filter(|sc| seen.insert(sc.scene.clone())) {
