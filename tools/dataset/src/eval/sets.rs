@@ -14,7 +14,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// One evaluation set.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EvalSet {
     /// The test scenes of every fold of `folds.json`.
     Folds,
@@ -23,39 +23,7 @@ pub enum EvalSet {
     /// Scenes of role `holdout`.
     Holdout,
     /// Scenes of role `invariance:<axis>`, every axis when `None`.
-    Invariance(Option<Axis>),
-}
-
-/// An invariance axis (ordered for stable tables).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Axis {
-    /// Rotation about the optical axis.
-    Twist,
-    /// Motion along the optical axis.
-    Zoom,
-    /// Tilting the optical axis.
-    Tilt,
-}
-
-impl Axis {
-    /// All axes, in table order.
-    pub const ALL: [Self; 3] = [Self::Twist, Self::Zoom, Self::Tilt];
-
-    fn of(a: InvarianceAxis) -> Self {
-        match a {
-            InvarianceAxis::Twist => Self::Twist,
-            InvarianceAxis::Zoom => Self::Zoom,
-            InvarianceAxis::Tilt => Self::Tilt,
-        }
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            Self::Twist => "twist",
-            Self::Zoom => "zoom",
-            Self::Tilt => "tilt",
-        }
-    }
+    Invariance(Option<InvarianceAxis>),
 }
 
 /// A set name that is not one of the sets.
@@ -74,12 +42,16 @@ impl EvalSet {
             "novel" => vec![Self::Novel],
             "holdout" => vec![Self::Holdout],
             "invariance" => vec![Self::Invariance(None)],
-            "invariance:twist" => vec![Self::Invariance(Some(Axis::Twist))],
-            "invariance:zoom" => vec![Self::Invariance(Some(Axis::Zoom))],
-            "invariance:tilt" => vec![Self::Invariance(Some(Axis::Tilt))],
+            "invariance:twist" | "invariance:zoom" | "invariance:tilt" => match SceneRole::parse(s) {
+                Some(SceneRole::Invariance(a)) => vec![Self::Invariance(Some(a))],
+                _ => unreachable!("the three invariance roles parse"),
+            },
             "all" => {
                 let mut v = vec![Self::Folds, Self::Novel, Self::Holdout];
-                v.extend(Axis::ALL.map(|a| Self::Invariance(Some(a))));
+                v.extend(
+                    [InvarianceAxis::Twist, InvarianceAxis::Zoom, InvarianceAxis::Tilt]
+                        .map(|a| Self::Invariance(Some(a))),
+                );
                 v
             }
             _ => return Err(UnknownSet { given: s.to_owned() }),
@@ -94,7 +66,7 @@ impl EvalSet {
             Self::Novel => "novel".into(),
             Self::Holdout => "holdout".into(),
             Self::Invariance(None) => "invariance".into(),
-            Self::Invariance(Some(a)) => format!("invariance:{}", a.name()),
+            Self::Invariance(Some(a)) => SceneRole::Invariance(a).as_str().into(),
         }
     }
 
@@ -105,7 +77,7 @@ impl EvalSet {
             (Self::Folds, SceneRole::Fold) | (Self::Novel, SceneRole::Novel) | (Self::Holdout, SceneRole::Holdout) => {
                 true
             }
-            (Self::Invariance(want), SceneRole::Invariance(a)) => want.is_none_or(|w| w == Axis::of(a)),
+            (Self::Invariance(want), SceneRole::Invariance(a)) => want.is_none_or(|w| w == a),
             _ => false,
         }
     }
@@ -351,8 +323,8 @@ mod tests {
         assert!(EvalSet::Novel.has(R::Novel) && !EvalSet::Novel.has(R::Holdout));
         assert!(EvalSet::Holdout.has(R::Holdout) && !EvalSet::Holdout.has(R::Fold));
         let tw = R::Invariance(InvarianceAxis::Twist);
-        assert!(EvalSet::Invariance(None).has(tw) && EvalSet::Invariance(Some(Axis::Twist)).has(tw));
-        assert!(!EvalSet::Invariance(Some(Axis::Zoom)).has(tw) && !EvalSet::Invariance(None).has(R::Fold));
+        assert!(EvalSet::Invariance(None).has(tw) && EvalSet::Invariance(Some(InvarianceAxis::Twist)).has(tw));
+        assert!(!EvalSet::Invariance(Some(InvarianceAxis::Zoom)).has(tw) && !EvalSet::Invariance(None).has(R::Fold));
     }
 
     #[test]
