@@ -12,6 +12,13 @@
 //! docs/DATASET_FORMAT.md), bumped for the tables' back-facing test, which
 //! changes no byte of these small datasets' tables.
 //!
+//! Format 3 (2026-12-17, the augmented geometric pairs) re-blessed the two
+//! manifests (format version, `tables.augment` settings, counts) and
+//! `folds.json` (`geometric_aug` per role), and added the four
+//! `geometric_aug/<scene>.npz`; every other byte is unchanged. Their
+//! geometric tables are empty at this size: the augmented rows' bytes are
+//! pinned by `preprocess/src/geoaug.rs`'s golden test.
+//!
 //! To remake the fixture after an intended change: `DONKIT_BLESS=1 cargo
 //! test -p donkit-tests --test dataset_golden`, and say why in the commit.
 //! `DONKIT_GOLDEN_KEEP=DIR` keeps the recordings and settings, so another
@@ -75,7 +82,7 @@ fn listing(name: &str, root: &Path) -> String {
 }
 
 #[test]
-fn every_dataset_byte_is_what_format_2_wrote() {
+fn every_dataset_byte_is_what_the_format_writes() {
     let dir = tempfile::tempdir().unwrap();
     let keep = std::env::var_os("DONKIT_GOLDEN_KEEP").map(std::path::PathBuf::from);
     let inputs = keep.clone().unwrap_or_else(|| dir.path().join("rec"));

@@ -15,7 +15,11 @@ fn the_python_package_serves_what_the_dataset_holds() {
         String::from_utf8_lossy(&probe.stderr)
     );
     let dir = tempfile::tempdir().unwrap();
-    let (_rec, ds) = donkit_tests::small_dataset_with(dir.path(), |s| s.render_views = true);
+    let (_rec, ds) = donkit_tests::small_dataset_with(dir.path(), |s| {
+        s.render_views = true;
+        // Enough rows per geometric pair to compare colours through the augmented views.
+        s.tables.geometric_correspondences = 64;
+    });
     let scratch = dir.path().join("scratch");
     std::fs::create_dir_all(&scratch).unwrap();
     let r = donkit_tests::run_python("check_package.py", &[&ds, &scratch]);
@@ -29,6 +33,9 @@ fn the_python_package_serves_what_the_dataset_holds() {
         assert_eq!(r[kind]["spawn"].as_u64(), Some(items), "{kind}: {r}");
     }
     assert_eq!(r["fresh"]["epochs_differ"], r["fresh"]["items"]);
+    assert!(r["geometric_aug"]["views_compared"].as_u64() > Some(0), "{r}");
+    assert_eq!(r["geometric_aug"]["fresh_items"], r["loader_geometric"]["items"], "fold 0's training pairs: {r}");
+    assert_eq!(r["geometric_aug"]["epochs_differ"], r["geometric_aug"]["fresh_items"], "{r}");
     for how in ["header", "truncated"] {
         assert!(r["damage"][how].as_str().unwrap().contains("-000000.tar"), "{r}");
     }

@@ -129,6 +129,12 @@ fn match_tables_and_geometric_pairs_agree_with_the_exact_truth() {
     eprintln!("geometric: {} correspondences, median {gm:.3} px, p99 {g99:.3} px, leak {} ", gs.n, gs.leaks);
     assert!(gm <= 0.25 && g99 <= 1.0 && (gs.leaks as f64) < 0.005 * gs.n as f64);
 
+    // Augmented geometric pairs: pair for pair the geometric ones, each
+    // correspondence carried through its own view. Mapped back through
+    // both views they are the geometric rows they come from, their truth
+    // error is the un-augmented one, and none lies in fill.
+    augmented_pairs_agree_with_the_geometric_ones(orbit, &out, &g);
+
     // Fixed base: the same A keypoints for every B, masked where not visible.
     let inv = &sims[1];
     let f = tables(&out.join("matches/inv-twist.npz"));
@@ -158,7 +164,102 @@ fn match_tables_and_geometric_pairs_agree_with_the_exact_truth() {
     assert!(
         m.outputs.iter().any(|o| o.path == "matches/orbit.npz")
             && m.outputs.iter().any(|o| o.path == "geometric/orbit.npz")
+            && m.outputs.iter().any(|o| o.path == "geometric_aug/orbit.npz")
     );
+    let ga = u.geometric_aug.as_ref().unwrap();
+    assert_eq!((ga.pairs, ga.kept + ga.dropped), (30, count.iter().sum::<f64>() as u64));
+}
+
+/// The augmented geometric pairs of the orbit against its geometric pairs
+/// `g` and the exact truth.
+fn augmented_pairs_agree_with_the_geometric_ones(
+    orbit: &SimScene,
+    out: &std::path::Path,
+    g: &std::collections::BTreeMap<String, donkit_format::npy::Array>,
+) {
+    use donkit_format::tables::AugmentedGeometricTable;
+    use donkit_preprocess::aug::ViewGeometry;
+    use donkit_preprocess::geom;
+    use donkit_preprocess::render::ViewRenderer;
+    let a = AugmentedGeometricTable::from_npz(&std::fs::read(out.join("geometric_aug/orbit.npz")).unwrap()).unwrap();
+    let (count, gua, gub) = (g["count"].to_f64(), g["uv_a"].to_f64(), g["uv_b"].to_f64());
+    assert_eq!((a.pairs(), a.correspondences), (30, 500));
+    assert_eq!(a.frame_a, g["frame_a"].to_f64().iter().map(|&f| f as i32).collect::<Vec<_>>());
+    let (w, h) = (320u32, 240u32);
+    // Fill is what the renderer leaves black in a white frame (no jitter).
+    let white = ViewRenderer::new(w, h, &vec![255u8; (w * h * 3) as usize]);
+    let (mut worst_back, mut nearest_fill, mut applied) = (0.0f64, 0usize, 0usize);
+    let (mut aug, mut geo) = (
+        Score { errs: Vec::new(), leaks: 0, off_object: 0, n: 0 },
+        Score { errs: Vec::new(), leaks: 0, off_object: 0, n: 0 },
+    );
+    let (mut kept, mut had) = (0usize, 0usize);
+    for (p, pp) in a.params.iter().enumerate() {
+        let views = [&pp.view1, &pp.view2];
+        applied += views.iter().filter(|v| v.affine.applied || v.perspective.applied || v.crop.applied).count();
+        let gs: Vec<ViewGeometry> = views.iter().map(|v| ViewGeometry::new(v, w, h).unwrap()).collect();
+        for (k, gm) in gs.iter().enumerate() {
+            let stored = &a.vfo[p * 18 + k * 9..p * 18 + k * 9 + 9];
+            assert!(gm.view_from_orig_idx().iter().flatten().zip(stored).all(|(x, y)| (x - y).abs() < 1e-12));
+        }
+        let inv: Vec<geom::Mat3> = gs.iter().map(|gm| geom::inverse(&gm.view_from_orig_idx()).unwrap()).collect();
+        let masks: Vec<Vec<u8>> = gs
+            .iter()
+            .zip(views)
+            .map(|(gm, v)| {
+                let mut m = Vec::new();
+                let no_jitter = donkit_format::params::Jitter { applied: false, ..v.jitter.clone() };
+                white.render_into(&no_jitter, gm, &mut m);
+                m
+            })
+            .collect();
+        let n = a.count[p] as usize;
+        assert_eq!(pp.count, n);
+        (kept, had) = (kept + n, had + count[p] as usize);
+        let (mut ua, mut ub, mut ga, mut gb) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for j in 0..n {
+            let c = &a.corr[(p * 500 + j) * 4..(p * 500 + j) * 4 + 4];
+            let r = a.row[p * 500 + j] as usize;
+            assert!(r < count[p] as usize);
+            let o = p * 1000 + 2 * r;
+            let back_a = geom::apply(&inv[0], [f64::from(c[0]), f64::from(c[1])]).unwrap();
+            let back_b = geom::apply(&inv[1], [f64::from(c[2]), f64::from(c[3])]).unwrap();
+            for (back, want) in [(back_a, &gua[o..o + 2]), (back_b, &gub[o..o + 2])] {
+                worst_back = worst_back.max((back[0] - want[0]).abs().max((back[1] - want[1]).abs()));
+            }
+            // Each end lies among rendered pixels: some of its four bilinear
+            // taps is not fill (its nearest pixel can be, by under half a
+            // pixel, across the border of the valid region).
+            for (k, (u, v)) in [(c[0], c[1]), (c[2], c[3])].into_iter().enumerate() {
+                let [ow, oh] = gs[k].output;
+                let is_fill = |x: u32, y: u32| masks[k][((y * ow + x) * 3) as usize] == 0;
+                let (x0, y0) = (u.floor() as u32, v.floor() as u32);
+                let (x1, y1) = ((x0 + 1).min(ow - 1), (y0 + 1).min(oh - 1));
+                assert!(
+                    [(x0, y0), (x1, y0), (x0, y1), (x1, y1)].iter().any(|&(x, y)| !is_fill(x, y)),
+                    "pair {p} row {j}: ({u}, {v}) in view {} is surrounded by fill",
+                    k + 1
+                );
+                let (x, y) = ((u.round() as u32).min(ow - 1), (v.round() as u32).min(oh - 1));
+                nearest_fill += usize::from(is_fill(x, y));
+            }
+            ua.extend([back_a[0].round(), back_a[1].round()]);
+            ub.extend(back_b);
+            ga.extend_from_slice(&gua[o..o + 2]);
+            gb.extend_from_slice(&gub[o..o + 2]);
+        }
+        score_row(orbit, a.frame_a[p] as u32, a.frame_b[p] as u32, &ua, &ub, &mut aug, false);
+        score_row(orbit, a.frame_a[p] as u32, a.frame_b[p] as u32, &ga, &gb, &mut geo, false);
+    }
+    let (ma, mg) = (aug.q(0.5), geo.q(0.5));
+    eprintln!(
+        "augmented geometric: {kept} of {had} correspondences kept, {applied} of 60 views warped; back through the views within {worst_back:.1e} px; truth median {ma:.4} px (un-augmented {mg:.4}); nearest pixel in fill for {nearest_fill} ends"
+    );
+    assert!(worst_back < 1e-3, "{worst_back}");
+    assert!((ma - mg).abs() <= 0.05, "median {ma} against {mg}");
+    assert!(nearest_fill * 100 <= kept, "{nearest_fill} of {} ends next to fill", 2 * kept);
+    assert!(kept * 5 > had && kept < had, "{kept} of {had}");
+    assert!((15..=58).contains(&applied), "{applied} of 60 views warped");
 }
 
 #[test]

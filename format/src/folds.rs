@@ -40,6 +40,12 @@ pub struct RoleFiles {
 }
 
 impl RoleFiles {
+    /// No files in any role.
+    #[must_use]
+    pub fn is_empty(&self) -> bool {
+        self.train.is_empty() && self.val.is_empty() && self.test.is_empty()
+    }
+
     /// The list of a role by name (`train`, `val`, `test`).
     #[must_use]
     pub fn role(&self, role: &str) -> Option<&[String]> {
@@ -69,6 +75,9 @@ pub struct FoldEntry {
     pub matches: RoleFiles,
     /// Geometric pairs per role.
     pub geometric: RoleFiles,
+    /// Augmented geometric pairs per role (format 3; omitted when there are none).
+    #[serde(default, skip_serializing_if = "RoleFiles::is_empty")]
+    pub geometric_aug: RoleFiles,
 }
 
 /// `folds.json`.

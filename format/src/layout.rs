@@ -8,7 +8,7 @@ pub const SHARD_INDEX: &str = "shards/index.json";
 /// The k-fold splits.
 pub const FOLDS: &str = "folds.json";
 /// Directories of the outputs.
-pub const DIRS: [&str; 4] = ["shards/", "frames/", "geometric/", "matches/"];
+pub const DIRS: [&str; 5] = ["shards/", "frames/", "geometric/", "geometric_aug/", "matches/"];
 
 /// Member suffixes of a sample, in the order they are written (views last).
 pub mod member {
@@ -76,6 +76,13 @@ pub fn geometric_table(scene: &str) -> String {
     format!("geometric/{scene}.npz")
 }
 
+/// The augmented geometric pairs of `scene` (pair for pair those of
+/// [`geometric_table`]).
+#[must_use]
+pub fn geometric_aug_table(scene: &str) -> String {
+    format!("geometric_aug/{scene}.npz")
+}
+
 /// The ground-truth match table of `scene`.
 #[must_use]
 pub fn match_table(scene: &str) -> String {
@@ -102,6 +109,7 @@ mod tests {
         assert_eq!(key_index("wrist", "wrist-00-000007"), None);
         assert_eq!(shard_name("s", 2), "shards/s-000002.tar");
         assert_eq!(view_member(3, true), "v3b.png");
+        assert_eq!(geometric_aug_table("w"), "geometric_aug/w.npz");
         assert_eq!(temporary(std::path::Path::new("a/b.npz")), std::path::Path::new("a/b.npz.tmp"));
     }
 }

@@ -13,7 +13,7 @@ pub const FORMAT: &str = "donkit-dataset";
 /// Dataset format version: bumped on any change of layout, names, dtypes
 /// or meaning of the outputs (dataset.md and docs/DATASET_FORMAT.md).
 /// Readers refuse another version with an error that says which.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// A manifest that cannot be read.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -67,6 +67,21 @@ pub struct TableCounts {
     pub repeats: u64,
     /// Pairs missing from the wanted number.
     pub shortfall: u64,
+}
+
+/// What augmenting a scene's geometric pairs did (for the manifest).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AugCounts {
+    /// Pairs written (those of the geometric table).
+    pub pairs: u64,
+    /// Correspondences kept.
+    pub kept: u64,
+    /// Correspondences dropped: in fill or outside the crop of a view.
+    pub dropped: u64,
+    /// Pairs whose first views kept no correspondence and were drawn again.
+    pub redrawn: u64,
+    /// Pairs that kept none after every try (their geometric pair had some).
+    pub empty: u64,
 }
 
 /// A plane `n·x + d = 0` with unit normal `n` pointing towards the cameras.
@@ -216,6 +231,9 @@ pub struct UnitRecord {
     /// What the geometric pairs run did (tables).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub geometric: Option<TableCounts>,
+    /// What augmenting the geometric pairs did (tables).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometric_aug: Option<AugCounts>,
     /// What the match table run did (tables).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub matches: Option<TableCounts>,
@@ -257,7 +275,16 @@ impl UnitRecord {
     /// A unit's record with its outputs and no counts.
     #[must_use]
     pub fn new(unit: String, outputs: Vec<OutputFile>) -> Self {
-        Self { unit, outputs, pairs: 0, shortfalls: 0, geometric: None, matches: None, support: None }
+        Self {
+            unit,
+            outputs,
+            pairs: 0,
+            shortfalls: 0,
+            geometric: None,
+            geometric_aug: None,
+            matches: None,
+            support: None,
+        }
     }
 }
 
@@ -308,13 +335,16 @@ mod tests {
 
     #[test]
     fn version_is_checked_before_the_fields() {
-        let newer = br#"{"format": "donkit-dataset", "format_version": 3, "something": "else"}"#;
-        assert_eq!(Manifest::from_json(newer).unwrap_err(), ManifestError::Newer { found: 3 });
-        let e = Manifest::from_json(br#"{"format": "donkit-dataset", "format_version": 1}"#).unwrap_err();
-        assert!(e.to_string().contains("older"), "{e}");
+        let newer = br#"{"format": "donkit-dataset", "format_version": 4, "something": "else"}"#;
+        assert_eq!(Manifest::from_json(newer).unwrap_err(), ManifestError::Newer { found: 4 });
+        for old in [1, 2] {
+            let doc = format!(r#"{{"format": "donkit-dataset", "format_version": {old}}}"#);
+            let e = Manifest::from_json(doc.as_bytes()).unwrap_err();
+            assert!(e.to_string().contains("older"), "{e}");
+        }
         let e = Manifest::from_json(br#"{"format": "x", "format_version": 2}"#).unwrap_err();
         assert!(e.to_string().contains("not a dataset manifest"), "{e}");
-        let e = Manifest::from_json(br#"{"format": "donkit-dataset", "format_version": 2}"#).unwrap_err();
+        let e = Manifest::from_json(br#"{"format": "donkit-dataset", "format_version": 3}"#).unwrap_err();
         assert!(matches!(e, ManifestError::Json(JsonError { line: 1, .. })), "{e}");
     }
 }

@@ -7,7 +7,7 @@ use crate::index::ShardIndex;
 use crate::json::JsonError;
 use crate::manifest::{Manifest, ManifestError};
 use crate::npy::NpyError;
-use crate::tables::{GeometricTable, MatchTable};
+use crate::tables::{AugmentedGeometricTable, GeometricTable, MatchTable};
 use crate::tar::TarReadError;
 use crate::{layout, tar};
 use std::io::Read;
@@ -184,6 +184,12 @@ impl Dataset {
     pub fn geometric_table(&self, rel: &str) -> Result<GeometricTable, ReadError> {
         let path = self.path(rel);
         GeometricTable::from_npz(&read_file(&path)?).map_err(|source| ReadError::Npy { path, source })
+    }
+
+    /// Augmented geometric pairs (path relative to the root).
+    pub fn geometric_aug_table(&self, rel: &str) -> Result<AugmentedGeometricTable, ReadError> {
+        let path = self.path(rel);
+        AugmentedGeometricTable::from_npz(&read_file(&path)?).map_err(|source| ReadError::Npy { path, source })
     }
 
     /// Member `name` of shard `rel`, found by seeking over the others.

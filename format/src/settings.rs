@@ -152,6 +152,9 @@ impl ShardSettings {
         if a.p.iter().any(|p| !(0.0..=1.0).contains(p)) {
             return Err(bad("aug.p", "probabilities must lie in [0, 1]"));
         }
+        if self.tables.augment.p.iter().any(|p| !(0.0..=1.0).contains(p)) {
+            return Err(bad("tables.augment.p", "probabilities must lie in [0, 1]"));
+        }
         if let Some([h, w]) = a.size {
             if h == 0 || w == 0 {
                 return Err(bad("aug.size", "the output size must be positive"));
@@ -256,6 +259,37 @@ pub struct TableSettings {
     pub candidates_per_pair: usize,
     /// Candidates per batch (bounds the depth images in memory: 2 per candidate).
     pub batch: usize,
+    /// The augmented form of the geometric pairs (`geometric_aug/<scene>.npz`).
+    pub augment: GeometricAugSettings,
+}
+
+/// The augmented geometric pairs: the synthetic pairs' samplers
+/// (`aug`), with their own probabilities and `#v` (augmentations.md: the
+/// geometric baseline applies each augmentation with p = 0.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GeometricAugSettings {
+    /// Write `geometric_aug/<scene>.npz` beside every geometric table.
+    pub enabled: bool,
+    /// Probability of each augmentation (affine, perspective, crop, jitter).
+    pub p: [f64; 4],
+    /// Augment both views (`#v = 2`); false keeps view A the original frame.
+    pub both_views: bool,
+}
+
+impl Default for GeometricAugSettings {
+    fn default() -> Self {
+        Self { enabled: true, p: [0.5; 4], both_views: true }
+    }
+}
+
+impl GeometricAugSettings {
+    /// The samplers' settings of the augmented geometric pairs: the
+    /// synthetic pairs' `aug` with these probabilities and `#v`.
+    #[must_use]
+    pub fn sampler(&self, synthetic: &AugSettings) -> AugSettings {
+        AugSettings { p: self.p, both_views: self.both_views, ..synthetic.clone() }
+    }
 }
 
 impl Default for TableSettings {
@@ -274,6 +308,7 @@ impl Default for TableSettings {
             min_overlap: 0.3,
             candidates_per_pair: 20,
             batch: 16,
+            augment: GeometricAugSettings::default(),
         }
     }
 }

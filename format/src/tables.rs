@@ -2,6 +2,8 @@
 //! dtypes and shapes (geometry.md), one definition for writer and readers.
 
 use crate::npy::{to_npz, Array, Dtype, NpyError, Npz};
+use crate::params::PairParams;
+use crate::sample::{aug_from_json, aug_to_json};
 
 /// Geometric training pairs: M pairs × N correspondences.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -70,6 +72,100 @@ impl GeometricTable {
             uv_a: f32s("uv_a")?,
             uv_b: f32s("uv_b")?,
             count: i32s("count")?,
+        })
+    }
+}
+
+/// The augmented form of a scene's geometric pairs
+/// (`geometric_aug/<scene>.npz`): pair `m` is pair `m` of
+/// `geometric/<scene>.npz`, its frame A seen through view 1 and its frame
+/// B through view 2, replayed like a synthetic pair (`vfo`, `aug`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AugmentedGeometricTable {
+    /// Correspondence slots per pair, N (as in the geometric table).
+    pub correspondences: usize,
+    /// Frame A per pair, (M,).
+    pub frame_a: Vec<i32>,
+    /// Frame B per pair, (M,).
+    pub frame_b: Vec<i32>,
+    /// (M, N, 4) `u′, v′` in view 1 and `u″, v″` in view 2, idx pixels,
+    /// NaN past `count`.
+    pub corr: Vec<f32>,
+    /// (M, N) the row of the geometric pair each correspondence comes
+    /// from (increasing), −1 past `count`.
+    pub row: Vec<i32>,
+    /// (M, 2, 3, 3) `view_from_orig` of view 1 (of A) and view 2 (of B),
+    /// idx convention, row-major.
+    pub vfo: Vec<f64>,
+    /// Valid rows per pair, (M,).
+    pub count: Vec<i32>,
+    /// Per pair the views' parameters (`aug.json`'s entries; `count`
+    /// repeats the array's), stored as the JSON bytes in `aug` `|u1` (L,).
+    pub params: Vec<PairParams>,
+}
+
+impl AugmentedGeometricTable {
+    /// Pairs, M.
+    #[must_use]
+    pub fn pairs(&self) -> usize {
+        self.frame_a.len()
+    }
+
+    /// The `.npz` bytes (arrays in DATASET_FORMAT.md order).
+    #[must_use]
+    pub fn to_npz(&self) -> Vec<u8> {
+        let (m, n) = (self.pairs(), self.correspondences);
+        let aug = aug_to_json(&self.params);
+        to_npz(&[
+            ("frame_a", &Array::i32(&[m], &self.frame_a)),
+            ("frame_b", &Array::i32(&[m], &self.frame_b)),
+            ("corr", &Array::f32(&[m, n, 4], &self.corr)),
+            ("row", &Array::i32(&[m, n], &self.row)),
+            ("vfo", &Array::f64(&[m, 2, 3, 3], &self.vfo)),
+            ("count", &Array::i32(&[m], &self.count)),
+            ("aug", &Array::raw(Dtype::U8, &[aug.len()], aug)),
+        ])
+    }
+
+    /// Parse `.npz` bytes: every array present with its dtype and shape,
+    /// and one `aug` entry per pair.
+    pub fn from_npz(b: &[u8]) -> Result<Self, NpyError> {
+        let z = Npz::parse(b)?;
+        let frame_a = z.require("frame_a", Dtype::I32)?;
+        let [m] = frame_a.shape[..] else {
+            return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
+        };
+        let corr = z.require("corr", Dtype::F32)?;
+        let n = match corr.shape[..] {
+            [mm, n, 4] if mm == m => n,
+            _ => {
+                return Err(NpyError {
+                    offset: 0,
+                    reason: format!("`corr` has shape {:?}, want ({m}, N, 4)", corr.shape),
+                })
+            }
+        };
+        let i32s = |name: &str, shape: &[usize]| -> Result<Vec<i32>, NpyError> {
+            Ok(z.require_shape(name, Dtype::I32, shape)?.as_i32().unwrap_or_default())
+        };
+        let aug = z.require("aug", Dtype::U8)?;
+        if aug.shape.len() != 1 {
+            return Err(NpyError { offset: 0, reason: format!("`aug` has shape {:?}, want (L,)", aug.shape) });
+        }
+        let params = aug_from_json(&aug.data)
+            .map_err(|e| NpyError { offset: 0, reason: format!("`aug` is not aug.json's list of pairs: {e}") })?;
+        if params.len() != m {
+            return Err(NpyError { offset: 0, reason: format!("`aug` has {} pairs, want {m}", params.len()) });
+        }
+        Ok(Self {
+            correspondences: n,
+            frame_a: frame_a.as_i32().unwrap_or_default(),
+            frame_b: i32s("frame_b", &[m])?,
+            corr: corr.as_f32().unwrap_or_default(),
+            row: i32s("row", &[m, n])?,
+            vfo: z.require_shape("vfo", Dtype::F64, &[m, 2, 3, 3])?.as_f64().unwrap_or_default(),
+            count: i32s("count", &[m])?,
+            params,
         })
     }
 }
@@ -201,5 +297,51 @@ mod tests {
         let back = GeometricTable::from_npz(&g.to_npz()).unwrap();
         assert_eq!((back.frame_a, back.count, back.correspondences), (vec![3], vec![0], 1));
         assert!(back.uv_b[0].is_nan());
+    }
+
+    #[test]
+    fn augmented_geometric_tables_round_trip_and_need_one_entry_per_pair() {
+        let view = |angle| crate::params::ViewParams {
+            jitter: crate::params::Jitter {
+                applied: false,
+                order: [0, 1, 2, 3],
+                brightness: 1.0,
+                contrast: 1.0,
+                saturation: 1.0,
+                hue: 0.0,
+            },
+            affine: crate::params::Affine { applied: true, angle, translate: [0, 0], scale: 0.7, shear: [0.0, 0.0] },
+            perspective: crate::params::Perspective {
+                applied: false,
+                startpoints: [[0, 0], [9, 0], [9, 7], [0, 7]],
+                endpoints: [[0, 0], [9, 0], [9, 7], [0, 7]],
+            },
+            crop: crate::params::Crop { applied: false, top: 0, left: 0, height: 8, width: 10, size: [8, 10] },
+        };
+        let t = AugmentedGeometricTable {
+            correspondences: 2,
+            frame_a: vec![0],
+            frame_b: vec![5],
+            corr: vec![1.0, 2.0, 3.5, 4.25, f32::NAN, f32::NAN, f32::NAN, f32::NAN],
+            row: vec![1, -1],
+            vfo: (0..18).map(f64::from).collect(),
+            count: vec![1],
+            params: vec![PairParams { view1: view(10.0), view2: view(200.0), count: 1, tries: 1 }],
+        };
+        let back = AugmentedGeometricTable::from_npz(&t.to_npz()).unwrap();
+        assert_eq!((&back.params, &back.row, &back.vfo, back.correspondences), (&t.params, &t.row, &t.vfo, 2));
+        assert_eq!(back.corr[..4], t.corr[..4]);
+        assert!(back.corr[4].is_nan());
+        let two = AugmentedGeometricTable {
+            frame_a: vec![0, 1],
+            frame_b: vec![5, 6],
+            corr: [t.corr.clone(), t.corr.clone()].concat(),
+            row: vec![1, -1, 0, -1],
+            vfo: [t.vfo.clone(), t.vfo.clone()].concat(),
+            count: vec![1, 1],
+            ..t.clone()
+        };
+        let e = AugmentedGeometricTable::from_npz(&two.to_npz()).unwrap_err().to_string();
+        assert!(e.contains("`aug` has 1 pairs, want 2"), "{e}");
     }
 }

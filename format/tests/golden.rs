@@ -1,8 +1,10 @@
 //! Golden bytes of the format's encoders, and round trips of real files:
 //! the JSON documents in `tests/fixtures/` were written by `preprocess` at
-//! commit 44fd7f0 (format 2, before this crate existed). Parsing each with
-//! its type and writing it again gives the same bytes, so every field of
-//! format 2 has a typed home and the writers keep format 2's byte layout.
+//! commit 44fd7f0 (format 2, before this crate existed); the manifest was
+//! then edited to format 3 (its version, and the `tables.augment` settings
+//! of the augmented geometric pairs). Parsing each with its type and
+//! writing it again gives the same bytes, so every field has a typed home
+//! and the writers keep the files' byte layout.
 
 use donkit_format::folds::FoldsDoc;
 use donkit_format::frames::FramesTable;

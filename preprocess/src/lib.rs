@@ -12,7 +12,7 @@
 //! our conventions and the ROS 2 drivers ([`streams`]), scene grouping of
 //! recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`],
 //! [`scanned`]), the transform tree ([`tf`]), the plan ([`plan`]), the
-//! tables ([`tables`], [`geometric`], [`support`]) and the pipeline
+//! tables ([`tables`], [`geometric`], [`geoaug`], [`support`]) and the pipeline
 //! ([`dataset`]). It must never link zenoh (it runs on training machines
 //! and batch nodes; checked by `cargo tree` in CI).
 //!
@@ -32,6 +32,7 @@ pub mod aug;
 pub mod dataset;
 pub mod error;
 pub mod folds;
+pub mod geoaug;
 pub mod geom;
 pub mod geometric;
 pub mod mcapread;

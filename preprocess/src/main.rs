@@ -45,6 +45,11 @@ enum Cmd {
         /// Output size HxW (default: the input size).
         #[arg(long)]
         size: Option<String>,
+        /// The augmented geometric pairs' views instead (p = 0.5 per
+        /// augmentation, `tables.augment`): views 1 and 2 of pairs 0, 1, …
+        /// of scene `aug-sample`, from their own generators.
+        #[arg(long)]
+        geometric: bool,
     },
 }
 
@@ -90,6 +95,15 @@ struct ShardArgs {
     /// Augment only view 2 (view 1 is the original): the method's `#v = 1`.
     #[arg(long)]
     one_view: bool,
+    /// Probability of each augmentation of the augmented geometric pairs (default 0.5).
+    #[arg(long, value_name = "P")]
+    geometric_aug_p: Option<f64>,
+    /// Augmented geometric pairs: augment only view 2 (of frame B).
+    #[arg(long)]
+    geometric_aug_one_view: bool,
+    /// Do not write the augmented geometric pairs (`geometric_aug/`).
+    #[arg(long)]
+    no_geometric_aug: bool,
     /// k-fold splits over the scenes (writes folds.json).
     #[arg(long)]
     folds: Option<u32>,
@@ -164,6 +178,15 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
     if let Some(p) = a.p {
         s.aug.p = [p; 4];
     }
+    if let Some(p) = a.geometric_aug_p {
+        s.tables.augment.p = [p; 4];
+    }
+    if a.geometric_aug_one_view {
+        s.tables.augment.both_views = false;
+    }
+    if a.no_geometric_aug {
+        s.tables.augment.enabled = false;
+    }
     if a.one_view {
         s.aug.both_views = false;
     }
@@ -196,19 +219,39 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::AugSample { width, height, n, seed, size } => {
+        Cmd::AugSample { width, height, n, seed, size, geometric } => {
             let mut aug = donkit_preprocess::aug::AugSettings::default();
             if let Some(sz) = size {
                 let (h, w) = sz.split_once('x').with_context(|| format!("--size `{sz}`: expected HxW"))?;
                 aug.size = Some([h.parse()?, w.parse()?]);
             }
-            let cases: Vec<serde_json::Value> = (0..n)
-                .map(|i| {
-                    let mut rng = donkit_preprocess::rng::PairRng::new(seed, "aug-sample", &[0u8; 32], i);
-                    let view = donkit_preprocess::aug::sample_view(&mut rng, &aug, width, height);
-                    serde_json::json!({ "width": width, "height": height, "view": view })
-                })
-                .collect();
+            let case = |view| serde_json::json!({ "width": width, "height": height, "view": view });
+            let cases: Vec<serde_json::Value> = if geometric {
+                let sampler = donkit_format::settings::GeometricAugSettings::default().sampler(&aug);
+                (0..n.div_ceil(2) as usize)
+                    .flat_map(|pair| {
+                        let mut rng = donkit_preprocess::geoaug::pair_rng(seed, "aug-sample", pair, None);
+                        let p = donkit_preprocess::geoaug::augment_pair(
+                            &mut rng,
+                            &sampler,
+                            [width, height],
+                            [width, height],
+                            &[],
+                            &[],
+                            1,
+                        );
+                        [case(p.view1), case(p.view2)]
+                    })
+                    .take(n as usize)
+                    .collect()
+            } else {
+                (0..n)
+                    .map(|i| {
+                        let mut rng = donkit_preprocess::rng::PairRng::new(seed, "aug-sample", &[0u8; 32], i);
+                        case(donkit_preprocess::aug::sample_view(&mut rng, &aug, width, height))
+                    })
+                    .collect()
+            };
             println!("{}", serde_json::to_string_pretty(&cases)?);
             Ok(ExitCode::SUCCESS)
         }

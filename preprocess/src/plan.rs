@@ -15,7 +15,7 @@ use crate::scanned::ScannedScene;
 use crate::settings::ShardSettings;
 use crate::tables::GeoFrame;
 use donkit_format::folds::{FoldEntry, FoldsDoc, RoleFiles};
-use donkit_format::layout::{geometric_table, match_table, shard_name};
+use donkit_format::layout::{geometric_aug_table, geometric_table, match_table, shard_name};
 use donkit_schemas::geom::Pose;
 use donkit_schemas::meta::{SceneKind, SceneRole};
 use std::collections::BTreeMap;
@@ -241,29 +241,34 @@ pub fn make_plan(scanned: &[ScannedScene], s: &ShardSettings) -> Result<Plan, Pr
 /// `folds.json`: per fold the ids of each role and the shard and table
 /// files each role needs.
 #[must_use]
-pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool) -> Option<FoldsDoc> {
+pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, s: &ShardSettings) -> Option<FoldsDoc> {
     let folds = plan.folds.as_ref()?;
+    let geometric = s.tables.geometric_pairs > 0;
+    let augmented = geometric && s.tables.augment.enabled;
     // Item (scene id, or stills group name) → its shards and tables.
-    let mut files: BTreeMap<String, [Vec<String>; 3]> = BTreeMap::new();
+    let mut files: BTreeMap<String, [Vec<String>; 4]> = BTreeMap::new();
     for (sc, p) in scanned.iter().zip(&plan.scenes) {
         let id = sc.scene.id.to_string();
-        let (mut tables, mut geo) = (Vec::new(), Vec::new());
+        let (mut tables, mut geo, mut aug) = (Vec::new(), Vec::new(), Vec::new());
         if p.units.contains(&UnitKind::Tables) {
             tables.push(match_table(&id));
             if geometric {
                 geo.push(geometric_table(&id));
             }
+            if augmented {
+                aug.push(geometric_aug_table(&id));
+            }
         }
         let mine: Vec<&crate::plan::StillsGroup> = plan.groups.iter().filter(|g| g.scene == id).collect();
         if mine.is_empty() {
             let shards = (0..p.shards.len()).map(|n| shard_name(&id, n)).collect();
-            files.insert(id, [shards, tables, geo]);
+            files.insert(id, [shards, tables, geo, aug]);
         } else {
             for g in mine {
                 let mut shards: Vec<usize> = g.frames.iter().map(|&f| p.shard_of[f]).collect();
                 shards.dedup();
                 let shards = shards.into_iter().map(|n| shard_name(&id, n)).collect();
-                files.insert(g.name.clone(), [shards, Vec::new(), Vec::new()]);
+                files.insert(g.name.clone(), [shards, Vec::new(), Vec::new(), Vec::new()]);
             }
         }
     }
@@ -285,6 +290,7 @@ pub fn folds_doc(plan: &Plan, scanned: &[ScannedScene], k: u32, geometric: bool)
             shards: roles(f, 0),
             matches: roles(f, 1),
             geometric: roles(f, 2),
+            geometric_aug: roles(f, 3),
         })
         .collect();
     Some(FoldsDoc { k, split: plan.split, folds, groups: plan.groups.clone() })

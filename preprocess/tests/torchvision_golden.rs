@@ -20,16 +20,30 @@
 use donkit_preprocess::aug::{ViewGeometry, ViewParams};
 use serde_json::Value;
 
-fn fixture() -> Value {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures/torchvision_golden.json");
+fn fixture(name: &str) -> Value {
+    let path = format!("{}/../tests/fixtures/{name}", env!("CARGO_MANIFEST_DIR"));
     serde_json::from_slice(&std::fs::read(path).expect("golden fixture")).expect("JSON")
 }
 
-#[test]
-fn view_from_orig_and_validity_match_torchvision() {
-    let g = fixture();
+/// What one golden file's samples showed.
+struct Agreement {
+    /// Clean pixels compared.
+    checked: usize,
+    /// Their worst distance, px.
+    worst: f64,
+    /// Fill pixels that are invalid for us too.
+    fill_ok: usize,
+    /// Edge pixels (a tap of some stage touched fill), and how many we call valid.
+    edges: usize,
+    edge_valid: usize,
+}
+
+/// Compare `view_from_orig` and the per-stage validity of every case of a
+/// golden file with torchvision's warped coordinates and fill.
+fn agree_with(name: &str) -> Agreement {
+    let g = fixture(name);
     assert_eq!(g["versions"]["torchvision"].as_str().map(|v| v.starts_with("0.29")), Some(true));
-    let (mut checked, mut worst, mut fill_ok, mut edge_valid, mut edges) = (0, 0.0f64, 0, 0, 0);
+    let mut a = Agreement { checked: 0, worst: 0.0, fill_ok: 0, edges: 0, edge_valid: 0 };
     for case in g["cases"].as_array().unwrap() {
         let (w, h) = (case["width"].as_u64().unwrap() as u32, case["height"].as_u64().unwrap() as u32);
         let view: ViewParams = serde_json::from_value(case["view"].clone()).unwrap();
@@ -43,35 +57,61 @@ fn view_from_orig_and_validity_match_torchvision() {
             match s["status"][i].as_str().unwrap() {
                 "valid" if !s["clamped"][i].as_bool().unwrap() => {
                     let p = ours.unwrap_or_else(|| {
-                        panic!("case {}: ({u}, {v}) is clean in torchvision but invalid for us", case["index"])
+                        panic!("{name} case {}: ({u}, {v}) is clean in torchvision but invalid for us", case["index"])
                     });
                     let (gu, gv) = (s["orig_u"][i].as_f64().unwrap(), s["orig_v"][i].as_f64().unwrap());
                     let err = ((p[0] - 0.5 - gu).powi(2) + (p[1] - 0.5 - gv).powi(2)).sqrt();
-                    assert!(err < tol, "case {} ({w}x{h}) pixel ({u}, {v}): {err} px", case["index"]);
-                    worst = worst.max(err);
-                    checked += 1;
+                    assert!(err < tol, "{name} case {} ({w}x{h}) pixel ({u}, {v}): {err} px", case["index"]);
+                    a.worst = a.worst.max(err);
+                    a.checked += 1;
                 }
                 "fill" => {
                     assert!(
                         ours.is_none(),
-                        "case {}: ({u}, {v}) is fill in torchvision but valid for us",
+                        "{name} case {}: ({u}, {v}) is fill in torchvision but valid for us",
                         case["index"]
                     );
-                    fill_ok += 1;
+                    a.fill_ok += 1;
                 }
                 "edge" => {
-                    edges += 1;
-                    edge_valid += usize::from(ours.is_some());
+                    a.edges += 1;
+                    a.edge_valid += usize::from(ours.is_some());
                 }
                 _ => {}
             }
         }
     }
-    eprintln!("{checked} clean pixels, worst {worst:.2e} px; {fill_ok} fill pixels; {edge_valid}/{edges} edge pixels valid for us");
-    assert!(checked > 2000 && fill_ok > 1000, "{checked} clean, {fill_ok} fill");
+    eprintln!(
+        "{name}: {} clean pixels, worst {:.2e} px; {} fill pixels; {}/{} edge pixels valid for us",
+        a.checked, a.worst, a.fill_ok, a.edge_valid, a.edges
+    );
     // The 1-px band where a tap of an earlier stage touched fill (design-note
     // rule: the point's own taps only) is a small share of the edge pixels.
-    assert!(edge_valid * 2 <= edges.max(1), "{edge_valid} of {edges} edge pixels valid for us");
+    assert!(a.edge_valid * 2 <= a.edges.max(1), "{} of {} edge pixels valid for us", a.edge_valid, a.edges);
+    a
+}
+
+#[test]
+fn view_from_orig_and_validity_match_torchvision() {
+    let a = agree_with("torchvision_golden.json");
+    assert!(a.checked > 2000 && a.fill_ok > 1000, "{} clean, {} fill", a.checked, a.fill_ok);
+}
+
+/// The same for the views of the augmented geometric pairs
+/// (`torchvision_golden_geoaug.json`, made by
+/// `make_torchvision_golden.py geometry` from
+/// `preprocess aug-sample --geometric --n 16 --seed 5` in
+/// `torchvision_views_geoaug.json`): p = 0.5 per augmentation, so stages
+/// are skipped in every combination, and the rule that keeps a carried
+/// correspondence (valid at every stage) is torchvision's fill.
+#[test]
+fn augmented_geometric_views_match_torchvision() {
+    let views: Vec<Value> = serde_json::from_value(fixture("torchvision_views_geoaug.json")).unwrap();
+    let applied = |k: &str| views.iter().filter(|c| c["view"][k]["applied"] == true).count();
+    let (affine, perspective, crop) = (applied("affine"), applied("perspective"), applied("crop"));
+    assert!((3..=13).contains(&affine) && (3..=13).contains(&perspective) && (3..=13).contains(&crop));
+    let a = agree_with("torchvision_golden_geoaug.json");
+    assert!(a.checked > 2000 && a.fill_ok > 200, "{} clean, {} fill", a.checked, a.fill_ok);
 }
 
 /// Colour jitter against torchvision's `adjust_*` on float images: the

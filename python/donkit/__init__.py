@@ -182,12 +182,30 @@ class SyntheticPairs(_Pairs):
 
 class GeometricPairs(_Pairs):
     """Geometric correspondence pairs of ``geometric/<scene>.npz``: the
-    colour frames A and B and their correspondences (u_a, v_a, u_b, v_b)."""
+    colour frames A and B and their correspondences (u_a, v_a, u_b, v_b).
+
+    ``augmented=True`` serves them the way the method's geometric baseline
+    trains: view 1 of frame A and view 2 of frame B, each augmentation
+    applied with p = 0.5 (``settings.tables.augment``), and the
+    correspondences carried through both views (u′, v′, u″, v″).
+    ``fresh=False`` replays ``geometric_aug/<scene>.npz``; ``fresh=True``
+    draws new views per epoch, deterministic in (seed, epoch, scene, pair),
+    and ``aug={...}`` replaces fields of those samplers' settings."""
 
     _kind = "geometric"
 
-    def __init__(self, dataset: "os.PathLike[str] | str", fold: Optional[int] = None, split: str = "train", **kw: Any):
-        # (fresh=True is refused by the stream itself, with the manifest's path.)
+    def __init__(
+        self,
+        dataset: "os.PathLike[str] | str",
+        fold: Optional[int] = None,
+        split: str = "train",
+        augmented: bool = False,
+        **kw: Any,
+    ):
+        # (fresh=True without augmented=True is refused by the stream itself,
+        # with the manifest's path.)
+        self.augmented = bool(augmented)
+        self._kind = "geometric_aug" if self.augmented else "geometric"
         super().__init__(dataset, fold=fold, split=split, **kw)
 
 

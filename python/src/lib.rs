@@ -21,6 +21,7 @@
 //!     split: Split::Fold { fold: 0, role: "train".into() },
 //!     size: None,
 //!     fresh: true,
+//!     augmented: false,
 //!     aug: None,
 //!     seed: 7,
 //!     epoch: 0,
@@ -116,16 +117,22 @@ impl PairStream {
         worker: (usize, usize),
         aug: Option<String>,
     ) -> PyResult<Self> {
-        let kind = match kind {
-            "synthetic" => Kind::Synthetic,
-            "geometric" => Kind::Geometric,
-            other => return Err(PyValueError::new_err(format!("kind {other:?}: want \"synthetic\" or \"geometric\""))),
+        let (kind, augmented) = match kind {
+            "synthetic" => (Kind::Synthetic, false),
+            "geometric" => (Kind::Geometric, false),
+            "geometric_aug" => (Kind::Geometric, true),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "kind {other:?}: want \"synthetic\", \"geometric\" or \"geometric_aug\""
+                )))
+            }
         };
         let opts = StreamOptions {
             kind,
             split: split_of(fold, split)?,
             size: size.map(|(h, w)| [h, w]),
             fresh,
+            augmented,
             aug,
             seed,
             epoch,

@@ -13,8 +13,8 @@ use donkit_format::params::PairParams;
 use donkit_format::read::{Dataset, ReadError, Shard};
 use donkit_format::sample::aug_from_json;
 use donkit_format::settings::{AugSettings, ShardSettings};
-use donkit_format::tables::GeometricTable;
-use donkit_preprocess::aug::{sample_pair, ViewGeometry};
+use donkit_format::tables::{AugmentedGeometricTable, GeometricTable};
+use donkit_preprocess::aug::{sample_pair, ViewGeometry, ViewParams};
 use donkit_preprocess::render::ViewRenderer;
 use donkit_preprocess::rng::PairRng;
 use std::collections::VecDeque;
@@ -29,8 +29,12 @@ pub struct StreamOptions {
     pub split: Split,
     /// Output size `[H, W]` of synthetic views (None: as stored).
     pub size: Option<[u32; 2]>,
-    /// Draw new pairs (synthetic) instead of replaying the stored ones.
+    /// Draw new pairs (synthetic, or augmented geometric) instead of
+    /// replaying the stored ones.
     pub fresh: bool,
+    /// Geometric pairs through augmented views (`geometric_aug/<scene>.npz`
+    /// replayed, or fresh views of `geometric/<scene>.npz`).
+    pub augmented: bool,
     /// Augmentation settings of the fresh draws that replace the dataset's,
     /// a JSON object of `AugSettings` fields (e.g. `{"jitter": [0.2, 0.2, 0.2, 0]}`).
     pub aug: Option<String>,
@@ -146,6 +150,8 @@ pub struct Stream {
     cache: VecDeque<(usize, u32, u32, Vec<u8>)>,
     /// The geometric tables last read (at most two: a buffer spans a boundary).
     tables: VecDeque<(usize, GeometricTable)>,
+    /// The augmented geometric tables last read (replay).
+    aug_tables: VecDeque<(usize, AugmentedGeometricTable)>,
     /// A renderer of a frame already served, reset for the next frame (its
     /// atlas buffers reused: no allocation, no page faults).
     spare: Option<ViewRenderer>,
@@ -181,23 +187,45 @@ impl Stream {
                 return Err(options(format!("{what} {index} of {count}: want 0 <= index < count")));
             }
         }
-        if opts.kind == Kind::Geometric && opts.fresh {
-            return Err(options("fresh draws are for synthetic pairs; geometric pairs are stored".into()));
+        if opts.kind == Kind::Geometric && opts.fresh && !opts.augmented {
+            return Err(options(
+                "fresh geometric draws are draws of augmented views: pass augmented=True (the correspondences are stored)"
+                    .into(),
+            ));
+        }
+        if opts.augmented && opts.kind != Kind::Geometric {
+            return Err(options("augmented= is for geometric pairs; synthetic pairs are always augmented".into()));
         }
         let mut settings = manifest.settings.clone();
-        if let Some(changes) = &opts.aug {
-            if !opts.fresh {
+        // The samplers: the synthetic pairs', or for geometric pairs those of
+        // `tables.augment` (the synthetic ranges with their probabilities).
+        let base = if opts.augmented { settings.tables.augment.sampler(&settings.aug) } else { settings.aug.clone() };
+        let mut aug = match &opts.aug {
+            Some(_) if !opts.fresh => {
                 return Err(options("aug= changes the fresh draws; stored pairs replay as they were drawn".into()));
             }
-            settings.aug = merged_aug(&settings.aug, changes).map_err(|e| options(format!("aug={changes}: {e}")))?;
+            Some(changes) => merged_aug(&base, changes).map_err(|e| options(format!("aug={changes}: {e}")))?,
+            None => base,
+        };
+        if !opts.augmented {
+            settings.aug = aug.clone();
         }
-        let mut aug = settings.aug.clone();
         if opts.fresh {
             if let Some(size) = opts.size {
                 aug.size = Some(size);
             }
         }
         let plan = Plan::new(&ds, opts.kind, &opts.split)?;
+        if opts.augmented && !opts.fresh {
+            let listed: std::collections::BTreeSet<&str> = manifest.outputs.iter().map(|o| o.path.as_str()).collect();
+            let rel = |t: &crate::plan::TableRef| donkit_format::layout::geometric_aug_table(&t.scene);
+            if let Some(t) = plan.tables.iter().find(|t| !listed.contains(rel(t).as_str())) {
+                return Err(options(format!(
+                    "`{}` is not in the dataset (made with tables.augment.enabled = false): pass fresh=True to draw the views",
+                    rel(t)
+                )));
+            }
+        }
         let units = plan.slice(opts.seed, opts.epoch, opts.shuffle, opts.rank, opts.worker).into();
         let rng = buffer_rng(opts.seed, opts.epoch, opts.rank, opts.worker);
         Ok(Self {
@@ -214,6 +242,7 @@ impl Stream {
             geo_buffer: Vec::new(),
             cache: VecDeque::new(),
             tables: VecDeque::new(),
+            aug_tables: VecDeque::new(),
             spare: None,
         })
     }
@@ -420,19 +449,8 @@ impl Stream {
         Ok((w, h, rgb))
     }
 
-    fn next_geometric(&mut self) -> Result<Option<Item>, StreamError> {
-        let cap = if self.opts.shuffle { self.opts.buffer.max(1) } else { 1 };
-        while self.geo_buffer.len() < cap {
-            let Some(u) = self.units.pop_front() else { break };
-            self.geo_buffer.push(u);
-        }
-        if self.geo_buffer.is_empty() {
-            return Ok(None);
-        }
-        let b = self.pick(self.geo_buffer.len());
-        let Unit::GeoPair { t, m } = self.geo_buffer.swap_remove(b) else {
-            unreachable!("geometric plans hold pairs only")
-        };
+    /// Geometric table `t`, read once while its pairs are served.
+    fn geometric_table(&mut self, t: usize) -> Result<&GeometricTable, StreamError> {
         if !self.tables.iter().any(|(i, _)| *i == t) {
             let table = self.ds.geometric_table(&self.plan.tables[t].rel)?;
             if table.frame_a != self.plan.tables[t].frame_a || table.frame_b != self.plan.tables[t].frame_b {
@@ -446,27 +464,123 @@ impl Stream {
             }
             self.tables.push_back((t, table));
         }
-        let table = &self.tables.iter().find(|(i, _)| *i == t).expect("just read").1;
-        let scene = self.plan.tables[t].scene.clone();
-        let n = table.correspondences;
-        let (fa, fb) = (table.frame_a[m], table.frame_b[m]);
-        let count = usize::try_from(table.count[m]).unwrap_or(0).min(n);
-        let mut corr = vec![f32::NAN; n * 4];
-        for j in 0..count {
-            let o = (m * n + j) * 2;
-            corr[j * 4..j * 4 + 2].copy_from_slice(&table.uv_a[o..o + 2]);
-            corr[j * 4 + 2..j * 4 + 4].copy_from_slice(&table.uv_b[o..o + 2]);
+        Ok(&self.tables.iter().find(|(i, _)| *i == t).expect("just read").1)
+    }
+
+    /// The augmented form of geometric table `t`, read once while its pairs are served.
+    fn augmented_table(&mut self, t: usize) -> Result<&AugmentedGeometricTable, StreamError> {
+        if !self.aug_tables.iter().any(|(i, _)| *i == t) {
+            let rel = donkit_format::layout::geometric_aug_table(&self.plan.tables[t].scene);
+            let table = self.ds.geometric_aug_table(&rel)?;
+            if table.frame_a != self.plan.tables[t].frame_a || table.frame_b != self.plan.tables[t].frame_b {
+                return Err(StreamError::Options {
+                    path: self.ds.path(&rel),
+                    reason: format!("its pairs are not those of `{}`", self.plan.tables[t].rel),
+                });
+            }
+            if self.aug_tables.len() >= 2 {
+                self.aug_tables.pop_front();
+            }
+            self.aug_tables.push_back((t, table));
         }
+        Ok(&self.aug_tables.iter().find(|(i, _)| *i == t).expect("just read").1)
+    }
+
+    /// Render `view` of the colour of frame `f` (a renderer reused across frames).
+    fn render_frame(&mut self, f: usize, view: &ViewParams, g: &ViewGeometry) -> Result<Vec<u8>, StreamError> {
+        let (w, h, rgb) = self.cached_colour(f)?;
+        let renderer = ViewRenderer::reuse(self.spare.take(), w, h, &rgb);
+        let mut out = Vec::new();
+        renderer.render_into(&view.jitter, g, &mut out);
+        self.spare = Some(renderer);
+        Ok(out)
+    }
+
+    fn next_geometric(&mut self) -> Result<Option<Item>, StreamError> {
+        let cap = if self.opts.shuffle { self.opts.buffer.max(1) } else { 1 };
+        while self.geo_buffer.len() < cap {
+            let Some(u) = self.units.pop_front() else { break };
+            self.geo_buffer.push(u);
+        }
+        if self.geo_buffer.is_empty() {
+            return Ok(None);
+        }
+        let b = self.pick(self.geo_buffer.len());
+        let Unit::GeoPair { t, m } = self.geo_buffer.swap_remove(b) else {
+            unreachable!("geometric plans hold pairs only")
+        };
+        let scene = self.plan.tables[t].scene.clone();
+        let (fa, fb) = (self.plan.tables[t].frame_a[m], self.plan.tables[t].frame_b[m]);
         let frame = |f: i32| usize::try_from(f).ok().and_then(|f| self.plan.frame_of.get(&(scene.clone(), f)).copied());
         let (Some(ia), Some(ib)) = (frame(fa), frame(fb)) else { unreachable!("checked when the plan was made") };
-        let (wa, ha, view1) = self.cached_colour(ia)?;
-        let (wb, hb, view2) = self.cached_colour(ib)?;
+        let (mut corr, n, count, views) = if self.opts.augmented && !self.opts.fresh {
+            let a = self.augmented_table(t)?;
+            let n = a.correspondences;
+            let count = usize::try_from(a.count[m]).unwrap_or(0).min(n);
+            let mut corr = vec![f32::NAN; n * 4];
+            corr[..count * 4].copy_from_slice(&a.corr[m * n * 4..(m * n + count) * 4]);
+            let p = &a.params[m];
+            (corr, n, count, Some((p.view1.clone(), p.view2.clone())))
+        } else {
+            let table = self.geometric_table(t)?;
+            let n = table.correspondences;
+            let (uv_a, uv_b) = donkit_preprocess::geoaug::pair_rows(table, m);
+            let mut corr = vec![f32::NAN; n * 4];
+            for (j, (a, b)) in uv_a.iter().zip(&uv_b).enumerate() {
+                corr[j * 4..j * 4 + 4].copy_from_slice(&[a[0], a[1], b[0], b[1]]);
+            }
+            if self.opts.augmented {
+                // Fresh views: deterministic in (seed, epoch, scene, pair).
+                let (sa, sb) = (self.cached_colour(ia)?, self.cached_colour(ib)?);
+                let mut rng = donkit_preprocess::geoaug::pair_rng(self.opts.seed, &scene, m, Some(self.opts.epoch));
+                let p = donkit_preprocess::geoaug::augment_pair(
+                    &mut rng,
+                    &self.aug,
+                    [sa.0, sa.1],
+                    [sb.0, sb.1],
+                    &uv_a,
+                    &uv_b,
+                    self.settings.view_tries,
+                );
+                corr.fill(f32::NAN);
+                for (j, c) in p.corr.iter().enumerate() {
+                    corr[j * 4..j * 4 + 4].copy_from_slice(c);
+                }
+                (corr, n, p.corr.len(), Some((p.view1, p.view2)))
+            } else {
+                (corr, n, uv_a.len(), None)
+            }
+        };
+        let (view1, size1, view2, size2) = match views {
+            None => {
+                let (wa, ha, view1) = self.cached_colour(ia)?;
+                let (wb, hb, view2) = self.cached_colour(ib)?;
+                (view1, [wa, ha], view2, [wb, hb])
+            }
+            Some((v1, v2)) => {
+                let (wa, ha, _) = self.cached_colour(ia)?;
+                let (wb, hb, _) = self.cached_colour(ib)?;
+                let rel = donkit_format::layout::geometric_aug_table(&scene);
+                let geometry = |v: &ViewParams, (w, h): (u32, u32), which: &str| -> Result<ViewGeometry, StreamError> {
+                    ViewGeometry::new(v, w, h).ok_or_else(|| StreamError::Member {
+                        path: self.ds.path(&rel),
+                        member: "aug".into(),
+                        reason: format!("pair {m}: {which} is not an invertible view"),
+                    })
+                };
+                let (g1, g2) = (geometry(&v1, (wa, ha), "view1")?, geometry(&v2, (wb, hb), "view2")?);
+                let view1 = self.render_frame(ia, &v1, &g1)?;
+                let view2 = self.render_frame(ib, &v2, &g2)?;
+                (view1, g1.output, view2, g2.output)
+            }
+        };
+        corr.truncate(n * 4);
         let (a, b) = (&self.plan.frames[ia], &self.plan.frames[ib]);
         Ok(Some(Item {
             view1,
-            size1: [wa, ha],
+            size1,
             view2,
-            size2: [wb, hb],
+            size2,
             corr,
             rows: n,
             count,

@@ -193,10 +193,86 @@ def check_damage(root, scratch):
     try:
         donkit.GeometricPairs(root, split="all", fresh=True)
     except donkit.DatasetError as e:
-        assert "geometric pairs are stored" in str(e) and "manifest.json" in str(e), str(e)
+        assert "augmented=True" in str(e) and "manifest.json" in str(e), str(e)
     else:
-        raise AssertionError("fresh geometric pairs accepted")
+        raise AssertionError("fresh un-augmented geometric pairs accepted")
     return out
+
+
+def bilinear(img, u, v):
+    """``img`` (H, W, 3) sampled at idx points (u, v), as float."""
+    h, w = img.shape[:2]
+    x0 = np.clip(np.floor(u).astype(int), 0, w - 1)
+    y0 = np.clip(np.floor(v).astype(int), 0, h - 1)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = (u - x0)[:, None], (v - y0)[:, None]
+    f = img.astype(np.float64)
+    top = f[y0, x0] * (1 - fx) + f[y0, x1] * fx
+    bottom = f[y1, x0] * (1 - fx) + f[y1, x1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def check_geometric_aug(root):
+    """GeometricPairs(augmented=True): the replay serves geometric_aug/<scene>.npz
+    (its corr, its views' sizes), its views show frame A and B where the
+    correspondences say (colour at u′, v′ = colour of the geometric row in
+    A, for views without colour jitter); fresh draws are deterministic and
+    differ between epochs; with no augmentation they are the frames."""
+    tables, geo = {}, {}
+    items, compared, diffs = 0, 0, []
+    for it in donkit.GeometricPairs(root, split="all", augmented=True, shuffle=False):
+        scene, m = it["scene"], it["pair"]
+        if scene not in tables:
+            tables[scene] = np.load(os.path.join(root, "geometric_aug", f"{scene}.npz"))
+            geo[scene] = np.load(os.path.join(root, "geometric", f"{scene}.npz"))
+        z, g = tables[scene], geo[scene]
+        params = json.loads(bytes(z["aug"]).decode())[m]
+        count = int(z["count"][m])
+        assert it["count"] == count == params["count"], (it["count"], count)
+        np.testing.assert_array_equal(it["corr"][:count], z["corr"][m, :count])
+        assert np.isnan(it["corr"][count:]).all()
+        assert it["view1"].shape == (*params["view1"]["crop"]["size"], 3)
+        assert it["view2"].shape == (*params["view2"]["crop"]["size"], 3)
+        assert (int(z["frame_a"][m]), int(z["frame_b"][m])) == tuple(it["frames"])
+        rows = z["row"][m, :count]
+        for k, view, uv in ((0, it["view1"], g["uv_a"][m, rows]), (2, it["view2"], g["uv_b"][m, rows])):
+            if params["view1" if k == 0 else "view2"]["jitter"]["applied"] or count == 0:
+                continue
+            key = it["key"] if k == 0 else it["key_b"]
+            frame = png(stored_samples_key(root, key))
+            c = it["corr"][:count]
+            seen, want = bilinear(view, c[:, k], c[:, k + 1]), bilinear(frame, uv[:, 0], uv[:, 1])
+            # Against a control: the same pixels joined to the wrong rows.
+            wrong = np.roll(want, max(1, count // 2), axis=0)
+            diffs.append((np.abs(seen - want).ravel(), np.abs(seen - wrong).ravel()))
+            compared += 1
+        items += 1
+    assert items > 0 and compared > 0, (items, compared)
+    # The views shrink these small frames (prefiltered), so colours agree up
+    # to blur: far better than with the wrong rows, in every view.
+    right = float(np.median(np.concatenate([r for r, _ in diffs])))
+    control = float(np.median(np.concatenate([w for _, w in diffs])))
+    assert right < 8.0 and right < 0.4 * control, f"median colour difference {right}, with the wrong rows {control}"
+
+    def run(epoch, seed=5, **kw):
+        ds = donkit.GeometricPairs(root, fold=0, split="train", augmented=True, fresh=True, seed=seed, epoch=epoch, **kw)
+        return {(it["key"], it["pair"]): (it["view1"].tobytes(), it["view2"].tobytes(), it["corr"].tobytes(), it["count"]) for it in ds}
+
+    a, again, other = run(0), run(0), run(1)
+    assert a == again, "fresh draws are deterministic in (seed, epoch)"
+    assert a.keys() == other.keys(), "every epoch serves every pair"
+    differ = sum(a[k][:3] != other[k][:3] for k in a)
+    assert differ == len(a), f"epoch 1 repeats {len(a) - differ} of epoch 0's views"
+    plain = donkit.GeometricPairs(root, fold=0, split="train", augmented=True, fresh=True, aug={"p": [0, 0, 0, 0]}, shuffle=False)
+    it = next(iter(plain))
+    assert np.array_equal(it["view1"], png(stored_samples_key(root, it["key"])))
+    assert np.array_equal(it["view2"], png(stored_samples_key(root, it["key_b"])))
+    z = np.load(os.path.join(root, "geometric", f"{it['scene']}.npz"))
+    n = int(z["count"][it["pair"]])
+    assert it["count"] == n
+    np.testing.assert_array_equal(it["corr"][:n, :2], z["uv_a"][it["pair"], :n])
+    np.testing.assert_array_equal(it["corr"][:n, 2:], z["uv_b"][it["pair"], :n])
+    return {"items": items, "views_compared": compared, "median_diff": right, "median_diff_wrong_rows": control, "fresh_items": len(a), "epochs_differ": differ}
 
 
 def check_tables(root):
@@ -291,6 +367,7 @@ def main():
         "loader_synthetic": check_loader(root, "synthetic", 0),
         "loader_geometric": check_loader(root, "geometric", 0),
         "fresh": check_fresh(root),
+        "geometric_aug": check_geometric_aug(root),
         "damage": check_damage(root, scratch),
         "tables": check_tables(root),
         "torchvision": check_torchvision(root, samples),

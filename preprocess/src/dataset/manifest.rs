@@ -157,6 +157,12 @@ pub fn finalize(
     counts.insert("table_frames".to_owned(), entries.iter().map(|e| e.table_frames).sum());
     counts.insert("geometric_pairs".to_owned(), table_sum(true, |c| c.pairs));
     counts.insert("geometric_shortfall".to_owned(), table_sum(true, |c| c.shortfall));
+    let aug_sum = |f: fn(&donkit_format::manifest::AugCounts) -> u64| -> u64 {
+        entries.iter().flat_map(|e| &e.units).filter_map(|u| u.geometric_aug.as_ref()).map(f).sum()
+    };
+    counts.insert("geometric_aug_pairs".to_owned(), aug_sum(|c| c.pairs));
+    counts.insert("geometric_aug_kept".to_owned(), aug_sum(|c| c.kept));
+    counts.insert("geometric_aug_dropped".to_owned(), aug_sum(|c| c.dropped));
     counts.insert("match_pairs".to_owned(), table_sum(false, |c| c.pairs));
     counts.insert("match_shortfall".to_owned(), table_sum(false, |c| c.shortfall));
     outputs.sort_by(|a, b| a.path.cmp(&b.path));

@@ -122,7 +122,7 @@ pub fn make_draft(scanned: &[ScannedScene], plan: &Plan, s: &ShardSettings, p: u
         nsamples: plan.scenes.iter().map(|sp| sp.shards.iter().map(Vec::len).collect()).collect(),
         cross_scene_duplicates: crate::scan::cross_scene_duplicates(&scan_refs),
         warnings,
-        folds: s.folds.and_then(|k| crate::plan::folds_doc(plan, scanned, k, s.tables.geometric_pairs > 0)),
+        folds: s.folds.and_then(|k| crate::plan::folds_doc(plan, scanned, k, s)),
     }
 }
 

@@ -1,5 +1,6 @@
-//! The tables unit: `geometric/<scene>.npz` and `matches/<scene>.npz`
-//! from one pass over the scene's depth.
+//! The tables unit: `geometric/<scene>.npz` (and its augmented form
+//! `geometric_aug/<scene>.npz`) and `matches/<scene>.npz` from one pass
+//! over the scene's depth.
 
 use super::manifest::write_atomic;
 use super::spill::DepthSpill;
@@ -8,8 +9,9 @@ use crate::plan::{ScenePlan, UnitKind};
 use crate::scanned::ScannedScene;
 use crate::settings::ShardSettings;
 use crate::tables::{MatchTable, TableCounts, TableRun};
-use donkit_format::layout::{geometric_table, match_table};
+use donkit_format::layout::{geometric_aug_table, geometric_table, match_table};
 use donkit_format::manifest::UnitRecord;
+use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Write the geometric pairs and the match table of a scene.
@@ -24,11 +26,24 @@ pub fn write_tables(
     let mut load = |geo_pos: &[usize]| spill.load(geo_pos);
     let t = &s.tables;
     let mut outputs = Vec::new();
-    let mut geometric = None;
+    let (mut geometric, mut geometric_aug) = (None, None);
     if t.geometric_pairs > 0 {
         let g = crate::tables::geometric_pairs(s.seed, id, &plan.geo, &mut load, t)?;
         outputs.push(write_atomic(out, &geometric_table(id), &g.table.to_npz())?);
         geometric = Some(g.counts);
+        if t.augment.enabled {
+            // Every frame of the table is one of the plan's table frames.
+            let sizes: BTreeMap<i32, [u32; 2]> = plan
+                .geo
+                .iter()
+                .filter_map(|f| Some((i32::try_from(f.frame_index).ok()?, [f.k.width, f.k.height])))
+                .collect();
+            let size = |f: i32| sizes.get(&f).copied().expect("a table frame is a plan frame");
+            let sampler = t.augment.sampler(&s.aug);
+            let (a, counts) = crate::geoaug::augment_table(s.seed, id, &g.table, &size, &sampler, s.view_tries);
+            outputs.push(write_atomic(out, &geometric_aug_table(id), &a.to_npz())?);
+            geometric_aug = Some(counts);
+        }
     }
     let support = crate::tables::scene_support(s.seed, id, &plan.geo, &mut load, &t.support)?;
     let table = match &support {
@@ -45,6 +60,7 @@ pub fn write_tables(
     outputs.push(write_atomic(out, &match_table(id), &table.table.to_npz())?);
     Ok(UnitRecord {
         geometric,
+        geometric_aug,
         matches: Some(table.counts),
         support,
         ..UnitRecord::new(UnitKind::Tables.name(), outputs)

@@ -1211,6 +1211,7 @@ mod tests {
             shards: donkit_format::folds::RoleFiles::default(),
             matches: donkit_format::folds::RoleFiles::default(),
             geometric: donkit_format::folds::RoleFiles::default(),
+            geometric_aug: donkit_format::folds::RoleFiles::default(),
         };
         let folds = donkit_format::folds::FoldsDoc {
             k: 3,

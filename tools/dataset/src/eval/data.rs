@@ -196,6 +196,7 @@ mod tests {
             shards: RoleFiles::default(),
             matches: RoleFiles::default(),
             geometric: RoleFiles::default(),
+            geometric_aug: RoleFiles::default(),
         };
         assert_eq!(table_path(Path::new("D"), Some(&f), "test", "a"), Path::new("D/matches/a.npz"));
         f.matches.test.push("tables/a.npz".into());

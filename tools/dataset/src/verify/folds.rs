@@ -97,12 +97,20 @@ pub fn check_folds(bytes: &[u8], m: &Manifest, listed: &BTreeSet<&str>, pr: &mut
             for s in want.difference(&have) {
                 pr.add(file, &item, format!("shards.{role} lacks `{s}`"));
             }
-            for t in role_list(&f.matches, role) {
-                let scene = t.rsplit('/').next().and_then(|n| n.strip_suffix(".npz"));
-                if !listed.contains(t.as_str()) {
-                    pr.add(file, &item, format!("matches.{role} lists `{t}`, which is not in the manifest"));
-                } else if scene.is_none_or(|s| !ids.iter().any(|i| i == s)) {
-                    pr.add(file, &item, format!("matches.{role} lists `{t}`, which is not a table of a {role} scene"));
+            for (kind, files) in
+                [("matches", &f.matches), ("geometric", &f.geometric), ("geometric_aug", &f.geometric_aug)]
+            {
+                for t in role_list(files, role) {
+                    let scene = t.rsplit('/').next().and_then(|n| n.strip_suffix(".npz"));
+                    if !listed.contains(t.as_str()) {
+                        pr.add(file, &item, format!("{kind}.{role} lists `{t}`, which is not in the manifest"));
+                    } else if !t.starts_with(&format!("{kind}/")) || scene.is_none_or(|s| !ids.iter().any(|i| i == s)) {
+                        pr.add(
+                            file,
+                            &item,
+                            format!("{kind}.{role} lists `{t}`, which is not a table of a {role} scene"),
+                        );
+                    }
                 }
             }
         }

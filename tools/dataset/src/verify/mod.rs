@@ -21,6 +21,7 @@
 
 pub mod folds;
 pub mod frames;
+pub mod geoaug;
 pub mod manifest;
 pub mod sample;
 pub mod shard;
@@ -430,6 +431,37 @@ pub fn verify(root: &Path) -> Result<Report, VerifyError> {
                 }
                 None => {}
             }
+        }
+    }
+    // Augmented geometric pairs: against the geometric pairs they carry.
+    let want_aug = m.settings.tables.geometric_pairs > 0 && m.settings.tables.augment.enabled;
+    let mut aug_kept = 0u64;
+    for s in &m.scenes {
+        let rel = layout::geometric_aug_table(&s.id);
+        match small.get(rel.as_str()) {
+            Some(b) => {
+                checked.tables += 1;
+                let geo = small.get(layout::geometric_table(&s.id).as_str()).map(Vec::as_slice);
+                pr.0.extend(geoaug::check_augmented(&rel, b, geo, &dims[s.id.as_str()]));
+                aug_kept += donkit_format::tables::AugmentedGeometricTable::from_npz(b)
+                    .map_or(0, |t| t.count.iter().map(|&c| u64::try_from(c).unwrap_or(0)).sum::<u64>());
+            }
+            None if want_aug
+                && listed.contains(layout::geometric_table(&s.id).as_str())
+                && !listed.contains(rel.as_str()) =>
+            {
+                pr.add(
+                    &rel,
+                    "",
+                    "not in the manifest although the scene has geometric pairs and the settings augment them",
+                );
+            }
+            None => {}
+        }
+    }
+    if let Some(&n) = m.counts.get("geometric_aug_kept") {
+        if n != aug_kept && pr.0.is_empty() {
+            pr.add("manifest.json", "counts.geometric_aug_kept", format!("is {n}, the tables hold {aug_kept} rows"));
         }
     }
     for (dir, key) in [("geometric", "geometric_pairs"), ("matches", "match_pairs")] {
