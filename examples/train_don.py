@@ -13,6 +13,9 @@ fold's test frames for `evaluate --desc`.
   one frame with the dataset's augmentations, new ones every epoch.
 - ``--method geometric``: ``donkit.GeometricPairs``, frames A and B of a
   registered sequence with depth-derived correspondences (the baseline).
+- ``--method geometric-aug``: ``donkit.GeometricPairs(augmented=True,
+  fresh=True)``, the same pairs through views drawn every epoch with the
+  synthetic augmentations at p = 0.5 each (the method's geometric baseline).
 
 Loss: NT-Xent (InfoNCE both ways, τ = 0.07) over the correspondences of each
 pair (up to 2048), descriptors sampled bilinearly at the sub-pixel
@@ -99,6 +102,9 @@ def batches(args, fold, epoch_seed):
     if args.method == "synthetic":
         aug = json.loads(args.aug) if args.aug else None
         ds = donkit.SyntheticPairs(args.dataset, fresh=True, size=tuple(args.size), aug=aug, **kw)
+    elif args.method == "geometric-aug":
+        aug = json.loads(args.aug) if args.aug else None
+        ds = donkit.GeometricPairs(args.dataset, augmented=True, fresh=True, size=tuple(args.size), aug=aug, **kw)
     else:
         ds = donkit.GeometricPairs(args.dataset, **kw)
     return torch.utils.data.DataLoader(ds, batch_size=args.batch, num_workers=args.workers, drop_last=True)
@@ -193,7 +199,7 @@ def read_rgb(shard_path, key):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset")
-    ap.add_argument("--method", choices=["synthetic", "geometric"], default="synthetic")
+    ap.add_argument("--method", choices=["synthetic", "geometric", "geometric-aug"], default="synthetic")
     ap.add_argument("--out", required=True)
     ap.add_argument("--folds", type=int, nargs="*", help="folds to train (default: all of folds.json)")
     ap.add_argument("--steps", type=int, default=2000)
@@ -205,7 +211,7 @@ def main():
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--size", type=int, nargs=2, default=[120, 160], metavar=("H", "W"))
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--aug", help='synthetic: augmentation settings to change, JSON (e.g. \'{"jitter": [0.2, 0.2, 0.2, 0]}\')')
+    ap.add_argument("--aug", help='synthetic, geometric-aug: augmentation settings to change, JSON (e.g. \'{"jitter": [0.2, 0.2, 0.2, 0]}\')')
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
