@@ -286,13 +286,14 @@ fn camera_poses_through_the_transform_tree_agree_with_the_truth() {
 /// The occlusion check itself against exact visibility, on object pixels
 /// of the orbit scene over wide and narrow baselines, on exact depth and on
 /// noisy depth (σ = 0.004 · Z², a D435-class sensor): at most 0.1 % of the
-/// kept pixels are hidden in B, and the check keeps most visible ones.
+/// kept pixels are hidden in B, the check keeps most visible ones, and the
+/// kept ones lie within median 0.25 px and p99 1 px of the truth on both.
 #[test]
 fn the_occlusion_check_leaks_at_most_a_tenth_of_a_percent_on_exact_and_noisy_depth() {
     use donkit_format::settings::Tolerance;
     use donkit_tests::occlusion::{measure, pairs};
     let spec = SceneSpec::sequence("orbit", PathKind::Orbit, 24, 21);
-    for (noise, min_recall, max_median, max_p99) in [(0.0, 0.8, 0.25, 1.0), (0.004, 0.7, 0.3, 1.5)] {
+    for (noise, min_recall, max_median, max_p99) in [(0.0, 0.8, 0.25, 1.0), (0.004, 0.7, 0.25, 1.0)] {
         let mut c = cell();
         c.depth_noise_per_m = noise;
         let sim = SimScene::new(&c, &spec);
@@ -337,5 +338,5 @@ fn match_tables_from_noisy_depth_keep_leaks_under_a_tenth_of_a_percent() {
     );
     assert_eq!(sc.n, 80 * 200);
     assert!(leak <= 0.001, "leak {leak}");
-    assert!(sc.q(0.5) <= 0.3 && sc.q(0.99) <= 1.5, "median {}, p99 {}", sc.q(0.5), sc.q(0.99));
+    assert!(sc.q(0.5) <= 0.25 && sc.q(0.99) <= 1.0, "median {}, p99 {}", sc.q(0.5), sc.q(0.99));
 }

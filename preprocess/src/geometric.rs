@@ -4,7 +4,8 @@
 //! normal of A's local depth plane) or outside its image, test occlusion
 //! against B's measured depth at the four bilinear taps with a
 //! depth-dependent tolerance, and reject mixed pixels on depth
-//! discontinuities in A with a local plane fit.
+//! discontinuities in A with a local plane fit; a visible pixel's match is
+//! placed with that plane's depth at the pixel (less noise than the sample).
 
 #![allow(
     clippy::cast_precision_loss,
@@ -213,7 +214,17 @@ pub fn project(a: &View<'_>, b: &View<'_>, b_from_a: &Pose, u: u32, v: u32, tol:
     if valid < 2 {
         return Projection::Unknown;
     }
-    Projection::Visible { u: ub, v: vb, z_a_m: z, z_b_m: xb[2] }
+    // Where it lands: back-projected with the local plane's depth at the
+    // pixel, whose fit over the 3×3 neighbourhood averages the sensor's
+    // noise and quantisation (the visibility tests above keep the measured
+    // depth: at object borders the fit is pulled by its neighbours).
+    let xf = b_from_a.transform_point(a.k.back_project(f64::from(u), f64::from(v), plane[2]));
+    match b.k.project(xf) {
+        Some([uf, vf]) if uf >= 0.0 && uf <= w - 1.0 && vf >= 0.0 && vf <= h - 1.0 => {
+            Projection::Visible { u: uf, v: vf, z_a_m: z, z_b_m: xf[2] }
+        }
+        _ => Projection::OutOfView,
+    }
 }
 
 /// `b_from_a` of two camera poses in the world.

@@ -31,8 +31,9 @@ pub fn write_atomic(dir: &Path, rel: &str, bytes: &[u8]) -> Result<OutputFile, P
 /// The revision of what the producer writes for given inputs and settings,
 /// within one format version: bumped when the same inputs would give other
 /// bytes (so that a re-run rebuilds instead of reusing the old outputs).
-/// 1: the tables' back-facing test (2026-12-17).
-pub const PRODUCER_REVISION: u32 = 1;
+/// 1: the tables' back-facing test (2026-12-17). 2: matches placed with the
+/// local plane fit's depth (2026-12-18).
+pub const PRODUCER_REVISION: u32 = 2;
 
 fn fingerprint(scene: &Scene, s: &ShardSettings, p: u32) -> String {
     let mut h = blake3::Hasher::new();
