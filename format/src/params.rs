@@ -63,6 +63,14 @@ pub struct Jitter {
     pub hue: f64,
 }
 
+impl Jitter {
+    /// No colour change (not applied; factors 1, hue 0, the identity order).
+    #[must_use]
+    pub fn none() -> Self {
+        Self { applied: false, order: [0, 1, 2, 3], brightness: 1.0, contrast: 1.0, saturation: 1.0, hue: 0.0 }
+    }
+}
+
 /// All parameters of one view.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ViewParams {

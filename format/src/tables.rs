@@ -5,6 +5,27 @@ use crate::npy::{to_npz, Array, Dtype, NpyError, Npz};
 use crate::params::PairParams;
 use crate::sample::{aug_from_json, aug_to_json};
 
+/// `frame_a`, int32 (M,): the table's M.
+fn pair_count(z: &Npz) -> Result<(&Array, usize), NpyError> {
+    let frame_a = z.require("frame_a", Dtype::I32)?;
+    let [m] = frame_a.shape[..] else {
+        return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
+    };
+    Ok((frame_a, m))
+}
+
+/// Array `name`, float32 (M, N, `last`): its N.
+fn slots<'a>(z: &'a Npz, name: &str, m: usize, last: usize, n_name: &str) -> Result<(&'a Array, usize), NpyError> {
+    let a = z.require(name, Dtype::F32)?;
+    match a.shape[..] {
+        [mm, n, l] if mm == m && l == last => Ok((a, n)),
+        _ => Err(NpyError {
+            offset: 0,
+            reason: format!("`{name}` has shape {:?}, want ({m}, {n_name}, {last})", a.shape),
+        }),
+    }
+}
+
 /// Geometric training pairs: M pairs × N correspondences.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct GeometricTable {
@@ -45,20 +66,8 @@ impl GeometricTable {
     /// Parse `.npz` bytes: every array present with its dtype and shape.
     pub fn from_npz(b: &[u8]) -> Result<Self, NpyError> {
         let z = Npz::parse(b)?;
-        let frame_a = z.require("frame_a", Dtype::I32)?;
-        let [m] = frame_a.shape[..] else {
-            return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
-        };
-        let uv_a = z.require("uv_a", Dtype::F32)?;
-        let n = match uv_a.shape[..] {
-            [mm, n, 2] if mm == m => n,
-            _ => {
-                return Err(NpyError {
-                    offset: 0,
-                    reason: format!("`uv_a` has shape {:?}, want ({m}, N, 2)", uv_a.shape),
-                })
-            }
-        };
+        let (frame_a, m) = pair_count(&z)?;
+        let (uv_a, n) = slots(&z, "uv_a", m, 2, "N")?;
         let f32s = |name: &str| -> Result<Vec<f32>, NpyError> {
             Ok(z.require_shape(name, Dtype::F32, &[m, n, 2])?.as_f32().unwrap_or_default())
         };
@@ -67,9 +76,9 @@ impl GeometricTable {
         };
         Ok(Self {
             correspondences: n,
-            frame_a: i32s("frame_a")?,
+            frame_a: frame_a.as_i32().unwrap_or_default(),
             frame_b: i32s("frame_b")?,
-            uv_a: f32s("uv_a")?,
+            uv_a: uv_a.as_f32().unwrap_or_default(),
             uv_b: f32s("uv_b")?,
             count: i32s("count")?,
         })
@@ -131,20 +140,8 @@ impl AugmentedGeometricTable {
     /// and one `aug` entry per pair.
     pub fn from_npz(b: &[u8]) -> Result<Self, NpyError> {
         let z = Npz::parse(b)?;
-        let frame_a = z.require("frame_a", Dtype::I32)?;
-        let [m] = frame_a.shape[..] else {
-            return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
-        };
-        let corr = z.require("corr", Dtype::F32)?;
-        let n = match corr.shape[..] {
-            [mm, n, 4] if mm == m => n,
-            _ => {
-                return Err(NpyError {
-                    offset: 0,
-                    reason: format!("`corr` has shape {:?}, want ({m}, N, 4)", corr.shape),
-                })
-            }
-        };
+        let (frame_a, m) = pair_count(&z)?;
+        let (corr, n) = slots(&z, "corr", m, 4, "N")?;
         let i32s = |name: &str, shape: &[usize]| -> Result<Vec<i32>, NpyError> {
             Ok(z.require_shape(name, Dtype::I32, shape)?.as_i32().unwrap_or_default())
         };
@@ -220,20 +217,8 @@ impl MatchTable {
     /// Parse `.npz` bytes: every array present with its dtype and shape.
     pub fn from_npz(b: &[u8]) -> Result<Self, NpyError> {
         let z = Npz::parse(b)?;
-        let frame_a = z.require("frame_a", Dtype::I32)?;
-        let [m] = frame_a.shape[..] else {
-            return Err(NpyError { offset: 0, reason: format!("`frame_a` has shape {:?}, want (M,)", frame_a.shape) });
-        };
-        let uv_a = z.require("uv_a", Dtype::F32)?;
-        let k = match uv_a.shape[..] {
-            [mm, k, 2] if mm == m => k,
-            _ => {
-                return Err(NpyError {
-                    offset: 0,
-                    reason: format!("`uv_a` has shape {:?}, want ({m}, K, 2)", uv_a.shape),
-                })
-            }
-        };
+        let (frame_a, m) = pair_count(&z)?;
+        let (uv_a, k) = slots(&z, "uv_a", m, 2, "K")?;
         let get = |name: &str, dtype: Dtype, shape: &[usize]| z.require_shape(name, dtype, shape);
         let f32s = |a: &Array| a.as_f32().unwrap_or_default();
         let motion = get("motion", Dtype::F64, &[m, 3])?.as_f64().unwrap_or_default();
@@ -302,14 +287,7 @@ mod tests {
     #[test]
     fn augmented_geometric_tables_round_trip_and_need_one_entry_per_pair() {
         let view = |angle| crate::params::ViewParams {
-            jitter: crate::params::Jitter {
-                applied: false,
-                order: [0, 1, 2, 3],
-                brightness: 1.0,
-                contrast: 1.0,
-                saturation: 1.0,
-                hue: 0.0,
-            },
+            jitter: crate::params::Jitter::none(),
             affine: crate::params::Affine { applied: true, angle, translate: [0, 0], scale: 0.7, shear: [0.0, 0.0] },
             perspective: crate::params::Perspective {
                 applied: false,

@@ -35,7 +35,7 @@ pub fn round_half_even(x: f64) -> f64 {
 fn sample_jitter(rng: &mut PairRng, s: &AugSettings) -> Jitter {
     let applied = rng.unit() < s.p[3];
     if !applied {
-        return Jitter { applied, order: [0, 1, 2, 3], brightness: 1.0, contrast: 1.0, saturation: 1.0, hue: 0.0 };
+        return Jitter::none();
     }
     let perm = rng.randperm(4);
     let order = [perm[0] as u8, perm[1] as u8, perm[2] as u8, perm[3] as u8];
@@ -138,14 +138,7 @@ pub fn identity_view(s: &AugSettings, w: u32, h: u32) -> ViewParams {
     let (wi, hi) = (i64::from(w), i64::from(h));
     let sp = [[0, 0], [wi - 1, 0], [wi - 1, hi - 1], [0, hi - 1]];
     ViewParams {
-        jitter: Jitter {
-            applied: false,
-            order: [0, 1, 2, 3],
-            brightness: 1.0,
-            contrast: 1.0,
-            saturation: 1.0,
-            hue: 0.0,
-        },
+        jitter: Jitter::none(),
         affine: Affine { applied: false, angle: 0.0, translate: [0, 0], scale: 1.0, shear: [0.0, 0.0] },
         perspective: Perspective { applied: false, startpoints: sp, endpoints: sp },
         crop: Crop { applied: false, top: 0, left: 0, height: hi, width: wi, size },
