@@ -50,7 +50,7 @@ fn dataset(rec: &Path, out: &Path) {
     let mut st = SceneSpec::stills("still-d", 4, 4);
     st.repeat_every = 2;
     write_scene(&SimScene::new(&s, &st), &rec.join("still-d.mcap"), McapOptions::default()).unwrap();
-    let settings = ShardSettings {
+    let mut settings = ShardSettings {
         seed: 5,
         pairs: Pairs::Fixed(PAIRS),
         correspondences: CORR,
@@ -59,6 +59,9 @@ fn dataset(rec: &Path, out: &Path) {
         folds: Some(3),
         ..ShardSettings::default()
     };
+    // Frames close enough together for some geometric pairs (and their augmented form).
+    let t = &mut settings.tables;
+    (t.geometric_pairs, t.geometric_correspondences, t.min_baseline_m, t.min_rotation_deg) = (6, 16, 0.0005, 0.05);
     run(&RunOptions { inputs: vec![rec.to_owned()], output: out.to_owned(), settings, progress: false }).unwrap();
 }
 
@@ -226,4 +229,26 @@ fn clean_dataset_verifies_and_each_damage_is_reported_where_it_is() {
     });
     assert!(r.problems_of("shards/seq-c-000009.tar.tmp")[0].what.contains("temporary"), "{}", show(&r));
     assert!(r.problems_of("shards/seq-z-000000.tar")[0].what.contains("not listed"), "{}", show(&r));
+
+    // 6. An augmented geometric correspondence moved by half a pixel, the
+    //    manifest rehashed: only the check against its geometric row sees it.
+    let (scene, table) = ["seq-a", "seq-b", "seq-c"]
+        .into_iter()
+        .map(|s| {
+            let rel = format!("geometric_aug/{s}.npz");
+            let b = std::fs::read(clean.path().join(&rel)).unwrap();
+            (rel, donkit_format::tables::AugmentedGeometricTable::from_npz(&b).unwrap())
+        })
+        .find(|(_, t)| t.count.iter().any(|&c| c > 0))
+        .expect("some scene has augmented geometric rows");
+    let (_d, r) = damaged(clean.path(), "geoaug", |root| {
+        let mut t = table.clone();
+        let m = t.count.iter().position(|&c| c > 0).unwrap();
+        t.corr[m * t.correspondences * 4] += 0.5;
+        std::fs::write(root.join(&scene), t.to_npz()).unwrap();
+        rehash(root, &scene);
+    });
+    assert_eq!(r.problems.len(), 1, "{}", show(&r));
+    assert_eq!(r.problems[0].file, scene);
+    assert!(r.problems[0].what.contains("not its geometric row carried through the views"), "{}", show(&r));
 }
