@@ -569,6 +569,17 @@ impl Stream {
                     })
                 };
                 let (g1, g2) = (geometry(&v1, (wa, ha), "view1")?, geometry(&v2, (wb, hb), "view2")?);
+                if let Some([oh, ow]) = self.opts.size.filter(|_| !self.opts.fresh) {
+                    if g1.output != [ow, oh] || g2.output != [ow, oh] {
+                        return Err(StreamError::Options {
+                            path: self.ds.path(&rel),
+                            reason: format!(
+                                "size ({oh}, {ow}) asked, but the stored views are ({}, {}); pass fresh=True to draw views of another size",
+                                g1.output[1], g1.output[0]
+                            ),
+                        });
+                    }
+                }
                 let view1 = self.render_frame(ia, &v1, &g1)?;
                 let view2 = self.render_frame(ib, &v2, &g2)?;
                 (view1, g1.output, view2, g2.output)
