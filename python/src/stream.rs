@@ -437,16 +437,26 @@ impl Stream {
         })
     }
 
+    /// Frame `f`'s decoded colour, decoded once while it stays in the cache.
+    fn cached(&mut self, f: usize) -> Result<&(usize, u32, u32, Vec<u8>), StreamError> {
+        if !self.cache.iter().any(|c| c.0 == f) {
+            let (w, h, rgb) = self.colour(f)?;
+            if self.cache.len() >= self.opts.buffer.max(2) {
+                self.cache.pop_front();
+            }
+            self.cache.push_back((f, w, h, rgb));
+        }
+        Ok(self.cache.iter().find(|c| c.0 == f).expect("just cached"))
+    }
+
+    /// Frame `f`'s size `(W, H)`.
+    fn cached_size(&mut self, f: usize) -> Result<(u32, u32), StreamError> {
+        self.cached(f).map(|c| (c.1, c.2))
+    }
+
+    /// Frame `f`'s colour, as an item's own buffer.
     fn cached_colour(&mut self, f: usize) -> Result<(u32, u32, Vec<u8>), StreamError> {
-        if let Some((_, w, h, rgb)) = self.cache.iter().find(|c| c.0 == f) {
-            return Ok((*w, *h, rgb.clone()));
-        }
-        let (w, h, rgb) = self.colour(f)?;
-        if self.cache.len() >= self.opts.buffer.max(2) {
-            self.cache.pop_front();
-        }
-        self.cache.push_back((f, w, h, rgb.clone()));
-        Ok((w, h, rgb))
+        self.cached(f).map(|(_, w, h, rgb)| (*w, *h, rgb.clone()))
     }
 
     /// Geometric table `t`, read once while its pairs are served.
@@ -488,8 +498,9 @@ impl Stream {
 
     /// Render `view` of the colour of frame `f` (a renderer reused across frames).
     fn render_frame(&mut self, f: usize, view: &ViewParams, g: &ViewGeometry) -> Result<Vec<u8>, StreamError> {
-        let (w, h, rgb) = self.cached_colour(f)?;
-        let renderer = ViewRenderer::reuse(self.spare.take(), w, h, &rgb);
+        self.cached(f)?;
+        let (_, w, h, rgb) = self.cache.iter().find(|c| c.0 == f).expect("just cached");
+        let renderer = ViewRenderer::reuse(self.spare.take(), *w, *h, rgb);
         let mut out = Vec::new();
         renderer.render_into(&view.jitter, g, &mut out);
         self.spare = Some(renderer);
@@ -531,7 +542,7 @@ impl Stream {
             }
             if self.opts.augmented {
                 // Fresh views: deterministic in (seed, epoch, scene, pair).
-                let (sa, sb) = (self.cached_colour(ia)?, self.cached_colour(ib)?);
+                let (sa, sb) = (self.cached_size(ia)?, self.cached_size(ib)?);
                 let mut rng = donkit_preprocess::geoaug::pair_rng(self.opts.seed, &scene, m, Some(self.opts.epoch));
                 let p = donkit_preprocess::geoaug::augment_pair(
                     &mut rng,
@@ -558,8 +569,8 @@ impl Stream {
                 (view1, [wa, ha], view2, [wb, hb])
             }
             Some((v1, v2)) => {
-                let (wa, ha, _) = self.cached_colour(ia)?;
-                let (wb, hb, _) = self.cached_colour(ib)?;
+                let (wa, ha) = self.cached_size(ia)?;
+                let (wb, hb) = self.cached_size(ib)?;
                 let rel = donkit_format::layout::geometric_aug_table(&scene);
                 let geometry = |v: &ViewParams, (w, h): (u32, u32), which: &str| -> Result<ViewGeometry, StreamError> {
                     ViewGeometry::new(v, w, h).ok_or_else(|| StreamError::Member {

@@ -20,34 +20,36 @@ const CARRY_TOL_PX: f64 = 2e-3;
 
 /// Check the augmented table `file` against the geometric table
 /// `geometric` (its bytes, if present) of the same scene; `dims[i]` is the
-/// (width, height) of frame `i` (None when unknown).
+/// (width, height) of frame `i` (None when unknown). Also returns the
+/// table's kept rows (0 when it does not parse).
 #[must_use]
 pub fn check_augmented(
     file: &str,
     bytes: &[u8],
     geometric: Option<&[u8]>,
     dims: &[Option<(u32, u32)>],
-) -> Vec<Problem> {
+) -> (Vec<Problem>, u64) {
     let mut pr = Problems(Vec::new());
     let a = match AugmentedGeometricTable::from_npz(bytes) {
         Ok(a) => a,
         Err(e) => {
             pr.add(file, "", e.to_string());
-            return pr.0;
+            return (pr.0, 0);
         }
     };
+    let kept = a.count.iter().map(|&c| u64::try_from(c).unwrap_or(0)).sum::<u64>();
     let Some(g) = geometric.and_then(|b| GeometricTable::from_npz(b).ok()) else {
         pr.add(file, "", "no readable geometric table of the scene to check it against");
-        return pr.0;
+        return (pr.0, kept);
     };
     if a.frame_a != g.frame_a || a.frame_b != g.frame_b {
         pr.add(file, "frame_a", "the pairs are not those of the geometric table");
-        return pr.0;
+        return (pr.0, kept);
     }
     let n = a.correspondences;
     if n != g.correspondences {
         pr.add(file, "corr", format!("{n} slots per pair, the geometric table has {}", g.correspondences));
-        return pr.0;
+        return (pr.0, kept);
     }
     let mut bad: BTreeMap<&'static str, (usize, usize, usize)> = BTreeMap::new();
     let mut note = |what: &'static str, pair: usize, j: usize| {
@@ -115,7 +117,7 @@ pub fn check_augmented(
     for (what, (m, j, k)) in bad {
         pr.add(file, "corr", format!("{what}: {k} entr(y/ies), first at pair {m}, row {j}"));
     }
-    pr.0
+    (pr.0, kept)
 }
 
 #[cfg(test)]
@@ -142,25 +144,25 @@ mod tests {
         let (g, a) = tables();
         let dims = [Some((64, 48)), Some((64, 48))];
         let gb = g.to_npz();
-        assert!(check_augmented("t.npz", &a.to_npz(), Some(&gb), &dims).is_empty());
+        assert!(check_augmented("t.npz", &a.to_npz(), Some(&gb), &dims).0.is_empty());
         // A moved correspondence.
         let mut moved = a.clone();
         moved.corr[0] += 0.5;
-        let p = check_augmented("t.npz", &moved.to_npz(), Some(&gb), &dims);
+        let p = check_augmented("t.npz", &moved.to_npz(), Some(&gb), &dims).0;
         assert!(p.iter().any(|p| p.what.contains("not its geometric row carried")), "{p:?}");
         // Views that do not match the stored matrices.
         let mut other = a.clone();
         other.params[0].view1.affine.angle += 1.0;
         other.params[0].view1.affine.applied = true;
-        let p = check_augmented("t.npz", &other.to_npz(), Some(&gb), &dims);
+        let p = check_augmented("t.npz", &other.to_npz(), Some(&gb), &dims).0;
         assert!(p.iter().any(|p| p.what.contains("vfo differs")), "{p:?}");
         // Rows out of order, and another table's pairs.
         let mut rows = a.clone();
         rows.row.swap(0, 1);
-        let p = check_augmented("t.npz", &rows.to_npz(), Some(&gb), &dims);
+        let p = check_augmented("t.npz", &rows.to_npz(), Some(&gb), &dims).0;
         assert!(p.iter().any(|p| p.what.contains("row not increasing")), "{p:?}");
         let mut frames = a;
         frames.frame_b = vec![0];
-        assert!(!check_augmented("t.npz", &frames.to_npz(), Some(&gb), &dims).is_empty());
+        assert!(!check_augmented("t.npz", &frames.to_npz(), Some(&gb), &dims).0.is_empty());
     }
 }

@@ -442,9 +442,9 @@ pub fn verify(root: &Path) -> Result<Report, VerifyError> {
             Some(b) => {
                 checked.tables += 1;
                 let geo = small.get(layout::geometric_table(&s.id).as_str()).map(Vec::as_slice);
-                pr.0.extend(geoaug::check_augmented(&rel, b, geo, &dims[s.id.as_str()]));
-                aug_kept += donkit_format::tables::AugmentedGeometricTable::from_npz(b)
-                    .map_or(0, |t| t.count.iter().map(|&c| u64::try_from(c).unwrap_or(0)).sum::<u64>());
+                let (problems, kept) = geoaug::check_augmented(&rel, b, geo, &dims[s.id.as_str()]);
+                pr.0.extend(problems);
+                aug_kept += kept;
             }
             None if want_aug
                 && listed.contains(layout::geometric_table(&s.id).as_str())
