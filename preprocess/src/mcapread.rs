@@ -4,6 +4,7 @@
 //! without a summary are read linearly (still chunk by chunk).
 
 use crate::error::InputError;
+use bytes::Bytes;
 use mcap::records::{ChunkIndex, Record};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::{BTreeMap, HashMap};
@@ -31,8 +32,9 @@ pub struct Msg {
     pub log_time: u64,
     /// publish_time, ns.
     pub publish_time: u64,
-    /// Payload.
-    pub data: Vec<u8>,
+    /// Payload: a slice of its decompressed chunk, shared, not copied
+    /// (clones are cheap; the chunk lives while a payload of it does).
+    pub data: Bytes,
     /// Where it is: the chunk's offset (or `u64::MAX` for unindexed files).
     pub chunk_offset: u64,
     /// Ordinal of the message within its chunk (or the file for unindexed files).
@@ -70,73 +72,89 @@ const MAX_SUMMARY_BYTES: u64 = 256 << 20;
 /// it does not use, unknown records) are skipped unparsed.
 const USED_OPCODES: [u8; 8] = [0x03, 0x04, 0x05, 0x06, 0x08, 0x0C, 0x0D, 0x0F];
 
-/// What `for_each_chunk_record` calls for each record: (opcode, body).
+/// What `for_each_record` calls for each record: (opcode, body).
 type RecordVisitor<'a> = dyn FnMut(u8, &[u8]) -> Result<(), String> + 'a;
 
-/// Visit the records inside a chunk record's body, in order, as
-/// (opcode, body). Uncompressed chunks are walked here with every length
-/// checked; compressed ones go through mcap's sans-io reader with a record
-/// length limit. The chunk's CRC is checked where it has one.
-fn for_each_chunk_record(body: &[u8], f: &mut RecordVisitor<'_>) -> Result<(), String> {
+/// The records of a chunk record's body, decompressed and CRC-checked, as
+/// one buffer: message payloads are handed out as slices of it, without a
+/// copy. An uncompressed chunk is a slice of `body` itself. Nothing larger
+/// than the chunk header's `uncompressed_size` (at most
+/// [`MAX_CHUNK_BYTES`]) is allocated, and a stream that decompresses to
+/// another size is an error.
+fn chunk_records(body: &Bytes) -> Result<Bytes, String> {
     let Record::Chunk { header, data } = mcap::parse_record(0x06, body).map_err(|e| format!("chunk: {e}"))? else {
         return Err("not a chunk".into());
     };
     if header.uncompressed_size > MAX_CHUNK_BYTES {
         return Err(format!("chunk header claims {} bytes uncompressed", header.uncompressed_size));
     }
-    if header.compression.is_empty() {
-        if header.uncompressed_size != data.len() as u64 {
-            return Err(format!("uncompressed chunk of {} bytes says {} bytes", data.len(), header.uncompressed_size));
-        }
-        if header.uncompressed_crc != 0 && crc32fast::hash(&data) != header.uncompressed_crc {
-            return Err("chunk CRC does not match its records".into());
-        }
-        let mut i = 0usize;
-        while i < data.len() {
-            if i + 9 > data.len() {
-                return Err(format!("truncated record header at byte {i} of the chunk"));
+    let size = usize::try_from(header.uncompressed_size).map_err(|_| "chunk too large for this machine".to_owned())?;
+    let records = match header.compression.as_str() {
+        "" => {
+            if data.len() != size {
+                return Err(format!("uncompressed chunk of {} bytes says {size} bytes", data.len()));
             }
-            let op = data[i];
-            let mut len8 = [0u8; 8];
-            len8.copy_from_slice(&data[i + 1..i + 9]);
-            let len = u64::from_le_bytes(len8);
-            let rec = usize::try_from(len)
-                .ok()
-                .and_then(|n| (i + 9).checked_add(n))
-                .and_then(|end| data.get(i + 9..end))
-                .ok_or_else(|| format!("record 0x{op:02x} of {len} bytes runs past the end of the chunk"))?;
-            f(op, rec)?;
-            i += 9 + rec.len();
+            body.slice_ref(&data)
         }
-        return Ok(());
+        "lz4" => {
+            let mut out = vec![0u8; size];
+            let mut d = lz4::Decoder::new(&data[..]).map_err(|e| format!("lz4: {e}"))?;
+            d.read_exact(&mut out)
+                .map_err(|e| format!("lz4 stream shorter than the {size} bytes the header says: {e}"))?;
+            let extra = d.read(&mut [0u8; 1]).map_err(|e| format!("lz4: {e}"))?;
+            let (_, end) = d.finish();
+            if extra != 0 || end.is_err() {
+                return Err(format!("lz4 stream does not end at the {size} bytes the header says"));
+            }
+            Bytes::from(out)
+        }
+        "zstd" => {
+            let mut out = vec![0u8; size];
+            let n = zstd::bulk::decompress_to_buffer(&data, &mut out[..]).map_err(|e| format!("zstd: {e}"))?;
+            if n != size {
+                return Err(format!("zstd stream of {n} bytes, the header says {size}"));
+            }
+            Bytes::from(out)
+        }
+        other => return Err(format!("unsupported chunk compression `{other}`")),
+    };
+    if header.uncompressed_crc != 0 && crc32fast::hash(&records) != header.uncompressed_crc {
+        return Err("chunk CRC does not match its records".into());
     }
-    // Compressed: the chunk record through the sans-io reader, which
-    // decompresses it; no record inside is longer than the chunk.
-    let limit = usize::try_from(header.uncompressed_size.clamp(1 << 16, MAX_CHUNK_BYTES)).unwrap_or(usize::MAX);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_skip_end_magic(true)
-            .with_record_length_limit(limit)
-            .with_validate_chunk_crcs(true),
-    );
-    let mut record = Vec::with_capacity(9 + body.len());
-    record.push(0x06);
-    record.extend_from_slice(&(body.len() as u64).to_le_bytes());
-    record.extend_from_slice(body);
-    let mut input: &[u8] = &record;
-    while let Some(ev) = reader.next_event() {
-        match ev.map_err(|e| format!("inside chunk: {e}"))? {
-            LinearReadEvent::ReadRequest(n) => {
-                let k = n.min(input.len());
-                reader.insert(k).copy_from_slice(&input[..k]);
-                input = &input[k..];
-                reader.notify_read(k);
-            }
-            LinearReadEvent::Record { opcode, data } => f(opcode, data)?,
+    Ok(records)
+}
+
+/// Visit the records of a chunk's decompressed records, in order, as
+/// (opcode, body), with every length checked.
+fn for_each_record(data: &[u8], f: &mut RecordVisitor<'_>) -> Result<(), String> {
+    let mut i = 0usize;
+    while i < data.len() {
+        if i + 9 > data.len() {
+            return Err(format!("truncated record header at byte {i} of the chunk"));
         }
+        let op = data[i];
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&data[i + 1..i + 9]);
+        let len = u64::from_le_bytes(len8);
+        let rec = usize::try_from(len)
+            .ok()
+            .and_then(|n| (i + 9).checked_add(n))
+            .and_then(|end| data.get(i + 9..end))
+            .ok_or_else(|| format!("record 0x{op:02x} of {len} bytes runs past the end of the chunk"))?;
+        f(op, rec)?;
+        i += 9 + rec.len();
     }
     Ok(())
+}
+
+/// A payload as a slice of the buffer it was parsed from (no copy), or a
+/// copy when it is not inside `src`.
+fn payload(src: Option<&Bytes>, data: &[u8]) -> Bytes {
+    let d = data.as_ptr_range();
+    match src {
+        Some(b) if b.as_ptr_range().start <= d.start && d.end <= b.as_ptr_range().end => b.slice_ref(data),
+        _ => Bytes::copy_from_slice(data),
+    }
 }
 
 /// Read `len` bytes at `offset` of a file of `file_len` bytes: a range
@@ -305,7 +323,7 @@ impl McapFile {
             // No summary: one linear pass for schemas, channels and metadata.
             let mut s = HashMap::new();
             let mut md = BTreeMap::new();
-            f.for_each_linear(|rec| {
+            f.for_each_linear(|rec, _| {
                 match rec {
                     Record::Schema { header, .. } => {
                         s.insert(header.id, header.name.clone());
@@ -328,9 +346,11 @@ impl McapFile {
         Ok(f)
     }
 
+    /// Every record in file order, those inside chunks too, with the
+    /// buffer that a chunk's records borrow from (`None` outside chunks).
     fn for_each_linear(
         &mut self,
-        mut each: impl FnMut(&Record<'_>) -> Result<(), InputError>,
+        mut each: impl FnMut(&Record<'_>, Option<&Bytes>) -> Result<(), InputError>,
     ) -> Result<(), InputError> {
         let path = self.path.clone();
         self.file.seek(SeekFrom::Start(0)).map_err(|source| InputError::Io { path: path.clone(), source })?;
@@ -363,14 +383,16 @@ impl McapFile {
                     match opcode {
                         0x0F => break, // DataEnd
                         0x06 => {
-                            // A chunk: its records, through the same bounded walk as indexed reads.
+                            // A chunk: its records, through the same bounded walk as indexed reads
+                            // (the compressed body is copied once out of the reader's buffer).
+                            let records = chunk_records(&Bytes::copy_from_slice(data)).map_err(corrupt)?;
                             let mut failed = None;
-                            for_each_chunk_record(data, &mut |op, body| {
+                            for_each_record(&records, &mut |op, body| {
                                 if !USED_OPCODES.contains(&op) {
                                     return Ok(());
                                 }
                                 let rec = mcap::parse_record(op, body).map_err(|e| e.to_string())?;
-                                if let Err(e) = each(&rec) {
+                                if let Err(e) = each(&rec, Some(&records)) {
                                     failed = Some(e);
                                     return Err(String::new());
                                 }
@@ -380,7 +402,7 @@ impl McapFile {
                         }
                         op if USED_OPCODES.contains(&op) => {
                             let rec = mcap::parse_record(op, data).map_err(|e| corrupt(e.to_string()))?;
-                            each(&rec)?;
+                            each(&rec, None)?;
                         }
                         _ => {}
                     }
@@ -411,7 +433,7 @@ impl McapFile {
                 ci.chunk_length, ci.uncompressed_size
             )));
         }
-        let buf = read_at(&mut self.file, &path, self.len, ci.chunk_start_offset, ci.chunk_length)?;
+        let buf = Bytes::from(read_at(&mut self.file, &path, self.len, ci.chunk_start_offset, ci.chunk_length)?);
         if buf.len() < 9 || buf[0] != 0x06 {
             return Err(corrupt("the chunk index points at something that is not a chunk".into()));
         }
@@ -424,10 +446,12 @@ impl McapFile {
                 ci.chunk_length - 9
             )));
         }
+        let records = chunk_records(&buf.slice(9..)).map_err(|e| corrupt(format!("inside chunk: {e}")))?;
+        drop(buf); // (an uncompressed chunk's records keep it; a compressed one is done with)
         let mut out = Vec::new();
         let mut ordinal = 0u32;
         let channels = &mut self.channels;
-        for_each_chunk_record(&buf[9..], &mut |op, body| {
+        for_each_record(&records, &mut |op, body| {
             match op {
                 0x05 => {
                     if keep(ordinal) {
@@ -440,7 +464,7 @@ impl McapFile {
                             channel_id: header.channel_id,
                             log_time: header.log_time,
                             publish_time: header.publish_time,
-                            data: data.into_owned(),
+                            data: payload(Some(&records), &data),
                             chunk_offset: ci.chunk_start_offset,
                             ordinal,
                         });
@@ -485,8 +509,7 @@ impl McapFile {
             for ci in &chunks {
                 let offset = ci.chunk_start_offset;
                 for m in self.chunk_messages_where(ci, &|o| keep(offset, o))? {
-                    let ch = self.channel(m.channel_id, m.chunk_offset)?;
-                    each(&ch, m)?;
+                    each(self.channel(m.channel_id, m.chunk_offset)?, m)?;
                 }
             }
             return Ok(());
@@ -496,7 +519,7 @@ impl McapFile {
         let mut ordinal = 0u32;
         let mut channels = self.channels.clone();
         let path = self.path.clone();
-        self.for_each_linear(|rec| {
+        self.for_each_linear(|rec, src| {
             match rec {
                 Record::Channel(c) => {
                     channels.entry(c.id).or_insert_with(|| ChannelInfo {
@@ -506,7 +529,7 @@ impl McapFile {
                     });
                 }
                 Record::Message { header, data } => {
-                    let ch = channels.get(&header.channel_id).cloned().ok_or_else(|| InputError::Corrupt {
+                    let ch = channels.get(&header.channel_id).ok_or_else(|| InputError::Corrupt {
                         path: path.clone(),
                         offset: 0,
                         reason: format!("message on unknown channel {}", header.channel_id),
@@ -519,12 +542,12 @@ impl McapFile {
                         channel_id: header.channel_id,
                         log_time: header.log_time,
                         publish_time: header.publish_time,
-                        data: data.to_vec(),
+                        data: payload(src, data),
                         chunk_offset: u64::MAX,
                         ordinal,
                     };
                     ordinal += 1;
-                    each(&ch, m)?;
+                    each(ch, m)?;
                 }
                 _ => {}
             }
@@ -532,8 +555,8 @@ impl McapFile {
         })
     }
 
-    fn channel(&self, id: u16, offset: u64) -> Result<ChannelInfo, InputError> {
-        self.channels.get(&id).cloned().ok_or_else(|| InputError::Corrupt {
+    fn channel(&self, id: u16, offset: u64) -> Result<&ChannelInfo, InputError> {
+        self.channels.get(&id).ok_or_else(|| InputError::Corrupt {
             path: self.path.clone(),
             offset,
             reason: format!("message on unknown channel {id}"),

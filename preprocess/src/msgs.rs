@@ -5,6 +5,7 @@
 //! is shared.
 
 use crate::mcapread::ChannelInfo;
+use bytes::Bytes;
 use donkit_schemas::msg::{self, MessageKind};
 use donkit_schemas::ros2::{self, Ros2Type};
 
@@ -55,20 +56,21 @@ pub enum MsgError {
     },
 }
 
-/// A raw image (colour or depth).
-pub fn raw_image(codec: Codec, data: &[u8]) -> Result<msg::RawImage, MsgError> {
+/// A raw image (colour or depth); its pixels are a slice of `data`, not a
+/// copy (big-endian ROS samples excepted: they are swapped into a copy).
+pub fn raw_image(codec: Codec, data: &Bytes) -> Result<msg::RawImage, MsgError> {
     match codec {
-        Codec::Foxglove(MessageKind::RawImage) => Ok(msg::decode(MessageKind::RawImage, data)?),
-        Codec::Ros2(Ros2Type::Image) => Ok(ros2::decode_image(data)?),
+        Codec::Foxglove(MessageKind::RawImage) => Ok(msg::decode_shared(MessageKind::RawImage, data)?),
+        Codec::Ros2(Ros2Type::Image) => Ok(ros2::decode_image_shared(data)?),
         codec => Err(MsgError::Kind { codec, wanted: "a raw image" }),
     }
 }
 
-/// A compressed image.
-pub fn compressed_image(codec: Codec, data: &[u8]) -> Result<msg::CompressedImage, MsgError> {
+/// A compressed image; its bytes are a slice of `data`, not a copy.
+pub fn compressed_image(codec: Codec, data: &Bytes) -> Result<msg::CompressedImage, MsgError> {
     match codec {
-        Codec::Foxglove(MessageKind::CompressedImage) => Ok(msg::decode(MessageKind::CompressedImage, data)?),
-        Codec::Ros2(Ros2Type::CompressedImage) => Ok(ros2::decode_compressed_image(data)?),
+        Codec::Foxglove(MessageKind::CompressedImage) => Ok(msg::decode_shared(MessageKind::CompressedImage, data)?),
+        Codec::Ros2(Ros2Type::CompressedImage) => Ok(ros2::decode_compressed_image_shared(data)?),
         codec => Err(MsgError::Kind { codec, wanted: "a compressed image" }),
     }
 }

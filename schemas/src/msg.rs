@@ -173,6 +173,15 @@ pub fn decode<M: prost::Message + Default>(kind: MessageKind, payload: &[u8]) ->
     M::decode(payload).map_err(|source| DecodeError { schema: kind.schema_name(), len: payload.len(), source })
 }
 
+/// [`decode`] of a shared buffer: the message's `bytes` fields (an image's
+/// pixels) are slices of `payload`, not copies.
+pub fn decode_shared<M: prost::Message + Default>(
+    kind: MessageKind,
+    payload: &prost::bytes::Bytes,
+) -> Result<M, DecodeError> {
+    M::decode(payload.clone()).map_err(|source| DecodeError { schema: kind.schema_name(), len: payload.len(), source })
+}
+
 /// Encode a Foxglove message to protobuf bytes.
 #[must_use]
 pub fn encode<M: prost::Message>(msg: &M) -> Vec<u8> {

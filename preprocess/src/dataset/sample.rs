@@ -6,6 +6,7 @@ use crate::aug::{sample_pair, Pair};
 use crate::rng::PairRng;
 use crate::scan::{Calib, ColorStore, FrameRec};
 use crate::settings::ShardSettings;
+use bytes::Bytes;
 use donkit_format::layout::{member, member_name, sample_key, view_member};
 use donkit_format::npy::{Array, Dtype};
 use donkit_format::params::PairParams;
@@ -49,8 +50,9 @@ fn bad(what: &'static str) -> impl Fn(String) -> SampleError {
 
 /// A sample's members, in order, and its pair counts.
 pub struct BuiltSample {
-    /// Member names and bytes, in writing order.
-    pub members: Vec<(String, Vec<u8>)>,
+    /// Member names and bytes, in writing order (passed-through colour is
+    /// a slice of its chunk).
+    pub members: Vec<(String, Bytes)>,
     /// Pairs.
     pub pairs: u64,
     /// Pairs with fewer correspondences than asked.
@@ -65,10 +67,10 @@ pub struct FrameInput<'a> {
     pub index: usize,
     /// The frame's scan record.
     pub rec: &'a FrameRec,
-    /// Its colour message.
-    pub color: Vec<u8>,
+    /// Its colour message (a slice of its chunk).
+    pub color: Bytes,
     /// Its registered depth message.
-    pub depth: Option<Vec<u8>>,
+    pub depth: Option<Bytes>,
     /// The calibration in force.
     pub calib: Option<&'a Calib>,
     /// Its input file, relative.
@@ -81,12 +83,12 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     let key = sample_key(fi.scene, fi.index);
     let mut members = Vec::new();
     // Colour: compressed bytes pass through; raw pixels become PNG.
-    let (rgb_name, rgb_bytes, pixels): (&str, Vec<u8>, Option<Vec<u8>>) = match rec.store {
+    let (rgb_name, rgb_bytes, pixels): (&str, Bytes, Option<Vec<u8>>) = match rec.store {
         ColorStore::Raw => {
             let img = crate::msgs::raw_image(rec.codec, &fi.color).map_err(|e| bad("colour")(e.to_string()))?;
             let v = RawImageView::new(&img).map_err(|e| bad("colour")(e.to_string()))?;
             let rgb = v.to_rgb8();
-            (member::RGB_PNG, crate::render::encode_view_png(v.width, v.height, &rgb), Some(rgb))
+            (member::RGB_PNG, crate::render::encode_view_png(v.width, v.height, &rgb).into(), Some(rgb))
         }
         ColorStore::Compressed(fmt) => {
             let img = crate::msgs::compressed_image(rec.codec, &fi.color).map_err(|e| bad("colour")(e.to_string()))?;
@@ -98,7 +100,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
             } else {
                 None
             };
-            (name, img.data.to_vec(), pixels)
+            (name, img.data, pixels)
         }
     };
     members.push((member_name(&key, rgb_name), rgb_bytes));
@@ -122,7 +124,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
         };
         depth_unit = Some(dv.unit.as_str());
         let a = Array::raw(dtype, &[rec.height as usize, rec.width as usize], dv.packed_native());
-        members.push((member_name(&key, member::DEPTH), a.to_npy()));
+        members.push((member_name(&key, member::DEPTH), a.to_npy().into()));
     }
     let meta = SampleMeta {
         scene: fi.scene.to_owned(),
@@ -143,7 +145,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
         depth_unit: depth_unit.map(str::to_owned),
         config: rec.config.clone(),
     };
-    members.push((member_name(&key, member::META), meta.to_json()));
+    members.push((member_name(&key, member::META), meta.to_json().into()));
     // Pairs.
     let n = s.correspondences;
     let mut corr = vec![f32::NAN; p as usize * n * 6];
@@ -182,16 +184,16 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
                 // original's contrast mean) on each warped sample: docs/DATASET_FORMAT.md.
                 r.render_into(&v.jitter, g, &mut view_buf);
                 let png = crate::render::encode_view_png_with(g.output[0], g.output[1], &view_buf, s.view_png);
-                rendered.push((member_name(&key, &view_member(i as usize, second)), png));
+                rendered.push((member_name(&key, &view_member(i as usize, second)), Bytes::from(png)));
             }
         }
     }
     if let Some(r) = renderer {
         SPARE_RENDERER.with(|c| c.set(Some(r)));
     }
-    members.push((member_name(&key, member::CORR), Array::f32(&[p as usize, n, 6], &corr).to_npy()));
-    members.push((member_name(&key, member::VFO), Array::f64(&[p as usize, 2, 3, 3], &vfo).to_npy()));
-    members.push((member_name(&key, member::AUG), aug_to_json(&aug)));
+    members.push((member_name(&key, member::CORR), Array::f32(&[p as usize, n, 6], &corr).to_npy().into()));
+    members.push((member_name(&key, member::VFO), Array::f64(&[p as usize, 2, 3, 3], &vfo).to_npy().into()));
+    members.push((member_name(&key, member::AUG), aug_to_json(&aug).into()));
     members.extend(rendered);
     Ok(BuiltSample { members, pairs: u64::from(p), shortfalls })
 }

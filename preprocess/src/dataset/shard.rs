@@ -60,7 +60,7 @@ impl ShardWriter {
         })
     }
 
-    fn append(&mut self, members: &[(String, Vec<u8>)]) -> Result<(), PreprocessError> {
+    fn append(&mut self, members: &[(String, bytes::Bytes)]) -> Result<(), PreprocessError> {
         let path = self.path.clone();
         for (name, data) in members {
             tar::append(&mut HashingWrite(self), name, data)
@@ -86,8 +86,8 @@ impl ShardWriter {
     }
 }
 
-fn fetch_messages(files: &mut [McapFile], locs: &[crate::scan::Loc]) -> Result<Vec<Vec<u8>>, PreprocessError> {
-    let mut out: Vec<Option<Vec<u8>>> = vec![None; locs.len()];
+fn fetch_messages(files: &mut [McapFile], locs: &[crate::scan::Loc]) -> Result<Vec<bytes::Bytes>, PreprocessError> {
+    let mut out: Vec<Option<bytes::Bytes>> = vec![None; locs.len()];
     for (fi, file) in files.iter_mut().enumerate() {
         let (wanted, slots): (Vec<(u64, u32)>, Vec<usize>) =
             locs.iter().enumerate().filter(|(_, l)| l.file == fi).map(|(k, l)| ((l.chunk, l.ordinal), k)).unzip();

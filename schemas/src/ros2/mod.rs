@@ -14,6 +14,7 @@ pub mod msgdef;
 pub mod rmw;
 
 use crate::msg::{CameraCalibration, CompressedImage, FrameTransform, FrameTransforms, Quaternion, RawImage, Vector3};
+use prost::bytes::Bytes;
 use thiserror::Error;
 
 /// MCAP message encoding of ROS 2 channels.
@@ -280,6 +281,16 @@ fn swap_samples(data: &[u8], bytes_per_sample: usize) -> Vec<u8> {
 /// little-endian). Width, height, step and length are validated later by
 /// [`crate::image::RawImageView`], as for any raw image.
 pub fn decode_image(buf: &[u8]) -> Result<RawImage, CdrError> {
+    image_with(buf, |data| data.to_vec().into())
+}
+
+/// [`decode_image`] of a shared buffer: little-endian pixels are a slice of
+/// `buf`, not a copy.
+pub fn decode_image_shared(buf: &Bytes) -> Result<RawImage, CdrError> {
+    image_with(buf, |data| buf.slice_ref(data))
+}
+
+fn image_with(buf: &[u8], pixels: impl FnOnce(&[u8]) -> Bytes) -> Result<RawImage, CdrError> {
     let mut r = Reader::new(buf, Ros2Type::Image)?;
     let (timestamp, frame_id) = r.header()?;
     let height = r.u32("height")?;
@@ -294,18 +305,28 @@ pub fn decode_image(buf: &[u8]) -> Result<RawImage, CdrError> {
         "32FC1" => 4,
         _ => 1,
     };
-    let data = if is_bigendian != 0 { swap_samples(data, sample) } else { data.to_vec() };
-    Ok(RawImage { timestamp: Some(timestamp), frame_id, width, height, encoding, step, data: data.into() })
+    let data = if is_bigendian != 0 && sample > 1 { swap_samples(data, sample).into() } else { pixels(data) };
+    Ok(RawImage { timestamp: Some(timestamp), frame_id, width, height, encoding, step, data })
 }
 
 /// Decode a `sensor_msgs/msg/CompressedImage` into a `foxglove.CompressedImage`.
 pub fn decode_compressed_image(buf: &[u8]) -> Result<CompressedImage, CdrError> {
+    compressed_with(buf, |data| data.to_vec().into())
+}
+
+/// [`decode_compressed_image`] of a shared buffer: the compressed bytes
+/// are a slice of `buf`, not a copy.
+pub fn decode_compressed_image_shared(buf: &Bytes) -> Result<CompressedImage, CdrError> {
+    compressed_with(buf, |data| buf.slice_ref(data))
+}
+
+fn compressed_with(buf: &[u8], bytes: impl FnOnce(&[u8]) -> Bytes) -> Result<CompressedImage, CdrError> {
     let mut r = Reader::new(buf, Ros2Type::CompressedImage)?;
     let (timestamp, frame_id) = r.header()?;
     let format = r.string("format")?;
-    let data = r.bytes("data")?.to_vec();
+    let data = bytes(r.bytes("data")?);
     r.finish()?;
-    Ok(CompressedImage { timestamp: Some(timestamp), frame_id, format, data: data.into() })
+    Ok(CompressedImage { timestamp: Some(timestamp), frame_id, format, data })
 }
 
 /// Decode a `sensor_msgs/msg/CameraInfo` into a `foxglove.CameraCalibration`
