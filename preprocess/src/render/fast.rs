@@ -367,17 +367,19 @@ impl ViewRenderer {
             let mut u = u0;
             while u <= u1 {
                 let n = ((u1 - u + 1) as usize).min(CHUNK);
-                self.chunk(m, u, v, n, &mut scratch);
-                scratch.finish(n, j, mean, &mut row[u as usize * 3..(u as usize + n) * 3]);
+                let one_level = self.chunk(m, u, v, n, &mut scratch);
+                scratch.finish(n, one_level, j, mean, &mut row[u as usize * 3..(u as usize + n) * 3]);
                 u += n as u32;
             }
         }
     }
 
     /// Source points, levels of detail and the bilinear taps
-    /// of both levels for `n` pixels of row `v` from column `u0`.
+    /// of both levels for `n` pixels of row `v` from column `u0`; true when
+    /// every pixel samples one level only (its blend weight is 0: the
+    /// second level's taps are then neither computed nor gathered).
     #[inline(always)]
-    fn chunk(&self, m: &Mat3, u0: u32, v: u32, n: usize, s: &mut Scratch) {
+    fn chunk(&self, m: &Mat3, u0: u32, v: u32, n: usize, s: &mut Scratch) -> bool {
         let (x0, y) = (f64::from(u0) + 0.5, f64::from(v) + 0.5);
         // Homogeneous source coordinates at the chunk's first pixel (f64),
         // then per-pixel steps in f32 (at most CHUNK steps: no drift).
@@ -421,24 +423,26 @@ impl ViewRenderer {
             s.t[i] = lv - la as f32;
             s.la[i] = la;
         }
-        // The taps of each level, a loop per level (few live values each).
+        // The taps of each level, a loop per level (few live values each);
+        // the second level only where the chunk blends levels at all.
+        let one_level = s.t[..n.min(CHUNK)].iter().all(|&t| t == 0.0);
         for i in 0..CHUNK {
             let (ka, fxa, fya) = level_tap(s.p[0][i], s.p[1][i], s.la[i], stride, two_hp);
             s.k_a[i] = ka;
             s.f_a[0][i] = fxa;
             s.f_a[1][i] = fya;
         }
-        for i in 0..CHUNK {
-            let la = s.la[i];
-            let lb = if la < top { la + 1 } else { top };
-            let (kb, fxb, fyb) = level_tap(s.p[0][i], s.p[1][i], lb, stride, two_hp);
-            s.k_b[i] = kb;
-            s.f_b[0][i] = fxb;
-            s.f_b[1][i] = fyb;
+        if !one_level {
+            for i in 0..CHUNK {
+                let la = s.la[i];
+                let lb = if la < top { la + 1 } else { top };
+                let (kb, fxb, fyb) = level_tap(s.p[0][i], s.p[1][i], lb, stride, two_hp);
+                s.k_b[i] = kb;
+                s.f_b[0][i] = fxb;
+                s.f_b[1][i] = fyb;
+            }
         }
-        // Gather the taps (scalar: the only non-vector part); the second
-        // level only where the chunk blends levels at all.
-        let one_level = s.t[..n].iter().all(|&t| t == 0.0);
+        // Gather the taps (scalar: the only non-vector part).
         let (tex, st) = (&self.tex[..], self.stride);
         // Two rows of two taps; the atlas is padded, so a short row cannot occur.
         let quad = |k: u32| {
@@ -453,8 +457,6 @@ impl ViewRenderer {
                     t[i] = v;
                 }
             }
-            s.taps_b = s.taps_a;
-            s.f_b = s.f_a;
         } else {
             for i in 0..n {
                 let (qa, qb) = (quad(s.k_a[i]), quad(s.k_b[i]));
@@ -464,6 +466,7 @@ impl ViewRenderer {
                 }
             }
         }
+        one_level
     }
 }
 
@@ -585,8 +588,10 @@ impl Default for Scratch {
 
 impl Scratch {
     /// Blend the two levels, jitter, round into `out` (`3n` bytes, rgb8).
+    /// With `one_level` (every blend weight 0) the blend is the first
+    /// level's value itself, bit for bit: `a + (a - a) · 0 = a`.
     #[inline(always)]
-    fn finish(&mut self, n: usize, j: &Jitter, mean: f32, out: &mut [u8]) {
+    fn finish(&mut self, n: usize, one_level: bool, j: &Jitter, mean: f32, out: &mut [u8]) {
         let (r, g, b) = (&mut self.r, &mut self.g, &mut self.b);
         let bil = |q: &[[u32; CHUNK]; 4], i: usize, sh: u32, fx: f32, fy: f32| {
             let c = |k: usize| ((q[k][i] >> sh) & LANE_MASK) as i32 as f32;
@@ -602,11 +607,19 @@ impl Scratch {
             g[i] = bil(&self.taps_a, i, LANE, fx, fy);
             b[i] = bil(&self.taps_a, i, 2 * LANE, fx, fy);
         }
-        for i in 0..CHUNK {
-            let (t, fx, fy) = (self.t[i], self.f_b[0][i], self.f_b[1][i]);
-            for (c, sh) in [(&mut r[i], 0), (&mut g[i], LANE), (&mut b[i], 2 * LANE)] {
-                let (a, bb) = (*c, bil(&self.taps_b, i, sh, fx, fy));
-                *c = (a + (bb - a) * t) * TO_UNIT;
+        if one_level {
+            for i in 0..CHUNK {
+                r[i] *= TO_UNIT;
+                g[i] *= TO_UNIT;
+                b[i] *= TO_UNIT;
+            }
+        } else {
+            for i in 0..CHUNK {
+                let (t, fx, fy) = (self.t[i], self.f_b[0][i], self.f_b[1][i]);
+                for (c, sh) in [(&mut r[i], 0), (&mut g[i], LANE), (&mut b[i], 2 * LANE)] {
+                    let (a, bb) = (*c, bil(&self.taps_b, i, sh, fx, fy));
+                    *c = (a + (bb - a) * t) * TO_UNIT;
+                }
             }
         }
         if j.applied {
