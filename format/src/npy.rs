@@ -327,9 +327,37 @@ impl Array {
     }
 }
 
+/// What a `.npy` header says: the dtype, the shape and where the data
+/// starts (the header's length).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NpyHeader {
+    /// Element type.
+    pub dtype: Dtype,
+    /// Shape (C order).
+    pub shape: Vec<usize>,
+    /// Offset of the first data byte.
+    pub data_start: usize,
+    /// Data bytes the shape needs.
+    pub data_len: usize,
+}
+
 /// Parse `.npy` bytes. `base` is the offset of `b` in its file (for
 /// errors of `.npz` members; 0 for a `.npy` file).
 pub fn parse_npy_at(b: &[u8], base: usize) -> Result<Array, NpyError> {
+    let h = parse_npy_header(b, base)?;
+    let data = &b[h.data_start..];
+    if data.len() != h.data_len {
+        return Err(NpyError::at(
+            base + h.data_start,
+            format!("{} data bytes, but shape {:?} of {} needs {}", data.len(), h.shape, h.dtype.descr(), h.data_len),
+        ));
+    }
+    Ok(Array { dtype: h.dtype, shape: h.shape, data: data.to_vec() })
+}
+
+/// Parse the header of `.npy` bytes (`b` holds at least the header; the
+/// data may follow or not). `base` as for [`parse_npy_at`].
+pub fn parse_npy_header(b: &[u8], base: usize) -> Result<NpyHeader, NpyError> {
     let err = |at: usize, r: String| NpyError::at(base + at, r);
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
         return Err(err(0, "not a .npy array (no \\x93NUMPY magic)".into()));
@@ -379,14 +407,10 @@ pub fn parse_npy_at(b: &[u8], base: usize) -> Result<Array, NpyError> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse().map_err(|_| err(start, format!("shape ({shape_s}) is not a tuple of sizes"))))
         .collect::<Result<_, _>>()?;
-    let data = &b[end..];
     let want = elements(&shape)
         .and_then(|n| n.checked_mul(dtype.size()))
         .ok_or_else(|| err(start, format!("shape {shape:?} overflows")))?;
-    if data.len() != want {
-        return Err(err(end, format!("{} data bytes, but shape {shape:?} of {descr} needs {want}", data.len())));
-    }
-    Ok(Array { dtype, shape, data: data.to_vec() })
+    Ok(NpyHeader { dtype, shape, data_start: end, data_len: want })
 }
 
 /// Parse a `.npy` file's bytes.

@@ -45,6 +45,25 @@ pub fn execute(
     // at most that many units hold a batch in memory. Results go to their
     // unit's slot, so the order of the output does not depend on scheduling.
     let results: Vec<UnitSlot> = (0..mine.len()).map(|_| std::sync::Mutex::new(None)).collect();
+    // A scene's tables read its depth from its shards when this run owns
+    // every shard unit of the scene, once those are done (written, or
+    // verified and reused); otherwise from the recordings. The bytes are
+    // the same either way. A tables unit comes after its scene's shard
+    // units in `mine`, so when it waits, they have all been started and
+    // never wait themselves.
+    let mut shards_left = vec![0usize; scanned.len()];
+    let mut all_owned = vec![true; scanned.len()];
+    for (i, (si, u)) in units.iter().enumerate() {
+        if let UnitKind::Shard(_) = u {
+            if owned(i) {
+                shards_left[*si] += 1;
+            } else {
+                all_owned[*si] = false;
+            }
+        }
+    }
+    let shards_left = std::sync::Mutex::new(shards_left);
+    let shards_done = std::sync::Condvar::new();
     let next = std::sync::atomic::AtomicUsize::new(0);
     let failed = std::sync::atomic::AtomicBool::new(false);
     let run_unit = |si: usize, unit: UnitKind| -> Result<(UnitRecord, bool), PreprocessError> {
@@ -69,7 +88,16 @@ pub fn execute(
                 write_shard(out, sc, &sp.shards[n], n, &mut files, s, draft.pairs_per_frame, &pb)?
             }
             UnitKind::Frames => write_frames(out, sc, sp)?,
-            UnitKind::Tables => write_tables(out, sc, sp, s)?,
+            UnitKind::Tables => {
+                let from_shards = all_owned[si] && {
+                    let mut left = shards_left.lock().expect("shard counts");
+                    while left[si] > 0 {
+                        left = shards_done.wait(left).expect("shard counts");
+                    }
+                    !failed.load(std::sync::atomic::Ordering::Relaxed)
+                };
+                write_tables(out, sc, sp, s, from_shards)?
+            }
         };
         Ok((rec, false))
     };
@@ -85,6 +113,10 @@ pub fn execute(
                 let r = run_unit(si, unit);
                 if r.is_err() {
                     failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                }
+                if let UnitKind::Shard(_) = unit {
+                    shards_left.lock().expect("shard counts")[si] -= 1;
+                    shards_done.notify_all();
                 }
                 *results[k].lock().expect("unit slot") = Some(r);
             });

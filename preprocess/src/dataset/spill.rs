@@ -1,23 +1,30 @@
-//! The registered depth of a scene's usable frames, spilled once to an
-//! uncompressed scratch file for the tables' random access.
+//! The registered depth of a scene's usable frames, for the tables'
+//! random access: read in place from the scene's shards (their
+//! `depth.npy` members are the packed samples) when this run has just
+//! written or verified them, or else copied once from the recordings into
+//! an uncompressed scratch file.
 
 use crate::error::{InputError, PreprocessError};
 use crate::geometric::Depth;
 use crate::mcapread::McapFile;
 use crate::plan::ScenePlan;
 use crate::scanned::ScannedScene;
-use donkit_schemas::image::RawImageView;
+use donkit_format::layout::{member, member_name, sample_key, shard_name};
+use donkit_format::npy::{parse_npy_header, Dtype};
+use donkit_schemas::image::{DepthUnit, RawImageView};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
-/// The registered depth of a scene's usable frames, copied once in one
-/// sequential pass into an uncompressed scratch file next to the outputs,
-/// so that the tables' random access costs one read per image instead of
-/// a chunk decompression (bounded memory for any scene length). Removed
-/// when dropped.
+/// The registered depth of a scene's usable frames, where one read per
+/// image gets it without a chunk decompression (bounded memory for any
+/// scene length): the members of the scene's shards, or a scratch file
+/// (removed when dropped) filled in one sequential pass over the
+/// recordings.
 pub struct DepthSpill {
-    path: PathBuf,
-    file: std::fs::File,
+    /// The files the slots point into, with their paths (for errors).
+    files: Vec<(PathBuf, std::fs::File)>,
+    /// The scratch file to remove, if one was made.
+    scratch: Option<PathBuf>,
     /// Per usable frame, where its depth is.
     slots: Vec<SpillSlot>,
     /// The most recently loaded images (bounded: `SPILL_CACHE` images).
@@ -29,31 +36,105 @@ pub struct DepthSpill {
 /// Depth images a scene's tables keep decoded (≈ 1.2 MB each at 640×480).
 const SPILL_CACHE: usize = 64;
 
-fn unit_bytes(u: donkit_schemas::image::DepthUnit) -> usize {
+fn unit_bytes(u: DepthUnit) -> usize {
     match u {
-        donkit_schemas::image::DepthUnit::Millimetres => 2,
-        donkit_schemas::image::DepthUnit::Metres => 4,
+        DepthUnit::Millimetres => 2,
+        DepthUnit::Metres => 4,
     }
 }
 
-/// Where one depth image is in the scratch file.
+/// Where one depth image is: packed little-endian samples, row-major.
 #[derive(Debug, Clone, Copy)]
 struct SpillSlot {
+    file: usize,
     offset: u64,
     len: usize,
-    unit: donkit_schemas::image::DepthUnit,
+    unit: DepthUnit,
     width: u32,
     height: u32,
 }
 
 impl Drop for DepthSpill {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
+        if let Some(p) = &self.scratch {
+            let _ = std::fs::remove_file(p);
+        }
     }
 }
 
 impl DepthSpill {
-    /// Copy the depth of the scene's usable frames into the scratch file.
+    /// The depth of the scene's usable frames in place in its shards under
+    /// `out`, which must be this run's (written, or verified against the
+    /// manifest): the data of each frame's `depth.npy` member, located by
+    /// the shard's member index and checked against the frame's size.
+    pub fn from_shards(out: &Path, sc: &ScannedScene, plan: &ScenePlan) -> Result<Self, PreprocessError> {
+        let id = sc.scene.id.as_str();
+        let mut want: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+        for (g, f) in plan.geo.iter().enumerate() {
+            want.insert(member_name(&sample_key(id, f.frame_index), member::DEPTH), g);
+        }
+        let mut placed: Vec<Option<SpillSlot>> = vec![None; plan.geo.len()];
+        let mut files = Vec::with_capacity(plan.shards.len());
+        for n in 0..plan.shards.len() {
+            let path = out.join(shard_name(id, n));
+            let io = |source| PreprocessError::Output { path: path.clone(), source };
+            let mut file = std::fs::File::open(&path).map_err(io)?;
+            let len = file.metadata().map_err(io)?.len();
+            let bad = |reason: String| PreprocessError::Output {
+                path: path.clone(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, reason),
+            };
+            let members = donkit_format::tar::members(&mut file, len).map_err(|e| bad(e.to_string()))?;
+            for m in members {
+                let Some(&g) = want.get(&m.name) else { continue };
+                let f = &sc.scan.frames[plan.geo[g].frame_index];
+                let mut head = vec![0u8; usize::try_from(m.size.min(4096)).unwrap_or(4096)];
+                std::os::unix::fs::FileExt::read_exact_at(&file, &mut head, m.data_offset).map_err(io)?;
+                let h = parse_npy_header(&head, 0).map_err(|e| bad(format!("{}: {e}", m.name)))?;
+                let unit = match h.dtype {
+                    Dtype::U16 => DepthUnit::Millimetres,
+                    Dtype::F32 => DepthUnit::Metres,
+                    other => return Err(bad(format!("{}: {other:?} depth (want <u2 or <f4)", m.name))),
+                };
+                let (w, hh) = (f.width as usize, f.height as usize);
+                if h.shape != [hh, w] || (h.data_start + h.data_len) as u64 != m.size {
+                    return Err(bad(format!("{}: shape {:?}, want ({hh}, {w}) of the frame", m.name, h.shape)));
+                }
+                placed[g] = Some(SpillSlot {
+                    file: files.len(),
+                    offset: m.data_offset + h.data_start as u64,
+                    len: h.data_len,
+                    unit,
+                    width: f.width,
+                    height: f.height,
+                });
+            }
+            files.push((path, file));
+        }
+        let slots = placed
+            .into_iter()
+            .enumerate()
+            .map(|(g, p)| {
+                p.ok_or_else(|| PreprocessError::Output {
+                    path: out.join(shard_name(id, 0)),
+                    source: std::io::Error::new(
+                        std::io::ErrorKind::NotFound,
+                        format!("no depth.npy of frame {} in the scene's shards", plan.geo[g].frame_index),
+                    ),
+                })
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Self {
+            files,
+            scratch: None,
+            slots,
+            cache: std::collections::HashMap::new(),
+            order: std::collections::VecDeque::new(),
+        })
+    }
+
+    /// Copy the depth of the scene's usable frames from the recordings into
+    /// a scratch file.
     pub fn build(out: &Path, sc: &ScannedScene, plan: &ScenePlan) -> Result<Self, PreprocessError> {
         use std::io::Write as _;
         let id = sc.scene.id.as_str();
@@ -62,8 +143,8 @@ impl DepthSpill {
         let file =
             std::fs::OpenOptions::new().create(true).truncate(true).read(true).write(true).open(&path).map_err(err)?;
         let mut spill = Self {
-            path: path.clone(),
-            file,
+            files: Vec::new(),
+            scratch: Some(path.clone()),
             slots: Vec::with_capacity(plan.geo.len()),
             cache: std::collections::HashMap::new(),
             order: std::collections::VecDeque::new(),
@@ -74,7 +155,7 @@ impl DepthSpill {
             want.insert((d.loc.file, d.loc.chunk, d.loc.ordinal), g);
         }
         let mut placed: Vec<Option<SpillSlot>> = vec![None; plan.geo.len()];
-        let mut w = std::io::BufWriter::with_capacity(1 << 20, &spill.file);
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, &file);
         let mut offset = 0u64;
         for (fi, input) in sc.scene.files.iter().enumerate() {
             let mut f = McapFile::open(&input.path)?;
@@ -92,14 +173,21 @@ impl DepthSpill {
                     RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad(e.to_string()))?;
                 let bytes = v.packed_native();
                 w.write_all(&bytes).map_err(|e| bad(format!("writing the depth scratch file: {e}")))?;
-                placed[g] =
-                    Some(SpillSlot { offset, len: bytes.len(), unit: v.unit, width: v.width(), height: v.height() });
+                placed[g] = Some(SpillSlot {
+                    file: 0,
+                    offset,
+                    len: bytes.len(),
+                    unit: v.unit,
+                    width: v.width(),
+                    height: v.height(),
+                });
                 offset += bytes.len() as u64;
                 Ok(())
             })?;
         }
         w.flush().map_err(err)?;
         drop(w);
+        spill.files.push((path.clone(), file));
         for (g, p) in placed.into_iter().enumerate() {
             let f = &sc.scan.frames[plan.geo[g].frame_index];
             spill.slots.push(p.ok_or_else(|| {
@@ -122,20 +210,20 @@ impl DepthSpill {
         geo_pos
             .par_iter()
             .map(|&g| {
-                let SpillSlot { offset: off, len, unit, width: w, height: h } = self.slots[g];
+                let SpillSlot { file, offset: off, len, unit, width: w, height: h } = self.slots[g];
+                let (path, f) = &self.files[file];
                 let mut b = vec![0u8; len];
-                self.file
-                    .read_exact_at(&mut b, off)
-                    .map_err(|source| PreprocessError::Output { path: self.path.clone(), source })?;
+                f.read_exact_at(&mut b, off)
+                    .map_err(|source| PreprocessError::Output { path: path.clone(), source })?;
                 let mut z_m = vec![0f32; len / unit_bytes(unit)];
                 match unit {
-                    donkit_schemas::image::DepthUnit::Millimetres => {
+                    DepthUnit::Millimetres => {
                         for (z, c) in z_m.iter_mut().zip(b.chunks_exact(2)) {
                             let mm = u16::from_le_bytes([c[0], c[1]]);
                             *z = if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 };
                         }
                     }
-                    donkit_schemas::image::DepthUnit::Metres => {
+                    DepthUnit::Metres => {
                         for (z, c) in z_m.iter_mut().zip(b.chunks_exact(4)) {
                             *z = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
                         }

@@ -14,15 +14,19 @@ use donkit_format::manifest::UnitRecord;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// Write the geometric pairs and the match table of a scene.
+/// Write the geometric pairs and the match table of a scene, its depth
+/// read from its shards under `out` (`from_shards`: this run's, complete)
+/// or from the recordings.
 pub fn write_tables(
     out: &Path,
     sc: &ScannedScene,
     plan: &ScenePlan,
     s: &ShardSettings,
+    from_shards: bool,
 ) -> Result<UnitRecord, PreprocessError> {
     let id = sc.scene.id.as_str();
-    let mut spill = DepthSpill::build(out, sc, plan)?;
+    let mut spill =
+        if from_shards { DepthSpill::from_shards(out, sc, plan)? } else { DepthSpill::build(out, sc, plan)? };
     let mut load = |geo_pos: &[usize]| spill.load(geo_pos);
     let t = &s.tables;
     let mut outputs = Vec::new();
