@@ -56,6 +56,10 @@ pub struct McapFile {
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     /// True when the file has a summary with chunk indexes.
     pub indexed: bool,
+    /// The last chunk read and its records, reused by the next chunk when
+    /// no message refers to them any more.
+    spare_read: Option<Bytes>,
+    spare_records: Option<Bytes>,
 }
 
 const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
@@ -81,7 +85,10 @@ type RecordVisitor<'a> = dyn FnMut(u8, &[u8]) -> Result<(), String> + 'a;
 /// than the chunk header's `uncompressed_size` (at most
 /// [`MAX_CHUNK_BYTES`]) is allocated, and a stream that decompresses to
 /// another size is an error.
-fn chunk_records(body: &Bytes) -> Result<Bytes, String> {
+///
+/// `reuse` is a buffer of an earlier chunk that nothing refers to any
+/// more: decompressing into it zeroes only what it lacks.
+fn chunk_records(body: &Bytes, reuse: Option<Vec<u8>>) -> Result<Bytes, String> {
     let Record::Chunk { header, data } = mcap::parse_record(0x06, body).map_err(|e| format!("chunk: {e}"))? else {
         return Err("not a chunk".into());
     };
@@ -97,7 +104,7 @@ fn chunk_records(body: &Bytes) -> Result<Bytes, String> {
             body.slice_ref(&data)
         }
         "lz4" => {
-            let mut out = vec![0u8; size];
+            let mut out = output(reuse, size);
             let mut d = lz4::Decoder::new(&data[..]).map_err(|e| format!("lz4: {e}"))?;
             d.read_exact(&mut out)
                 .map_err(|e| format!("lz4 stream shorter than the {size} bytes the header says: {e}"))?;
@@ -109,7 +116,7 @@ fn chunk_records(body: &Bytes) -> Result<Bytes, String> {
             Bytes::from(out)
         }
         "zstd" => {
-            let mut out = vec![0u8; size];
+            let mut out = output(reuse, size);
             let n = zstd::bulk::decompress_to_buffer(&data, &mut out[..]).map_err(|e| format!("zstd: {e}"))?;
             if n != size {
                 return Err(format!("zstd stream of {n} bytes, the header says {size}"));
@@ -122,6 +129,19 @@ fn chunk_records(body: &Bytes) -> Result<Bytes, String> {
         return Err("chunk CRC does not match its records".into());
     }
     Ok(records)
+}
+
+/// A buffer of `size` bytes: `reuse` cut or grown (only the growth is
+/// zeroed), or a new one.
+fn output(reuse: Option<Vec<u8>>, size: usize) -> Vec<u8> {
+    let mut out = reuse.unwrap_or_default();
+    out.resize(size, 0);
+    out
+}
+
+/// The buffer under `b` if nothing else refers to it (no copy), for reuse.
+fn reclaim(b: Option<Bytes>) -> Option<Vec<u8>> {
+    b.and_then(|b| b.try_into_mut().ok()).map(Vec::from)
 }
 
 /// Visit the records of a chunk's decompressed records, in order, as
@@ -160,6 +180,20 @@ fn payload(src: Option<&Bytes>, data: &[u8]) -> Bytes {
 /// Read `len` bytes at `offset` of a file of `file_len` bytes: a range
 /// past the end is an error before anything is allocated.
 fn read_at(file: &mut File, path: &Path, file_len: u64, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
+    let mut buf = Vec::new();
+    read_into(file, path, file_len, offset, len, &mut buf)?;
+    Ok(buf)
+}
+
+/// [`read_at`] into `buf` (cut or grown to `len`; only the growth is zeroed).
+fn read_into(
+    file: &mut File,
+    path: &Path,
+    file_len: u64,
+    offset: u64,
+    len: u64,
+    buf: &mut Vec<u8>,
+) -> Result<(), InputError> {
     let io = |source| InputError::Io { path: path.to_owned(), source };
     if offset.checked_add(len).is_none_or(|end| end > file_len) {
         return Err(InputError::Corrupt {
@@ -169,15 +203,15 @@ fn read_at(file: &mut File, path: &Path, file_len: u64, offset: u64, len: u64) -
         });
     }
     file.seek(SeekFrom::Start(offset)).map_err(io)?;
-    let mut buf = vec![
-        0u8;
+    buf.resize(
         usize::try_from(len).map_err(|_| InputError::Corrupt {
             path: path.to_owned(),
             offset,
             reason: format!("record of {len} bytes is too large"),
-        })?
-    ];
-    file.read_exact(&mut buf).map_err(|e| {
+        })?,
+        0,
+    );
+    file.read_exact(buf).map_err(|e| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
             InputError::Corrupt {
                 path: path.to_owned(),
@@ -187,8 +221,7 @@ fn read_at(file: &mut File, path: &Path, file_len: u64, offset: u64, len: u64) -
         } else {
             InputError::Io { path: path.to_owned(), source: e }
         }
-    })?;
-    Ok(buf)
+    })
 }
 
 /// Parse the records of a byte range (opcode, u64 length, body)*.
@@ -242,6 +275,8 @@ impl McapFile {
             chunks: Vec::new(),
             metadata: BTreeMap::new(),
             indexed: false,
+            spare_read: None,
+            spare_records: None,
         };
         // Footer: [op 0x02][len 20][summary_start u64][summary_offset_start u64][crc u32], then magic.
         let tail_ok = len >= 8 + 37 && {
@@ -385,7 +420,7 @@ impl McapFile {
                         0x06 => {
                             // A chunk: its records, through the same bounded walk as indexed reads
                             // (the compressed body is copied once out of the reader's buffer).
-                            let records = chunk_records(&Bytes::copy_from_slice(data)).map_err(corrupt)?;
+                            let records = chunk_records(&Bytes::copy_from_slice(data), None).map_err(corrupt)?;
                             let mut failed = None;
                             for_each_record(&records, &mut |op, body| {
                                 if !USED_OPCODES.contains(&op) {
@@ -433,7 +468,9 @@ impl McapFile {
                 ci.chunk_length, ci.uncompressed_size
             )));
         }
-        let buf = Bytes::from(read_at(&mut self.file, &path, self.len, ci.chunk_start_offset, ci.chunk_length)?);
+        let mut raw = reclaim(self.spare_read.take()).unwrap_or_default();
+        read_into(&mut self.file, &path, self.len, ci.chunk_start_offset, ci.chunk_length, &mut raw)?;
+        let buf = Bytes::from(raw);
         if buf.len() < 9 || buf[0] != 0x06 {
             return Err(corrupt("the chunk index points at something that is not a chunk".into()));
         }
@@ -446,8 +483,12 @@ impl McapFile {
                 ci.chunk_length - 9
             )));
         }
-        let records = chunk_records(&buf.slice(9..)).map_err(|e| corrupt(format!("inside chunk: {e}")))?;
-        drop(buf); // (an uncompressed chunk's records keep it; a compressed one is done with)
+        let records = chunk_records(&buf.slice(9..), reclaim(self.spare_records.take()))
+            .map_err(|e| corrupt(format!("inside chunk: {e}")))?;
+        // Kept to be reused by the next chunk once nothing refers to them
+        // (the scan drops its messages; fetched messages keep theirs).
+        self.spare_read = Some(buf);
+        self.spare_records = Some(records.clone());
         let mut out = Vec::new();
         let mut ordinal = 0u32;
         let channels = &mut self.channels;
