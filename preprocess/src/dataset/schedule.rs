@@ -48,9 +48,11 @@ pub fn execute(
     // A scene's tables read its depth from its shards when this run owns
     // every shard unit of the scene, once those are done (written, or
     // verified and reused); otherwise from the recordings. The bytes are
-    // the same either way. A tables unit comes after its scene's shard
-    // units in `mine`, so when it waits, they have all been started and
-    // never wait themselves.
+    // the same either way. A tables unit whose shards are still being
+    // written is put aside and the worker takes the next unit; it runs as
+    // soon as they are done. (It comes after its scene's shard units in
+    // `mine`, so they have all been started when it is put aside, and they
+    // never wait themselves.)
     let mut shards_left = vec![0usize; scanned.len()];
     let mut all_owned = vec![true; scanned.len()];
     for (i, (si, u)) in units.iter().enumerate() {
@@ -62,9 +64,8 @@ pub fn execute(
             }
         }
     }
-    let shards_left = std::sync::Mutex::new(shards_left);
+    let queue = std::sync::Mutex::new(Queue { next: 0, aside: Vec::new(), shards_left });
     let shards_done = std::sync::Condvar::new();
-    let next = std::sync::atomic::AtomicUsize::new(0);
     let failed = std::sync::atomic::AtomicBool::new(false);
     let run_unit = |si: usize, unit: UnitKind| -> Result<(UnitRecord, bool), PreprocessError> {
         let sc = &scanned[si];
@@ -89,13 +90,8 @@ pub fn execute(
             }
             UnitKind::Frames => write_frames(out, sc, sp)?,
             UnitKind::Tables => {
-                let from_shards = all_owned[si] && {
-                    let mut left = shards_left.lock().expect("shard counts");
-                    while left[si] > 0 {
-                        left = shards_done.wait(left).expect("shard counts");
-                    }
-                    !failed.load(std::sync::atomic::Ordering::Relaxed)
-                };
+                // (Taken only once its scene's shards are done: `take`.)
+                let from_shards = all_owned[si] && !failed.load(std::sync::atomic::Ordering::Relaxed);
                 write_tables(out, sc, sp, s, from_shards)?
             }
         };
@@ -104,21 +100,20 @@ pub fn execute(
     let workers = UNIT_WORKERS.min(mine.len()).max(1);
     std::thread::scope(|scope| {
         for _ in 0..workers {
-            scope.spawn(|| loop {
-                let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if k >= mine.len() || failed.load(std::sync::atomic::Ordering::Relaxed) {
-                    break;
-                }
-                let (si, unit) = mine[k];
-                let r = run_unit(si, unit);
-                if r.is_err() {
-                    failed.store(true, std::sync::atomic::Ordering::Relaxed);
-                }
-                if let UnitKind::Shard(_) = unit {
-                    shards_left.lock().expect("shard counts")[si] -= 1;
+            scope.spawn(|| {
+                while let Some(k) = take(&queue, &shards_done, &mine, &all_owned, &failed) {
+                    let (si, unit) = mine[k];
+                    let r = run_unit(si, unit);
+                    if r.is_err() {
+                        failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                    }
+                    if let UnitKind::Shard(_) = unit {
+                        queue.lock().expect("unit queue").shards_left[si] -= 1;
+                    }
+                    // (A worker waiting for a scene's shards, or to stop.)
                     shards_done.notify_all();
+                    *results[k].lock().expect("unit slot") = Some(r);
                 }
-                *results[k].lock().expect("unit slot") = Some(r);
             });
         }
     });
@@ -140,6 +135,51 @@ pub fn execute(
         return Err(PreprocessError::Settings { reason: "a unit failed without an error (internal)".into() });
     }
     Ok((done, reused))
+}
+
+/// The units not yet taken: the next in order, the tables units put
+/// aside until their scene's shards are done, and the shard units left per
+/// scene.
+struct Queue {
+    next: usize,
+    aside: Vec<usize>,
+    shards_left: Vec<usize>,
+}
+
+/// The next unit for a worker: a tables unit put aside whose shards are now
+/// done, else the next in order (a tables unit whose shards are being
+/// written is put aside instead), else, while units are put aside, the
+/// first of them to become ready; None when nothing is left or a unit failed.
+fn take(
+    queue: &std::sync::Mutex<Queue>,
+    shards_done: &std::sync::Condvar,
+    mine: &[(usize, UnitKind)],
+    all_owned: &[bool],
+    failed: &std::sync::atomic::AtomicBool,
+) -> Option<usize> {
+    let mut q = queue.lock().expect("unit queue");
+    loop {
+        if failed.load(std::sync::atomic::Ordering::Relaxed) {
+            return None;
+        }
+        if let Some(pos) = q.aside.iter().position(|&k| q.shards_left[mine[k].0] == 0) {
+            return Some(q.aside.remove(pos));
+        }
+        if q.next < mine.len() {
+            let k = q.next;
+            q.next += 1;
+            let (si, unit) = mine[k];
+            if unit == UnitKind::Tables && all_owned[si] && q.shards_left[si] > 0 {
+                q.aside.push(k);
+                continue;
+            }
+            return Some(k);
+        }
+        if q.aside.is_empty() {
+            return None;
+        }
+        q = shards_done.wait(q).expect("unit queue");
+    }
 }
 
 /// What one unit's worker left: its record and whether it was reused, or its error.
