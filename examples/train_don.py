@@ -107,7 +107,9 @@ def batches(args, fold, epoch_seed):
         ds = donkit.GeometricPairs(args.dataset, augmented=True, fresh=True, size=tuple(args.size), aug=aug, **kw)
     else:
         ds = donkit.GeometricPairs(args.dataset, **kw)
-    return torch.utils.data.DataLoader(ds, batch_size=args.batch, num_workers=args.workers, drop_last=True)
+    return torch.utils.data.DataLoader(
+        ds, batch_size=args.batch, num_workers=args.workers, drop_last=True, collate_fn=donkit.collate
+    )
 
 
 def train(args, fold, device):

@@ -32,6 +32,11 @@ fn the_python_package_serves_what_the_dataset_holds() {
         assert_eq!(r[kind]["fork"].as_u64(), Some(items), "{kind}: {r}");
         assert_eq!(r[kind]["spawn"].as_u64(), Some(items), "{kind}: {r}");
     }
+    for method in ["fork", "spawn"] {
+        // One buffer kept to the end, one reused by every later batch.
+        assert_eq!(r["collate"][method]["buffers"], 2, "{}", r["collate"]);
+        assert!(r["collate"][method]["batches"].as_u64() >= Some(3), "{}", r["collate"]);
+    }
     assert_eq!(r["fresh"]["epochs_differ"], r["fresh"]["items"]);
     assert!(r["geometric_aug"]["views_compared"].as_u64() > Some(0), "{r}");
     assert_eq!(r["geometric_aug"]["fresh_items"], r["loader_geometric"]["items"], "fold 0's training pairs: {r}");

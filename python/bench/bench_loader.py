@@ -8,7 +8,8 @@ Needs torch and torchvision (never in CI: run it in a venv of your own):
     /work/tv-venv/bin/python python/bench/bench_loader.py out/demo/dataset --pairs 600
 
 Prints JSON: pairs/s for donkit (fresh draws and stored replay) with 1 and
-2 workers, and for the torchvision replay in one process; and the ratios.
+2 workers, with torch's default collate and with ``donkit.collate``, and
+for the torchvision replay in one process; and the ratios.
 Also the DataLoader's own ceiling: a worker that yields constant arrays of
 the same shapes (no reading, no rendering), so what remains is torch moving
 the batches (collate into fresh shared memory, the queue).
@@ -54,9 +55,11 @@ def torchvision_rate(root, shard, pairs):
     return done / (time.perf_counter() - t)
 
 
-def donkit_rate(root, fold, workers, pairs, fresh, batch):
+def donkit_rate(root, fold, workers, pairs, fresh, batch, collate=None):
     ds = donkit.SyntheticPairs(root, fold=fold, split="train", fresh=fresh, seed=1)
-    dl = DataLoader(ds, batch_size=batch, num_workers=workers, persistent_workers=False, prefetch_factor=4)
+    dl = DataLoader(
+        ds, batch_size=batch, num_workers=workers, persistent_workers=False, prefetch_factor=4, collate_fn=collate
+    )
     done, t, first = 0, None, None
     for b in dl:
         if t is None:  # the first batch includes the workers' start
@@ -81,8 +84,8 @@ class _Constant(torch.utils.data.IterableDataset):
             yield {"view1": v.copy(), "view2": v.copy(), "corr": c.copy(), "count": 0, "key": "k", "pair": 0}
 
 
-def transfer_rate(workers, pairs, batch):
-    dl = DataLoader(_Constant(), batch_size=batch, num_workers=workers, prefetch_factor=4)
+def transfer_rate(workers, pairs, batch, collate=None):
+    dl = DataLoader(_Constant(), batch_size=batch, num_workers=workers, prefetch_factor=4, collate_fn=collate)
     it = iter(dl)
     next(it)
     done, t = 0, time.perf_counter()
@@ -98,6 +101,7 @@ def main():
     ap.add_argument("--pairs", type=int, default=600)
     ap.add_argument("--tv-pairs", type=int, default=40)
     ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--collate", choices=("both", "default", "donkit"), default="both")
     a = ap.parse_args()
     torch.set_num_threads(1)  # one core per process, as in the DataLoader workers
     folds = json.load(open(os.path.join(a.dataset, "folds.json")))
@@ -109,18 +113,25 @@ def main():
         "size": [480, 640],
         "correspondences": 2048,
     }
-    out["dataloader_transfer_only_1_worker_pairs_per_s"] = round(transfer_rate(1, a.pairs, a.batch), 1)
+    collates = {"default": None, "donkit": donkit.collate}
+    if a.collate != "both":
+        collates = {a.collate: collates[a.collate]}
+    for cname, cfn in collates.items():
+        out[f"dataloader_transfer_only_1_worker_{cname}_collate_pairs_per_s"] = round(
+            transfer_rate(1, a.pairs, a.batch, cfn), 1
+        )
     tv = torchvision_rate(a.dataset, shard, a.tv_pairs)
     out["torchvision_replay_pairs_per_s"] = round(tv, 2)
-    for fresh in (True, False):
-        name = "fresh" if fresh else "replay"
-        for w in (1, 2):
-            r = donkit_rate(a.dataset, a.fold, w, a.pairs, fresh, a.batch)
-            out[f"donkit_{name}_{w}_workers_pairs_per_s"] = round(r, 1)
-        out[f"donkit_{name}_vs_torchvision"] = round(out[f"donkit_{name}_1_workers_pairs_per_s"] / tv, 1)
-        out[f"donkit_{name}_2_vs_1_workers"] = round(
-            out[f"donkit_{name}_2_workers_pairs_per_s"] / out[f"donkit_{name}_1_workers_pairs_per_s"], 2
-        )
+    for cname, cfn in collates.items():
+        for fresh in (True, False):
+            name = f"{'fresh' if fresh else 'replay'}_{cname}_collate"
+            for w in (1, 2):
+                r = donkit_rate(a.dataset, a.fold, w, a.pairs, fresh, a.batch, cfn)
+                out[f"donkit_{name}_{w}_workers_pairs_per_s"] = round(r, 1)
+            out[f"donkit_{name}_vs_torchvision"] = round(out[f"donkit_{name}_1_workers_pairs_per_s"] / tv, 1)
+            out[f"donkit_{name}_2_vs_1_workers"] = round(
+                out[f"donkit_{name}_2_workers_pairs_per_s"] / out[f"donkit_{name}_1_workers_pairs_per_s"], 2
+            )
     print(json.dumps(out, indent=1))
 
 

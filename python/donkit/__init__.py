@@ -7,7 +7,7 @@ drawn in Rust at hundreds of pairs per second per core.
 
     import donkit, torch
     ds = donkit.SyntheticPairs("out/demo/dataset", fold=0, split="train", fresh=True, seed=1)
-    loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2)
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, num_workers=2, collate_fn=donkit.collate)
     for epoch in range(10):
         ds.set_epoch(epoch)
         for batch in loader:
@@ -18,6 +18,11 @@ without a copy): ``view1``, ``view2`` uint8 H×W×3; ``corr`` float32 (N, 4),
 columns u′, v′, u″, v″ in idx pixels (x = column, y = row, pixel centres at
 integers), NaN past ``count``; ``count``; ``key`` (and ``key_b``), ``scene``,
 ``pair`` and ``frames``.
+
+``collate_fn=donkit.collate`` is torch's default collate, except that a
+worker hands its batches to the training process through shared buffers it
+reuses instead of new shared memory per batch (see ``donkit.collate``); at
+640×480 that is about half of what a worker spends per pair.
 
 Under a DataLoader with workers, and under DDP, every item of an epoch is
 served exactly once across all workers of all ranks: the shards are put in
@@ -39,6 +44,7 @@ from typing import Any, Dict, Iterator, Optional, Sequence, Tuple
 
 from . import _native
 from ._native import DatasetError, FORMAT_VERSION
+from ._collate import collate
 
 __all__ = [
     "DatasetError",
@@ -46,6 +52,7 @@ __all__ = [
     "GeometricPairs",
     "MatchTable",
     "SyntheticPairs",
+    "collate",
     "evaluate",
 ]
 

@@ -114,6 +114,116 @@ def check_loader(root, kind, fold):
     return {"items": len(everything), "by": "torch DataLoader" if torch is not None else "multiprocessing", **results}
 
 
+def _collate_worker(root, batch, batches, out, acks):
+    """A DataLoader worker's part of donkit.collate: pack batches of the
+    stream into the pool's buffers, one in flight at a time (the loader's
+    prefetch limit), then report the pool and exit."""
+    from donkit import _collate
+
+    items = iter(donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=7))
+    for i in range(batches):
+        chunk = [next(items) for _ in range(batch if i < batches - 1 else batch - 1)]  # the last one short
+        b = _collate._pack(chunk)
+        assert b is not None, "the pairs' items are packed"
+        out.put(b)
+        acks.get()
+    pool = _collate._the_pool()
+    out.put({"prefix": pool.prefix, "buffers": len(pool.buffers)})
+
+
+def _stacked(chunk):
+    return {
+        "view1": np.stack([it["view1"] for it in chunk]),
+        "view2": np.stack([it["view2"] for it in chunk]),
+        "corr": np.stack([it["corr"] for it in chunk]),
+        "count": np.array([it["count"] for it in chunk], np.int64),
+        "key": [it["key"] for it in chunk],
+        "frames": [np.array([it["frames"][j] for it in chunk], np.int64) for j in range(2)],
+    }
+
+
+def _same_batch(got, want, where):
+    for k in ("view1", "view2", "corr", "count"):
+        g, w = np.asarray(got[k]), want[k]
+        assert g.shape == w.shape and g.dtype == w.dtype, (where, k, g.shape, w.shape, g.dtype, w.dtype)
+        assert np.array_equal(g, w, equal_nan=k == "corr"), (where, k)
+    assert got["key"] == want["key"], where
+    assert all(np.array_equal(np.asarray(g), w) for g, w in zip(got["frames"], want["frames"])), where
+
+
+def check_collate(root):
+    """donkit.collate's shared buffers: a worker process packs batches, the
+    training process gets default_collate's batch on them (numpy without
+    torch), a buffer is written again only once the batch that held it is
+    freed, a kept batch is never overwritten, and nothing is left in
+    /dev/shm when the worker exits. With torch: the batches of a DataLoader
+    with 2 workers equal default_collate's, under fork and spawn."""
+    from donkit import _collate
+
+    ref = donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=7)
+    batch, batches = 2, min(6, (len(ref) + 1) // 2)  # the last batch one short
+    assert batches >= 3, f"{len(ref)} items: too few for a kept batch and two after it"
+    ref = iter(ref)
+    want = [_stacked([next(ref) for _ in range(batch if i < batches - 1 else batch - 1)]) for i in range(batches)]
+    report = {}
+    for method in ("fork", "spawn"):
+        ctx = mp.get_context(method)
+        out, acks = ctx.Queue(), ctx.Queue()
+        p = ctx.Process(target=_collate_worker, args=(root, batch, batches, out, acks))
+        p.start()
+        kept = out.get(timeout=120)  # held to the end: its buffer must not be reused
+        _same_batch(kept, want[0], f"{method} batch 0")
+        acks.put(0)
+        for i in range(1, batches):
+            got = out.get(timeout=120)
+            _same_batch(got, want[i], f"{method} batch {i}")
+            del got  # frees the buffer before the worker packs the next batch
+            acks.put(i)
+        pool = out.get(timeout=120)
+        p.join(timeout=60)
+        assert p.exitcode == 0, (method, p.exitcode)
+        assert pool["buffers"] == 2, f"{method}: {pool['buffers']} buffers for one kept and one in flight at a time"
+        _same_batch(kept, want[0], f"{method} batch 0 at the end")
+        left = [f for f in os.listdir("/dev/shm") if f.startswith(pool["prefix"])]
+        assert not left, (method, left)
+        mine = [m for name, m in _collate._mapped.items() if os.path.basename(name).startswith(pool["prefix"])]
+        assert mine and all(m.mm[1] == 1 for m in mine), f"{method}: the exited worker's buffers are marked closed"
+        report[method] = {"batches": batches, "buffers": pool["buffers"]}
+        del kept
+    try:
+        _collate._attach("/dev/shm/donkit-gone-0", 64, ("dict", []))
+    except RuntimeError as e:
+        assert "/dev/shm/donkit-gone-0" in str(e), str(e)
+        report["gone"] = str(e)
+    else:
+        raise AssertionError("a missing buffer was attached")
+    try:
+        import torch
+        from torch.utils.data import DataLoader, default_collate
+    except ImportError:
+        return report
+    for method in ("fork", "spawn"):
+        ds = donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=7)
+        runs = [
+            list(DataLoader(ds, batch_size=batch, num_workers=2, collate_fn=c, multiprocessing_context=method))
+            for c in (default_collate, donkit.collate)
+        ]
+        assert len(runs[0]) == len(runs[1]), (method, len(runs[0]), len(runs[1]))
+        for i, (a, b) in enumerate(zip(*runs)):
+            assert a.keys() == b.keys(), (method, i)
+            for k in a:
+                x, y = a[k], b[k]
+                if isinstance(x, torch.Tensor):
+                    assert isinstance(y, torch.Tensor) and x.dtype == y.dtype and x.shape == y.shape, (method, i, k)
+                    assert torch.equal(x.nan_to_num(-1), y.nan_to_num(-1)) if x.is_floating_point() else torch.equal(x, y), (method, i, k)
+                elif isinstance(x, list) and x and isinstance(x[0], torch.Tensor):
+                    assert all(torch.equal(p, q) for p, q in zip(x, y)), (method, i, k)
+                else:
+                    assert x == y, (method, i, k)
+        report[f"dataloader_{method}"] = len(runs[0])
+    return report
+
+
 def check_fresh(root):
     def run(epoch, seed=5):
         ds = donkit.SyntheticPairs(root, fold=0, split="train", fresh=True, seed=seed, epoch=epoch, size=(60, 80))
@@ -366,6 +476,7 @@ def main():
         "views": check_views(root, samples),
         "loader_synthetic": check_loader(root, "synthetic", 0),
         "loader_geometric": check_loader(root, "geometric", 0),
+        "collate": check_collate(root),
         "fresh": check_fresh(root),
         "geometric_aug": check_geometric_aug(root),
         "damage": check_damage(root, scratch),
