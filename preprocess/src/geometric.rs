@@ -227,6 +227,76 @@ pub fn project(a: &View<'_>, b: &View<'_>, b_from_a: &Pose, u: u32, v: u32, tol:
     }
 }
 
+/// Where pixel (u, v) of A lands in B when [`project`] finds it visible:
+/// B's column and row, A's measured depth and the predicted depth in B.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Visible {
+    /// Column in B.
+    pub u: f64,
+    /// Row in B.
+    pub v: f64,
+    /// Depth in A.
+    pub z_a_m: f64,
+    /// Predicted depth in B.
+    pub z_b_m: f64,
+}
+
+/// [`project`]'s answer when it is [`Projection::Visible`], None otherwise,
+/// with the same values bit for bit. What the tables need: the checks are
+/// pure, so they run cheapest first (the plane fit over the 3×3
+/// neighbourhood, the dearest, only for a pixel that is in B's view and not
+/// occluded), and which check fails first, which `project` reports, is
+/// not computed.
+#[must_use]
+pub fn project_visible(
+    a: &View<'_>,
+    b: &View<'_>,
+    b_from_a: &Pose,
+    u: u32,
+    v: u32,
+    tol: &Tolerance,
+) -> Option<Visible> {
+    let z = a.depth.at(u, v)?;
+    let xa = a.k.back_project(f64::from(u), f64::from(v), z);
+    let xb = b_from_a.transform_point(xa);
+    if xb[2] <= 0.0 {
+        return None;
+    }
+    let [ub, vb] = b.k.project(xb)?;
+    let (w, h) = (f64::from(b.k.width), f64::from(b.k.height));
+    if !(ub >= 0.0 && ub <= w - 1.0 && vb >= 0.0 && vb <= h - 1.0) {
+        return None;
+    }
+    let (x0, y0) = (ub.floor() as u32, vb.floor() as u32);
+    let (x1, y1) = ((x0 + 1).min(b.k.width - 1), (y0 + 1).min(b.k.height - 1));
+    let t = tol.at(xb[2]);
+    let mut valid = 0;
+    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+        if let Some(zt) = b.depth.at(x, y) {
+            valid += 1;
+            if (zt - xb[2]).abs() > t {
+                return None;
+            }
+        }
+    }
+    if valid < 2 {
+        return None;
+    }
+    let plane = fitted_plane(a.depth, u, v, tol)?;
+    let n_b = b_from_a.transform_vector(surface_normal(a.k, u, v, plane, xa));
+    let facing = -dot(n_b, xb);
+    if facing.is_nan() || facing <= 0.0 {
+        return None;
+    }
+    let xf = b_from_a.transform_point(a.k.back_project(f64::from(u), f64::from(v), plane[2]));
+    match b.k.project(xf) {
+        Some([uf, vf]) if uf >= 0.0 && uf <= w - 1.0 && vf >= 0.0 && vf <= h - 1.0 => {
+            Some(Visible { u: uf, v: vf, z_a_m: z, z_b_m: xf[2] })
+        }
+        _ => None,
+    }
+}
+
 /// `b_from_a` of two camera poses in the world.
 #[must_use]
 pub fn b_from_a(a: &View<'_>, b: &View<'_>) -> Pose {
@@ -354,5 +424,54 @@ mod tests {
         let g = View { k: &k2, world_from_camera: cg, depth: &dg };
         let r = project(&a2, &g, &b_from_a(&a2, &g), 32, 24, &tol);
         assert!(matches!(r, Projection::Visible { .. }), "{r:?}");
+    }
+
+    #[test]
+    fn project_visible_is_projects_visible_answer_for_every_pixel() {
+        // A plane with a raised block and holes in A; B from several poses
+        // (tilted, shifted, from below, behind), with an occluder and holes:
+        // every outcome of `project` occurs, and `project_visible` agrees
+        // with it at every pixel, bit for bit where visible.
+        let k = Intrinsics::new(48, 36, 45.0, 45.0, 23.5, 17.5);
+        let ca = Pose::look_at([0.05, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]);
+        let mut da = plane_depth(48, 36, &k, &ca, 0.0);
+        for v in 10..22 {
+            for u in 14..30 {
+                da.z_m[(v * 48 + u) as usize] -= 0.15;
+            }
+        }
+        for i in (0..da.z_m.len()).step_by(37) {
+            da.z_m[i] = f32::NAN;
+        }
+        let a = View { k: &k, world_from_camera: ca, depth: &da };
+        let tol = Tolerance::default();
+        let mut seen = std::collections::BTreeSet::new();
+        let eyes = [[0.2, 0.1, 0.9], [0.5, -0.2, 0.7], [0.1, 0.0, -1.0], [0.0, 0.6, 0.5], [-0.3, 0.0, 1.2]];
+        for (e, eye) in eyes.into_iter().enumerate() {
+            let cb = Pose::look_at(eye, [0.02, 0.0, 0.0], [0.0, 1.0, 0.0]);
+            let mut db = plane_depth(48, 36, &k, &cb, 0.0);
+            for v in 5..15 {
+                for u in 30..44 {
+                    db.z_m[(v * 48 + u) as usize] *= 0.6;
+                }
+            }
+            for i in (0..db.z_m.len()).step_by(29) {
+                db.z_m[i] = f32::NAN;
+            }
+            let b = View { k: &k, world_from_camera: cb, depth: &db };
+            let rel = b_from_a(&a, &b);
+            for v in 0..36 {
+                for u in 0..48 {
+                    let full = project(&a, &b, &rel, u, v, &tol);
+                    seen.insert(format!("{:?}", std::mem::discriminant(&full)));
+                    let want = match full {
+                        Projection::Visible { u, v, z_a_m, z_b_m } => Some(Visible { u, v, z_a_m, z_b_m }),
+                        _ => None,
+                    };
+                    assert_eq!(project_visible(&a, &b, &rel, u, v, &tol), want, "pose {e} ({u}, {v}): {full:?}");
+                }
+            }
+        }
+        assert!(seen.len() >= 6, "outcomes covered: {seen:?}");
     }
 }

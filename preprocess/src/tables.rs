@@ -20,7 +20,7 @@
     reason = "pixel indices, frame indices (< 2^31) and coordinates convert within image and scene bounds"
 )]
 
-use crate::geometric::{b_from_a, fits_plane, project, Depth, Projection, Tolerance, View};
+use crate::geometric::{b_from_a, fits_plane, project_visible, Depth, Tolerance, View, Visible};
 use crate::rng::PairRng;
 use crate::support::{fit_support, Support, SupportSettings};
 use donkit_schemas::calib::Intrinsics;
@@ -208,7 +208,7 @@ fn overlap(a: &View<'_>, b: &View<'_>, rel: &Pose, tol: &Tolerance) -> f64 {
                 continue;
             }
             with_depth += 1;
-            if matches!(project(a, b, rel, u, v, tol), Projection::Visible { .. }) {
+            if project_visible(a, b, rel, u, v, tol).is_some() {
                 visible += 1;
             }
         }
@@ -327,7 +327,7 @@ pub fn geometric_pairs<E: Send>(
         }
         let mut uv_b = Vec::with_capacity(n);
         let picked = sample_pixels(rng, a.depth.width, a.depth.height, n, |u, v| {
-            if let Projection::Visible { u: ub, v: vb, .. } = project(a, b, &rel, u, v, &tol) {
+            if let Some(Visible { u: ub, v: vb, .. }) = project_visible(a, b, &rel, u, v, &tol) {
                 uv_b.push([ub as f32, vb as f32]);
                 true
             } else {
@@ -410,7 +410,7 @@ pub fn match_table<E: Send>(
             if !support.is_object(p) {
                 return false;
             }
-            if let Projection::Visible { u: ub, v: vb, z_a_m, z_b_m } = project(a, b, &rel, u, v, &tol) {
+            if let Some(Visible { u: ub, v: vb, z_a_m, z_b_m }) = project_visible(a, b, &rel, u, v, &tol) {
                 uv_b.push([ub as f32, vb as f32]);
                 z_a.push(z_a_m as f32);
                 z_b.push(z_b_m as f32);
@@ -486,7 +486,8 @@ pub fn fixed_base_table<E: Send>(
                 for &(u, v) in &keypoints {
                     r.uv_a.push([u as f32, v as f32]);
                     r.z_a.push(da.at(u, v).map_or(f32::NAN, |z| z as f32));
-                    if let Projection::Visible { u: ub, v: vb, z_b_m, .. } = project(&va, &vb, &rel, u, v, &s.tolerance)
+                    if let Some(Visible { u: ub, v: vb, z_b_m, .. }) =
+                        project_visible(&va, &vb, &rel, u, v, &s.tolerance)
                     {
                         r.uv_b.push([ub as f32, vb as f32]);
                         r.z_b.push(z_b_m as f32);

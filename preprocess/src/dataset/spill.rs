@@ -62,6 +62,20 @@ impl Drop for DepthSpill {
     }
 }
 
+/// Little-endian u16 millimetres to metres (0: no depth, NaN), the
+/// conversion of [`Depth`] (`mm as f32 / 1000`), branch-free so that it
+/// vectorises, collected into a vector that is not zeroed first.
+fn millimetres_to_metres(raw: &[u8]) -> Vec<f32> {
+    raw.chunks_exact(2)
+        .map(|c| {
+            let mm = u16::from_le_bytes([c[0], c[1]]);
+            let m = f32::from(mm) / 1000.0; // 0.0 (all bits 0) where mm is 0
+                                            // Where mm is 0, the bits of f32::NAN (the quiet NaN 0x7fc0_0000).
+            f32::from_bits(m.to_bits() | (u32::from(mm == 0).wrapping_neg() & f32::NAN.to_bits()))
+        })
+        .collect()
+}
+
 impl DepthSpill {
     /// The depth of the scene's usable frames in place in its shards under
     /// `out`, which must be this run's (written, or verified against the
@@ -207,29 +221,28 @@ impl DepthSpill {
 
     fn read(&self, geo_pos: &[usize]) -> Result<Vec<Depth>, PreprocessError> {
         use std::os::unix::fs::FileExt as _;
+        thread_local! {
+            // The raw bytes of the image being read, reused: a fresh zeroed
+            // buffer per image cost as much as the conversion.
+            static RAW: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
         geo_pos
             .par_iter()
             .map(|&g| {
                 let SpillSlot { file, offset: off, len, unit, width: w, height: h } = self.slots[g];
                 let (path, f) = &self.files[file];
-                let mut b = vec![0u8; len];
-                f.read_exact_at(&mut b, off)
-                    .map_err(|source| PreprocessError::Output { path: path.clone(), source })?;
-                let mut z_m = vec![0f32; len / unit_bytes(unit)];
-                match unit {
-                    DepthUnit::Millimetres => {
-                        for (z, c) in z_m.iter_mut().zip(b.chunks_exact(2)) {
-                            let mm = u16::from_le_bytes([c[0], c[1]]);
-                            *z = if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 };
+                RAW.with_borrow_mut(|b| {
+                    b.resize(len, 0);
+                    f.read_exact_at(b, off).map_err(|source| PreprocessError::Output { path: path.clone(), source })?;
+                    let z_m = match unit {
+                        DepthUnit::Millimetres => millimetres_to_metres(b),
+                        DepthUnit::Metres => {
+                            b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
                         }
-                    }
-                    DepthUnit::Metres => {
-                        for (z, c) in z_m.iter_mut().zip(b.chunks_exact(4)) {
-                            *z = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-                        }
-                    }
-                }
-                Ok(Depth { width: w, height: h, z_m })
+                    };
+                    debug_assert_eq!(z_m.len(), len / unit_bytes(unit));
+                    Ok(Depth { width: w, height: h, z_m })
+                })
             })
             .collect()
     }
@@ -249,5 +262,19 @@ impl DepthSpill {
             self.cache.remove(&old);
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn millimetres_convert_as_depth_does_for_every_value() {
+        let raw: Vec<u8> = (0..=u16::MAX).flat_map(u16::to_le_bytes).collect();
+        let got = super::millimetres_to_metres(&raw);
+        assert_eq!(got.len(), 65536);
+        for (mm, z) in (0..=u16::MAX).zip(got) {
+            let want = if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 };
+            assert_eq!(z.to_bits(), want.to_bits(), "{mm} mm");
+        }
     }
 }
