@@ -18,12 +18,7 @@ use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 
 fn depth_mm(t: &donkit_sim::cell::FrameTruth) -> Depth {
-    let mm = t.frame.depth_mm();
-    Depth {
-        width: t.frame.width,
-        height: t.frame.height,
-        z_m: mm.iter().map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 }).collect(),
-    }
+    Depth::millimetres(t.frame.width, t.frame.height, t.frame.depth_mm())
 }
 
 struct Stats {
@@ -102,7 +97,7 @@ fn a_hard_coded_k_a_wrong_depth_unit_or_a_wrong_direction_fails() {
     let s = score(&ta, &tb, &ah, &bh, &b_from_a(&ah, &bh));
     assert!(!passes(&s), "hard-coded K: median {}", s.median);
     // Millimetres read as metres in one image.
-    let db_wrong = Depth { z_m: db.z_m.iter().map(|z| z * 1000.0).collect(), ..db.clone() };
+    let db_wrong = Depth::metres(db.width, db.height, db.to_metres().iter().map(|z| z * 1000.0).collect());
     let bw = View { depth: &db_wrong, ..b.clone() };
     let s = score(&ta, &tb, &a, &bw, &b_from_a(&a, &bw));
     assert!(!passes(&s), "wrong unit: {} visible", s.visible);

@@ -485,11 +485,7 @@ pub mod occlusion {
     #[must_use]
     pub fn published_depth(sim: &SimScene, t: &FrameTruth) -> Depth {
         let mm = donkit_sim::render::depth_mm(&sim.measured_depth_m(t));
-        Depth {
-            width: t.frame.width,
-            height: t.frame.height,
-            z_m: mm.iter().map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 }).collect(),
-        }
+        Depth::millimetres(t.frame.width, t.frame.height, mm)
     }
 
     /// Measure the check on frame pairs `(a, b)` of a sequence scene, over

@@ -61,18 +61,7 @@ fn frames(n: u32) -> (Vec<GeoFrame>, Vec<Arc<Depth>>) {
         .collect();
     let depths = truths
         .iter()
-        .map(|t| {
-            Arc::new(Depth {
-                width: t.frame.width,
-                height: t.frame.height,
-                z_m: t
-                    .frame
-                    .depth_mm()
-                    .iter()
-                    .map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 })
-                    .collect(),
-            })
-        })
+        .map(|t| Arc::new(Depth::millimetres(t.frame.width, t.frame.height, t.frame.depth_mm())))
         .collect();
     (geo, depths)
 }
@@ -178,7 +167,7 @@ fn run() -> anyhow::Result<ExitCode> {
         let d = &depths[i];
         std::fs::write(
             dir.path().join(format!("depth{i}.npy")),
-            Array::f32(&[d.height as usize, d.width as usize], &d.z_m).to_npy(),
+            Array::f32(&[d.height as usize, d.width as usize], &d.to_metres()).to_npy(),
         )?;
         let pose = geo[i].world_from_camera.to_matrix();
         std::fs::write(

@@ -19,24 +19,79 @@
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
 
-/// Depth in metres, row-major, NaN (or ≤ 0) = no return.
+/// A registered depth image, row-major, as the camera published it: `16UC1`
+/// millimetres (0 = no return) or `32FC1` metres (NaN or ≤ 0 = no
+/// return). Millimetres stay u16 (half the memory of metres, no conversion
+/// when the tables load them); [`Depth::at`] converts a sample as
+/// `mm as f32 / 1000`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Depth {
     /// Width.
     pub width: u32,
     /// Height.
     pub height: u32,
-    /// Metres.
-    pub z_m: Vec<f32>,
+    /// The samples.
+    pub values: DepthValues,
+}
+
+/// The samples of a [`Depth`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum DepthValues {
+    /// Millimetres, 0 = no return.
+    Millimetres(Vec<u16>),
+    /// Metres, NaN or ≤ 0 = no return.
+    Metres(Vec<f32>),
 }
 
 impl Depth {
-    /// Depth at integer pixel (u, v), if it is a return.
+    /// A depth image of metres.
+    #[must_use]
+    pub fn metres(width: u32, height: u32, z_m: Vec<f32>) -> Self {
+        Self { width, height, values: DepthValues::Metres(z_m) }
+    }
+
+    /// A depth image of millimetres.
+    #[must_use]
+    pub fn millimetres(width: u32, height: u32, depth_mm: Vec<u16>) -> Self {
+        Self { width, height, values: DepthValues::Millimetres(depth_mm) }
+    }
+
+    /// Depth in metres at integer pixel (u, v), if it is a return.
     #[inline]
     #[must_use]
     pub fn at(&self, u: u32, v: u32) -> Option<f64> {
-        let z = self.z_m[(v * self.width + u) as usize];
-        (z.is_finite() && z > 0.0).then_some(f64::from(z))
+        let i = (v * self.width + u) as usize;
+        match &self.values {
+            DepthValues::Millimetres(mm) => {
+                let mm = mm[i];
+                // The f32 metres of the image, as a 32FC1 copy would hold them.
+                (mm != 0).then(|| f64::from(f32::from(mm) / 1000.0))
+            }
+            DepthValues::Metres(z_m) => {
+                let z = z_m[i];
+                (z.is_finite() && z > 0.0).then_some(f64::from(z))
+            }
+        }
+    }
+
+    /// Every sample in metres (NaN where there is no return).
+    #[must_use]
+    pub fn to_metres(&self) -> Vec<f32> {
+        match &self.values {
+            DepthValues::Millimetres(mm) => {
+                mm.iter().map(|&d| if d == 0 { f32::NAN } else { f32::from(d) / 1000.0 }).collect()
+            }
+            DepthValues::Metres(z_m) => z_m.clone(),
+        }
+    }
+
+    /// Bytes the samples take.
+    #[must_use]
+    pub fn bytes(&self) -> usize {
+        match &self.values {
+            DepthValues::Millimetres(mm) => mm.len() * 2,
+            DepthValues::Metres(z_m) => z_m.len() * 4,
+        }
     }
 }
 
@@ -306,6 +361,14 @@ pub fn b_from_a(a: &View<'_>, b: &View<'_>) -> Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The metres of a test image, to edit.
+    fn z_m(d: &mut Depth) -> &mut Vec<f32> {
+        match &mut d.values {
+            DepthValues::Metres(z) => z,
+            DepthValues::Millimetres(_) => unreachable!("test images are metres"),
+        }
+    }
     use donkit_schemas::geom::Quat;
 
     fn plane_depth(w: u32, h: u32, k: &Intrinsics, cam: &Pose, plane_z: f64) -> Depth {
@@ -318,7 +381,7 @@ mod tests {
                 z_m.push(if t > 0.0 { t as f32 } else { f32::NAN });
             }
         }
-        Depth { width: w, height: h, z_m }
+        Depth::metres(w, h, z_m)
     }
 
     #[test]
@@ -357,7 +420,7 @@ mod tests {
         let mut db = da.clone();
         for v in 8..16 {
             for u in 10..22 {
-                db.z_m[(v * 32 + u) as usize] = 0.7;
+                z_m(&mut db)[(v * 32 + u) as usize] = 0.7;
             }
         }
         let (a, b) =
@@ -374,7 +437,7 @@ mod tests {
         let mut de = da.clone();
         for v in 0..24 {
             for u in 16..32 {
-                de.z_m[(v * 32 + u) as usize] -= 0.2;
+                z_m(&mut de)[(v * 32 + u) as usize] -= 0.2;
             }
         }
         let e = View { k: &k, world_from_camera: ca, depth: &de };
@@ -384,7 +447,7 @@ mod tests {
         assert!(fits_plane(&ds, 16, 12, &tol), "slanted plane is smooth");
         // Holes: fewer than two valid taps is unknown.
         let mut dh = da.clone();
-        dh.z_m.iter_mut().for_each(|z| *z = f32::NAN);
+        z_m(&mut dh).fill(f32::NAN);
         let h = View { k: &k, world_from_camera: ca, depth: &dh };
         assert_eq!(project(&a, &h, &b_from_a(&a, &h), 16, 12, &tol), Projection::Unknown);
     }
@@ -437,11 +500,11 @@ mod tests {
         let mut da = plane_depth(48, 36, &k, &ca, 0.0);
         for v in 10..22 {
             for u in 14..30 {
-                da.z_m[(v * 48 + u) as usize] -= 0.15;
+                z_m(&mut da)[(v * 48 + u) as usize] -= 0.15;
             }
         }
-        for i in (0..da.z_m.len()).step_by(37) {
-            da.z_m[i] = f32::NAN;
+        for i in (0..z_m(&mut da).len()).step_by(37) {
+            z_m(&mut da)[i] = f32::NAN;
         }
         let a = View { k: &k, world_from_camera: ca, depth: &da };
         let tol = Tolerance::default();
@@ -452,11 +515,11 @@ mod tests {
             let mut db = plane_depth(48, 36, &k, &cb, 0.0);
             for v in 5..15 {
                 for u in 30..44 {
-                    db.z_m[(v * 48 + u) as usize] *= 0.6;
+                    z_m(&mut db)[(v * 48 + u) as usize] *= 0.6;
                 }
             }
-            for i in (0..db.z_m.len()).step_by(29) {
-                db.z_m[i] = f32::NAN;
+            for i in (0..z_m(&mut db).len()).step_by(29) {
+                z_m(&mut db)[i] = f32::NAN;
             }
             let b = View { k: &k, world_from_camera: cb, depth: &db };
             let rel = b_from_a(&a, &b);
@@ -473,5 +536,18 @@ mod tests {
             }
         }
         assert!(seen.len() >= 6, "outcomes covered: {seen:?}");
+    }
+
+    #[test]
+    fn millimetres_read_as_their_f32_metres_for_every_value() {
+        let d = Depth::millimetres(65536, 1, (0..=u16::MAX).collect());
+        let m = d.to_metres();
+        for mm in 0..=u16::MAX {
+            let want = if mm == 0 { None } else { Some(f64::from(f32::from(mm) / 1000.0)) };
+            assert_eq!(d.at(u32::from(mm), 0).map(f64::to_bits), want.map(f64::to_bits), "{mm} mm");
+            let as_metres = Depth::metres(1, 1, vec![m[usize::from(mm)]]);
+            assert_eq!(as_metres.at(0, 0).map(f64::to_bits), want.map(f64::to_bits), "{mm} mm as a 32FC1 copy");
+        }
+        assert_eq!(d.bytes(), 2 * 65536);
     }
 }

@@ -27,21 +27,17 @@ pub struct DepthSpill {
     scratch: Option<PathBuf>,
     /// Per usable frame, where its depth is.
     slots: Vec<SpillSlot>,
-    /// The most recently loaded images (bounded: `SPILL_CACHE` images).
+    /// The most recently loaded images (bounded: `SPILL_CACHE_BYTES`).
     cache: std::collections::HashMap<usize, std::sync::Arc<Depth>>,
     /// Their load order, oldest first.
     order: std::collections::VecDeque<usize>,
+    /// Bytes of the images in `cache`.
+    cached_bytes: usize,
 }
 
-/// Depth images a scene's tables keep decoded (≈ 1.2 MB each at 640×480).
-const SPILL_CACHE: usize = 64;
-
-fn unit_bytes(u: DepthUnit) -> usize {
-    match u {
-        DepthUnit::Millimetres => 2,
-        DepthUnit::Metres => 4,
-    }
-}
+/// Bytes of depth images a scene's tables keep loaded: 128 images of
+/// 640×480 millimetres (64 of metres).
+const SPILL_CACHE_BYTES: usize = 128 * 640 * 480 * 2;
 
 /// Where one depth image is: packed little-endian samples, row-major.
 #[derive(Debug, Clone, Copy)]
@@ -60,20 +56,6 @@ impl Drop for DepthSpill {
             let _ = std::fs::remove_file(p);
         }
     }
-}
-
-/// Little-endian u16 millimetres to metres (0: no depth, NaN), the
-/// conversion of [`Depth`] (`mm as f32 / 1000`), branch-free so that it
-/// vectorises, collected into a vector that is not zeroed first.
-fn millimetres_to_metres(raw: &[u8]) -> Vec<f32> {
-    raw.chunks_exact(2)
-        .map(|c| {
-            let mm = u16::from_le_bytes([c[0], c[1]]);
-            let m = f32::from(mm) / 1000.0; // 0.0 (all bits 0) where mm is 0
-                                            // Where mm is 0, the bits of f32::NAN (the quiet NaN 0x7fc0_0000).
-            f32::from_bits(m.to_bits() | (u32::from(mm == 0).wrapping_neg() & f32::NAN.to_bits()))
-        })
-        .collect()
 }
 
 impl DepthSpill {
@@ -143,6 +125,7 @@ impl DepthSpill {
             scratch: None,
             slots,
             cache: std::collections::HashMap::new(),
+            cached_bytes: 0,
             order: std::collections::VecDeque::new(),
         })
     }
@@ -161,6 +144,7 @@ impl DepthSpill {
             scratch: Some(path.clone()),
             slots: Vec::with_capacity(plan.geo.len()),
             cache: std::collections::HashMap::new(),
+            cached_bytes: 0,
             order: std::collections::VecDeque::new(),
         };
         let mut want: std::collections::HashMap<(usize, u64, u32), usize> = std::collections::HashMap::new();
@@ -234,14 +218,20 @@ impl DepthSpill {
                 RAW.with_borrow_mut(|b| {
                     b.resize(len, 0);
                     f.read_exact_at(b, off).map_err(|source| PreprocessError::Output { path: path.clone(), source })?;
-                    let z_m = match unit {
-                        DepthUnit::Millimetres => millimetres_to_metres(b),
-                        DepthUnit::Metres => {
-                            b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-                        }
-                    };
-                    debug_assert_eq!(z_m.len(), len / unit_bytes(unit));
-                    Ok(Depth { width: w, height: h, z_m })
+                    // Collected, not written into a zeroed vector (no memset);
+                    // millimetres stay u16, as `Depth` keeps them.
+                    Ok(match unit {
+                        DepthUnit::Millimetres => Depth::millimetres(
+                            w,
+                            h,
+                            b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])).collect(),
+                        ),
+                        DepthUnit::Metres => Depth::metres(
+                            w,
+                            h,
+                            b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+                        ),
+                    })
                 })
             })
             .collect()
@@ -253,28 +243,18 @@ impl DepthSpill {
         missing.sort_unstable();
         missing.dedup();
         for (g, d) in missing.iter().zip(self.read(&missing)?) {
+            self.cached_bytes += d.bytes();
             self.cache.insert(*g, std::sync::Arc::new(d));
             self.order.push_back(*g);
         }
         let out = geo_pos.iter().map(|g| self.cache[g].clone()).collect();
-        while self.order.len() > SPILL_CACHE.max(geo_pos.len()) {
+        // Oldest first, down to the budget (never below this request's images).
+        while self.order.len() > geo_pos.len() && self.cached_bytes > SPILL_CACHE_BYTES {
             let old = self.order.pop_front().expect("non-empty");
-            self.cache.remove(&old);
+            if let Some(d) = self.cache.remove(&old) {
+                self.cached_bytes -= d.bytes();
+            }
         }
         Ok(out)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn millimetres_convert_as_depth_does_for_every_value() {
-        let raw: Vec<u8> = (0..=u16::MAX).flat_map(u16::to_le_bytes).collect();
-        let got = super::millimetres_to_metres(&raw);
-        assert_eq!(got.len(), 65536);
-        for (mm, z) in (0..=u16::MAX).zip(got) {
-            let want = if mm == 0 { f32::NAN } else { f32::from(mm) / 1000.0 };
-            assert_eq!(z.to_bits(), want.to_bits(), "{mm} mm");
-        }
     }
 }
