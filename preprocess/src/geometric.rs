@@ -230,6 +230,39 @@ fn surface_normal(k: &Intrinsics, u: u32, v: u32, plane: [f64; 3], x: [f64; 3]) 
     }
 }
 
+/// What B's measured depth says at the four bilinear taps of (ub, vb).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Taps {
+    /// A valid tap disagrees with the predicted depth by more than the tolerance.
+    Occluded,
+    /// Fewer than two valid taps.
+    Unknown,
+    /// At least two valid taps, all within the tolerance.
+    Agree,
+}
+
+/// The occlusion test of geometry.md at (ub, vb) in B (in B's image) for
+/// the predicted depth `z_b_m`.
+fn b_taps(b: &View<'_>, ub: f64, vb: f64, z_b_m: f64, tol: &Tolerance) -> Taps {
+    let (x0, y0) = (ub.floor() as u32, vb.floor() as u32);
+    let (x1, y1) = ((x0 + 1).min(b.k.width - 1), (y0 + 1).min(b.k.height - 1));
+    let t = tol.at(z_b_m);
+    let mut valid = 0;
+    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+        if let Some(zt) = b.depth.at(x, y) {
+            valid += 1;
+            if (zt - z_b_m).abs() > t {
+                return Taps::Occluded;
+            }
+        }
+    }
+    if valid < 2 {
+        Taps::Unknown
+    } else {
+        Taps::Agree
+    }
+}
+
 /// Project pixel (u, v) of A into B with every check of geometry.md.
 #[must_use]
 pub fn project(a: &View<'_>, b: &View<'_>, b_from_a: &Pose, u: u32, v: u32, tol: &Tolerance) -> Projection {
@@ -254,20 +287,10 @@ pub fn project(a: &View<'_>, b: &View<'_>, b_from_a: &Pose, u: u32, v: u32, tol:
     if !(ub >= 0.0 && ub <= w - 1.0 && vb >= 0.0 && vb <= h - 1.0) {
         return Projection::OutOfView;
     }
-    let (x0, y0) = (ub.floor() as u32, vb.floor() as u32);
-    let (x1, y1) = ((x0 + 1).min(b.k.width - 1), (y0 + 1).min(b.k.height - 1));
-    let t = tol.at(xb[2]);
-    let mut valid = 0;
-    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
-        if let Some(zt) = b.depth.at(x, y) {
-            valid += 1;
-            if (zt - xb[2]).abs() > t {
-                return Projection::Occluded;
-            }
-        }
-    }
-    if valid < 2 {
-        return Projection::Unknown;
+    match b_taps(b, ub, vb, xb[2], tol) {
+        Taps::Occluded => return Projection::Occluded,
+        Taps::Unknown => return Projection::Unknown,
+        Taps::Agree => {}
     }
     // Where it lands: back-projected with the local plane's depth at the
     // pixel, whose fit over the 3×3 neighbourhood averages the sensor's
@@ -322,19 +345,7 @@ pub fn project_visible(
     if !(ub >= 0.0 && ub <= w - 1.0 && vb >= 0.0 && vb <= h - 1.0) {
         return None;
     }
-    let (x0, y0) = (ub.floor() as u32, vb.floor() as u32);
-    let (x1, y1) = ((x0 + 1).min(b.k.width - 1), (y0 + 1).min(b.k.height - 1));
-    let t = tol.at(xb[2]);
-    let mut valid = 0;
-    for (x, y) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
-        if let Some(zt) = b.depth.at(x, y) {
-            valid += 1;
-            if (zt - xb[2]).abs() > t {
-                return None;
-            }
-        }
-    }
-    if valid < 2 {
+    if b_taps(b, ub, vb, xb[2], tol) != Taps::Agree {
         return None;
     }
     let plane = fitted_plane(a.depth, u, v, tol)?;
