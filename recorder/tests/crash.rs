@@ -63,8 +63,10 @@ fn publish_for(port: u16, stop_after: Duration) -> (zenoh::Session, Vec<(u64, u6
         .wait()
         .unwrap();
     let t0 = Instant::now();
+    // A liveness bound, not a speed test: the recorder binary starts beside
+    // the other tests of this file on a 2-core CI machine (once seen > 20 s).
     while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "recorder never subscribed");
+        assert!(t0.elapsed() < Duration::from_secs(90), "recorder never subscribed");
         std::thread::sleep(Duration::from_millis(10));
     }
     let t0 = Instant::now();

@@ -56,7 +56,7 @@ fn an_unread_stderr_never_stalls_ingest_and_rejections_are_rate_limited() {
         .unwrap();
     let t0 = Instant::now();
     while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(20), "recorder never subscribed");
+        assert!(t0.elapsed() < Duration::from_secs(90), "recorder never subscribed");
         std::thread::sleep(Duration::from_millis(10));
     }
     // 10 000 images whose data is shorter than step × height: each is
