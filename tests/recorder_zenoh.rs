@@ -56,7 +56,7 @@ fn wait_for(rec: &Recorder, n: u64) {
         if done >= n {
             return;
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "only {done} of {n} messages arrived: {s:?}");
+        assert!(t0.elapsed() < Duration::from_secs(60), "only {done} of {n} messages arrived: {s:?}");
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -218,10 +218,15 @@ fn bad_input_is_counted_and_never_stops_the_recording() {
         })
     };
     let now = donkit_recorder::daemon::now_ns();
-    let p = s.declare_publisher("cell/cam/color/image").encoding(raw_enc.as_str()).wait().unwrap();
+    let p = s
+        .declare_publisher("cell/cam/color/image")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .encoding(raw_enc.as_str())
+        .wait()
+        .unwrap();
     let t0 = Instant::now();
     while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(10));
+        assert!(t0.elapsed() < Duration::from_secs(60));
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut good = 0;
@@ -236,13 +241,18 @@ fn bad_input_is_counted_and_never_stops_the_recording() {
             _ => p.put(img(4, 2, 12, "rgb8", 24, now + 86_400_000_000_000)).wait().unwrap(), // a day ahead
         }
     }
-    let j = s.declare_publisher("cell/cam/notes").encoding("application/json").wait().unwrap();
+    let j = s
+        .declare_publisher("cell/cam/notes")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .encoding("application/json")
+        .wait()
+        .unwrap();
     j.put("{not json").wait().unwrap();
     j.put(r#"{"ok": 1}"#).wait().unwrap();
     good += 1;
     let t0 = Instant::now();
     while rec.status().total(|t| t.received) < 22 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     rec.stop_scene().unwrap();

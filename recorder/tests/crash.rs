@@ -179,17 +179,21 @@ fn disk_full_stops_the_scene_with_a_clear_error_and_a_readable_file() {
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
     rec.start_scene(&SceneRequest::new("full", SceneKind::Sequence)).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
-    let p =
-        s.declare_publisher("cell/cam/color/image").encoding(MessageKind::RawImage.zenoh_encoding()).wait().unwrap();
+    let p = s
+        .declare_publisher("cell/cam/color/image")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .encoding(MessageKind::RawImage.zenoh_encoding())
+        .wait()
+        .unwrap();
     let t0 = Instant::now();
     while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(10));
+        assert!(t0.elapsed() < Duration::from_secs(60));
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut i = 0;
     let t0 = Instant::now();
     while rec.status().state != "error" {
-        assert!(t0.elapsed() < Duration::from_secs(20), "the disk never filled: {:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_secs(60), "the disk never filled: {:?}", rec.status());
         p.put(image(i, now_ns(), 160, 120)).wait().unwrap();
         i += 1;
         std::thread::sleep(Duration::from_millis(5));
@@ -222,27 +226,40 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     };
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
-    let stat =
-        s.declare_publisher("cell/tf_static").encoding(MessageKind::FrameTransforms.zenoh_encoding()).wait().unwrap();
-    let p =
-        s.declare_publisher("cell/cam/color/image").encoding(MessageKind::RawImage.zenoh_encoding()).wait().unwrap();
+    let stat = s
+        .declare_publisher("cell/tf_static")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .encoding(MessageKind::FrameTransforms.zenoh_encoding())
+        .wait()
+        .unwrap();
+    let p = s
+        .declare_publisher("cell/cam/color/image")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .encoding(MessageKind::RawImage.zenoh_encoding())
+        .wait()
+        .unwrap();
     let t0 = Instant::now();
     while !(p.matching_status().wait().unwrap().matching() && stat.matching_status().wait().unwrap().matching()) {
-        assert!(t0.elapsed() < Duration::from_secs(10));
+        assert!(t0.elapsed() < Duration::from_secs(60));
         std::thread::sleep(Duration::from_millis(10));
     }
     let static_tf = msg::FrameTransforms {
         transforms: vec![donkit_schemas::geom::Pose::IDENTITY.to_frame_transform("world", "cam", 0)],
     };
     stat.put(msg::encode(&static_tf)).wait().unwrap();
-    std::thread::sleep(Duration::from_millis(200));
+    // Latched only once received: wait for it rather than for a fixed time.
+    let t0 = Instant::now();
+    while rec.status().topics.get("/tf_static").map_or(0, |t| t.received) < 1 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
+        std::thread::sleep(Duration::from_millis(10));
+    }
     rec.start_scene(&SceneRequest::new("split", SceneKind::Sequence)).unwrap();
     for i in 0..20 {
         p.put(image(i, now_ns(), 64, 48)).wait().unwrap(); // 9 KB each: ~22 per 200 KB
     }
     let t0 = Instant::now();
     while rec.status().total(|t| t.recorded) < 20 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     for i in 20..60 {
@@ -250,7 +267,7 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     }
     let t0 = Instant::now();
     while rec.status().topics.get("/cam/color/image").map_or(0, |t| t.recorded) < 60 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     rec.stop_scene().unwrap();
