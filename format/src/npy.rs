@@ -291,31 +291,13 @@ impl Array {
     /// The `.npy` header dict, padded so that the data starts on a
     /// 64-byte boundary, with its magic and length prefix.
     fn npy_header(&self) -> Vec<u8> {
-        let shape = match self.shape.len() {
-            1 => format!("({},)", self.shape[0]),
-            _ => format!("({})", self.shape.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")),
-        };
-        let dict = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}", self.dtype.descr());
-        // Version 1: magic (6) + version (2) + u16 length; version 2: u32 length.
-        for (version, prefix) in [(1u8, 10usize), (2, 12)] {
-            let total = prefix + dict.len() + 1;
-            let padded = dict.len() + (64 - total % 64) % 64 + 1;
-            let mut out = Vec::with_capacity(prefix + padded);
-            out.extend_from_slice(b"\x93NUMPY");
-            out.extend_from_slice(&[version, 0]);
-            if version == 1 {
-                let Ok(n) = u16::try_from(padded) else { continue };
-                out.extend_from_slice(&n.to_le_bytes());
-            } else {
-                let n = u32::try_from(padded).unwrap_or(u32::MAX);
-                out.extend_from_slice(&n.to_le_bytes());
-            }
-            out.extend_from_slice(dict.as_bytes());
-            out.resize(prefix + padded - 1, b' ');
-            out.push(b'\n');
-            return out;
-        }
-        unreachable!("version 2 takes any header length")
+        npy_header(self.dtype, &self.shape)
+    }
+
+    /// The array as an [`ArrayRef`] over its bytes (for [`write_npz`]).
+    #[must_use]
+    pub fn view(&self) -> ArrayRef<'_> {
+        ArrayRef { dtype: self.dtype, shape: self.shape.clone(), values: Values::Raw(&self.data) }
     }
 
     /// The `.npy` bytes.
@@ -324,6 +306,138 @@ impl Array {
         let mut out = self.npy_header();
         out.extend_from_slice(&self.data);
         out
+    }
+}
+
+/// The `.npy` header of an array of `dtype` and `shape`: the dict, padded
+/// so that the data starts on a 64-byte boundary, with its magic and
+/// length prefix.
+fn npy_header(dtype: Dtype, shape: &[usize]) -> Vec<u8> {
+    let shape = match shape.len() {
+        1 => format!("({},)", shape[0]),
+        _ => format!("({})", shape.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")),
+    };
+    let dict = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {shape}, }}", dtype.descr());
+    // Version 1: magic (6) + version (2) + u16 length; version 2: u32 length.
+    for (version, prefix) in [(1u8, 10usize), (2, 12)] {
+        let total = prefix + dict.len() + 1;
+        let padded = dict.len() + (64 - total % 64) % 64 + 1;
+        let mut out = Vec::with_capacity(prefix + padded);
+        out.extend_from_slice(b"\x93NUMPY");
+        out.extend_from_slice(&[version, 0]);
+        if version == 1 {
+            let Ok(n) = u16::try_from(padded) else { continue };
+            out.extend_from_slice(&n.to_le_bytes());
+        } else {
+            let n = u32::try_from(padded).unwrap_or(u32::MAX);
+            out.extend_from_slice(&n.to_le_bytes());
+        }
+        out.extend_from_slice(dict.as_bytes());
+        out.resize(prefix + padded - 1, b' ');
+        out.push(b'\n');
+        return out;
+    }
+    unreachable!("version 2 takes any header length")
+}
+
+/// Values borrowed for writing: raw little-endian bytes, or typed values
+/// that [`write_npz`] converts to little-endian in blocks (no copy of the
+/// whole array).
+#[derive(Debug, Clone, Copy)]
+pub enum Values<'a> {
+    /// Little-endian bytes as they go to disk.
+    Raw(&'a [u8]),
+    /// `<f4`.
+    F32(&'a [f32]),
+    /// `<f8`.
+    F64(&'a [f64]),
+    /// `<i4`.
+    I32(&'a [i32]),
+    /// `|b1`, one byte per value.
+    Bool(&'a [bool]),
+}
+
+/// Bytes per block when typed values are converted for writing.
+const BLOCK_BYTES: usize = 64 << 10;
+
+impl Values<'_> {
+    /// Bytes on disk.
+    #[must_use]
+    pub fn byte_len(&self) -> usize {
+        match self {
+            Self::Raw(b) => b.len(),
+            Self::F32(v) => v.len() * 4,
+            Self::F64(v) => v.len() * 8,
+            Self::I32(v) => v.len() * 4,
+            Self::Bool(v) => v.len(),
+        }
+    }
+
+    /// The on-disk bytes, in order, in blocks of at most 64 KiB (raw bytes in one).
+    fn for_each_block<E>(&self, mut f: impl FnMut(&[u8]) -> Result<(), E>) -> Result<(), E> {
+        macro_rules! blocks {
+            ($v:expr, $n:literal, $to:expr) => {{
+                let mut buf = Vec::with_capacity(BLOCK_BYTES.min($v.len() * $n));
+                for c in $v.chunks(BLOCK_BYTES / $n) {
+                    buf.clear();
+                    for x in c {
+                        buf.extend_from_slice(&$to(x));
+                    }
+                    f(&buf)?;
+                }
+                Ok(())
+            }};
+        }
+        match self {
+            Self::Raw(b) => f(b),
+            Self::F32(v) => blocks!(v, 4, |x: &f32| x.to_le_bytes()),
+            Self::F64(v) => blocks!(v, 8, |x: &f64| x.to_le_bytes()),
+            Self::I32(v) => blocks!(v, 4, |x: &i32| x.to_le_bytes()),
+            Self::Bool(v) => blocks!(v, 1, |x: &bool| [u8::from(*x)]),
+        }
+    }
+}
+
+/// An array to write, its values borrowed: what [`write_npz`] streams.
+#[derive(Debug, Clone)]
+pub struct ArrayRef<'a> {
+    /// Element type.
+    pub dtype: Dtype,
+    /// Shape (C order).
+    pub shape: Vec<usize>,
+    /// The values.
+    pub values: Values<'a>,
+}
+
+impl<'a> ArrayRef<'a> {
+    /// `<f4` values.
+    #[must_use]
+    pub fn f32(shape: &[usize], v: &'a [f32]) -> Self {
+        Self { dtype: Dtype::F32, shape: shape.to_vec(), values: Values::F32(v) }
+    }
+
+    /// `<f8` values.
+    #[must_use]
+    pub fn f64(shape: &[usize], v: &'a [f64]) -> Self {
+        Self { dtype: Dtype::F64, shape: shape.to_vec(), values: Values::F64(v) }
+    }
+
+    /// `<i4` values.
+    #[must_use]
+    pub fn i32(shape: &[usize], v: &'a [i32]) -> Self {
+        Self { dtype: Dtype::I32, shape: shape.to_vec(), values: Values::I32(v) }
+    }
+
+    /// `|b1` values.
+    #[must_use]
+    pub fn bool(shape: &[usize], v: &'a [bool]) -> Self {
+        Self { dtype: Dtype::Bool, shape: shape.to_vec(), values: Values::Bool(v) }
+    }
+
+    /// Raw little-endian bytes of `dtype`.
+    #[must_use]
+    pub fn raw(dtype: Dtype, shape: &[usize], data: &'a [u8]) -> Self {
+        Self { dtype, shape: shape.to_vec(), values: Values::Raw(data) }
     }
 }
 
@@ -463,17 +577,39 @@ pub fn to_npz_zip64(arrays: &[(&str, &Array)]) -> Vec<u8> {
 
 #[allow(clippy::cast_possible_truncation, reason = "member names are short ASCII (< 64 KiB), checked by the caller")]
 fn npz(arrays: &[(&str, &Array)], force: bool) -> Vec<u8> {
+    let views: Vec<(&str, ArrayRef<'_>)> = arrays.iter().map(|(n, a)| (*n, a.view())).collect();
     let mut out = Vec::new();
+    npz_into(&mut out, &views, force).expect("writing to a Vec does not fail");
+    out
+}
+
+/// Stream a `.npz` of `arrays` into `w`: the bytes of [`to_npz`], without
+/// a copy of any array (a member's CRC is computed in a first pass over its
+/// values, which are then written in blocks). Returns the bytes written.
+pub fn write_npz<W: std::io::Write>(w: &mut W, arrays: &[(&str, ArrayRef<'_>)]) -> std::io::Result<u64> {
+    npz_into(w, arrays, false)
+}
+
+#[allow(clippy::cast_possible_truncation, reason = "member names are short ASCII (< 64 KiB), checked by the caller")]
+fn npz_into<W: std::io::Write>(w: &mut W, arrays: &[(&str, ArrayRef<'_>)], force: bool) -> std::io::Result<u64> {
+    // Bytes written so far (member offsets and the directory's).
+    let mut pos = 0u64;
     let mut central = Vec::new();
     for (name, a) in arrays {
+        let mut out = Vec::new();
         let fname = format!("{name}.npy");
-        let header = a.npy_header();
+        let header = npy_header(a.dtype, &a.shape);
         let mut crc = crc32fast::Hasher::new();
         crc.update(&header);
-        crc.update(&a.data);
+        a.values
+            .for_each_block(|b| {
+                crc.update(b);
+                Ok::<(), std::convert::Infallible>(())
+            })
+            .unwrap_or_else(|e| match e {});
         let crc = crc.finalize();
-        let size = (header.len() + a.data.len()) as u64;
-        let offset = out.len() as u64;
+        let size = (header.len() + a.values.byte_len()) as u64;
+        let offset = pos;
         let (size32, size64) = field32(size, force);
         let (off32, off64) = field32(offset, force);
         let version = if size64 || off64 { 45 } else { 20 };
@@ -497,7 +633,9 @@ fn npz(arrays: &[(&str, &Array)], force: bool) -> Vec<u8> {
             put64(&mut out, size);
         }
         out.extend_from_slice(&header);
-        out.extend_from_slice(&a.data);
+        w.write_all(&out)?;
+        a.values.for_each_block(|b| w.write_all(b))?;
+        pos += out.len() as u64 + a.values.byte_len() as u64;
         // Central directory entry; its zip64 extra holds the marked fields in order.
         let mut extra = Vec::new();
         if size64 {
@@ -531,15 +669,15 @@ fn npz(arrays: &[(&str, &Array)], force: bool) -> Vec<u8> {
             central.extend_from_slice(&extra);
         }
     }
-    let cd_offset = out.len() as u64;
+    let cd_offset = pos;
     let cd_len = central.len() as u64;
     let entries = arrays.len() as u64;
-    out.extend_from_slice(&central);
+    let mut out = central;
     let (cd_off32, a) = field32(cd_offset, force);
     let (cd_len32, b) = field32(cd_len, force);
     let entries16 = u16::try_from(entries).ok().filter(|&e| !force && e != u16::MAX);
     if a || b || entries16.is_none() {
-        let eocd64 = out.len() as u64;
+        let eocd64 = cd_offset + out.len() as u64;
         put32(&mut out, EOCD64);
         put64(&mut out, 44);
         put16(&mut out, 45);
@@ -562,7 +700,8 @@ fn npz(arrays: &[(&str, &Array)], force: bool) -> Vec<u8> {
     put32(&mut out, cd_len32);
     put32(&mut out, cd_off32);
     put16(&mut out, 0);
-    out
+    w.write_all(&out)?;
+    Ok(cd_offset + out.len() as u64)
 }
 
 /// Bounds-checked little-endian reads of a byte buffer.
@@ -843,6 +982,38 @@ mod tests {
         let z64 = to_npz_zip64(&[("a", &a), ("mask", &m)]);
         assert_ne!(z64, z);
         assert_eq!(parse_npz(&z64).unwrap(), back);
+    }
+
+    #[test]
+    fn streamed_npz_is_the_bytes_of_to_npz() {
+        // Larger than a conversion block (64 KiB), and every typed kind.
+        let f: Vec<f32> = (0..40_000u16).map(|i| f32::from(i) * 0.25 - 7.0).collect();
+        let d: Vec<f64> = (0..9_000).map(|i| f64::from(i).sin()).collect();
+        let n: Vec<i32> = (0..20_001).map(|i| i * 7 - 3).collect();
+        let b: Vec<bool> = (0..70_000).map(|i| i % 3 == 0).collect();
+        let raw = vec![5u8, 6, 7];
+        let owned = to_npz(&[
+            ("f", &Array::f32(&[200, 200], &f)),
+            ("d", &Array::f64(&[9_000], &d)),
+            ("n", &Array::i32(&[20_001], &n)),
+            ("b", &Array::bool(&[70_000], &b)),
+            ("r", &Array::raw(Dtype::U8, &[3], raw.clone())),
+        ]);
+        let mut streamed = Vec::new();
+        let written = write_npz(
+            &mut streamed,
+            &[
+                ("f", ArrayRef::f32(&[200, 200], &f)),
+                ("d", ArrayRef::f64(&[9_000], &d)),
+                ("n", ArrayRef::i32(&[20_001], &n)),
+                ("b", ArrayRef::bool(&[70_000], &b)),
+                ("r", ArrayRef::raw(Dtype::U8, &[3], &raw)),
+            ],
+        )
+        .unwrap();
+        assert_eq!(written, streamed.len() as u64);
+        assert!(streamed == owned, "streamed and in-memory .npz differ");
+        assert_eq!(parse_npz(&streamed).unwrap()[0].1.as_f32().unwrap(), f);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! `geometric/<scene>.npz` and `matches/<scene>.npz`: the arrays, their
 //! dtypes and shapes (geometry.md), one definition for writer and readers.
 
-use crate::npy::{to_npz, Array, Dtype, NpyError, Npz};
+use crate::npy::{write_npz, Array, ArrayRef, Dtype, NpyError, Npz};
 use crate::params::PairParams;
 use crate::sample::{aug_from_json, aug_to_json};
 
@@ -53,14 +53,25 @@ impl GeometricTable {
     /// The `.npz` bytes (arrays in dataset.md order).
     #[must_use]
     pub fn to_npz(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        self.write_npz(&mut out).expect("writing to a Vec does not fail");
+        out
+    }
+
+    /// Stream the bytes of [`to_npz`](Self::to_npz) into `w`, without a
+    /// copy of the arrays; returns the bytes written.
+    pub fn write_npz<W: std::io::Write>(&self, w: &mut W) -> std::io::Result<u64> {
         let (m, n) = (self.pairs(), self.correspondences);
-        to_npz(&[
-            ("frame_a", &Array::i32(&[m], &self.frame_a)),
-            ("frame_b", &Array::i32(&[m], &self.frame_b)),
-            ("uv_a", &Array::f32(&[m, n, 2], &self.uv_a)),
-            ("uv_b", &Array::f32(&[m, n, 2], &self.uv_b)),
-            ("count", &Array::i32(&[m], &self.count)),
-        ])
+        write_npz(
+            w,
+            &[
+                ("frame_a", ArrayRef::i32(&[m], &self.frame_a)),
+                ("frame_b", ArrayRef::i32(&[m], &self.frame_b)),
+                ("uv_a", ArrayRef::f32(&[m, n, 2], &self.uv_a)),
+                ("uv_b", ArrayRef::f32(&[m, n, 2], &self.uv_b)),
+                ("count", ArrayRef::i32(&[m], &self.count)),
+            ],
+        )
     }
 
     /// Parse `.npz` bytes: every array present with its dtype and shape.
@@ -123,17 +134,28 @@ impl AugmentedGeometricTable {
     /// The `.npz` bytes (arrays in DATASET_FORMAT.md order).
     #[must_use]
     pub fn to_npz(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        self.write_npz(&mut out).expect("writing to a Vec does not fail");
+        out
+    }
+
+    /// Stream the bytes of [`to_npz`](Self::to_npz) into `w`, without a
+    /// copy of the arrays; returns the bytes written.
+    pub fn write_npz<W: std::io::Write>(&self, w: &mut W) -> std::io::Result<u64> {
         let (m, n) = (self.pairs(), self.correspondences);
         let aug = aug_to_json(&self.params);
-        to_npz(&[
-            ("frame_a", &Array::i32(&[m], &self.frame_a)),
-            ("frame_b", &Array::i32(&[m], &self.frame_b)),
-            ("corr", &Array::f32(&[m, n, 4], &self.corr)),
-            ("row", &Array::i32(&[m, n], &self.row)),
-            ("vfo", &Array::f64(&[m, 2, 3, 3], &self.vfo)),
-            ("count", &Array::i32(&[m], &self.count)),
-            ("aug", &Array::raw(Dtype::U8, &[aug.len()], aug)),
-        ])
+        write_npz(
+            w,
+            &[
+                ("frame_a", ArrayRef::i32(&[m], &self.frame_a)),
+                ("frame_b", ArrayRef::i32(&[m], &self.frame_b)),
+                ("corr", ArrayRef::f32(&[m, n, 4], &self.corr)),
+                ("row", ArrayRef::i32(&[m, n], &self.row)),
+                ("vfo", ArrayRef::f64(&[m, 2, 3, 3], &self.vfo)),
+                ("count", ArrayRef::i32(&[m], &self.count)),
+                ("aug", ArrayRef::raw(Dtype::U8, &[aug.len()], &aug)),
+            ],
+        )
     }
 
     /// Parse `.npz` bytes: every array present with its dtype and shape,
@@ -200,18 +222,29 @@ impl MatchTable {
     /// The `.npz` bytes (arrays in dataset.md order).
     #[must_use]
     pub fn to_npz(&self) -> Vec<u8> {
+        let mut out = Vec::new();
+        self.write_npz(&mut out).expect("writing to a Vec does not fail");
+        out
+    }
+
+    /// Stream the bytes of [`to_npz`](Self::to_npz) into `w`, without a
+    /// copy of the arrays; returns the bytes written.
+    pub fn write_npz<W: std::io::Write>(&self, w: &mut W) -> std::io::Result<u64> {
         let (m, k) = (self.pairs(), self.keypoints);
         let motion: Vec<f64> = self.motion.iter().flatten().copied().collect();
-        to_npz(&[
-            ("frame_a", &Array::i32(&[m], &self.frame_a)),
-            ("frame_b", &Array::i32(&[m], &self.frame_b)),
-            ("uv_a", &Array::f32(&[m, k, 2], &self.uv_a)),
-            ("uv_b", &Array::f32(&[m, k, 2], &self.uv_b)),
-            ("z_a", &Array::f32(&[m, k], &self.z_a)),
-            ("z_b", &Array::f32(&[m, k], &self.z_b)),
-            ("valid", &Array::bool(&[m, k], &self.valid)),
-            ("motion", &Array::f64(&[m, 3], &motion)),
-        ])
+        write_npz(
+            w,
+            &[
+                ("frame_a", ArrayRef::i32(&[m], &self.frame_a)),
+                ("frame_b", ArrayRef::i32(&[m], &self.frame_b)),
+                ("uv_a", ArrayRef::f32(&[m, k, 2], &self.uv_a)),
+                ("uv_b", ArrayRef::f32(&[m, k, 2], &self.uv_b)),
+                ("z_a", ArrayRef::f32(&[m, k], &self.z_a)),
+                ("z_b", ArrayRef::f32(&[m, k], &self.z_b)),
+                ("valid", ArrayRef::bool(&[m, k], &self.valid)),
+                ("motion", ArrayRef::f64(&[m, 3], &motion)),
+            ],
+        )
     }
 
     /// Parse `.npz` bytes: every array present with its dtype and shape.
@@ -239,6 +272,7 @@ impl MatchTable {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::npy::to_npz;
 
     fn table() -> MatchTable {
         MatchTable {

@@ -16,7 +16,7 @@
 )]
 
 use crate::geom::{self, Mat3};
-use crate::rng::PairRng;
+use crate::rng::{IntRange, PairRng};
 
 pub use donkit_format::params::{Affine, Crop, Jitter, Perspective, ViewParams};
 pub use donkit_format::settings::AugSettings;
@@ -302,11 +302,12 @@ fn sample_correspondences(rng: &mut PairRng, g1: &ViewGeometry, g2: &ViewGeometr
     // Bounded: 40 candidates per wanted correspondence covers valid
     // fractions down to a few per cent.
     let budget = (n as u64 * 40).max(1000);
+    let pixels = IntRange::new(0, total as i64);
     for _ in 0..budget {
         if rows.len() == n {
             break;
         }
-        let k = rng.randint(0, total as i64) as u64;
+        let k = rng.randint_in(&pixels) as u64;
         let (word, bit) = ((k / 64) as usize, 1u64 << (k % 64));
         if taken[word] & bit != 0 {
             continue;

@@ -46,6 +46,12 @@ pub fn inverse(m: &Mat3) -> Option<Mat3> {
 #[inline]
 #[must_use]
 pub fn apply(m: &Mat3, p: [f64; 2]) -> Option<[f64; 2]> {
+    // An affine map (last row exactly [0, 0, 1]) of a finite point: `w` is
+    // exactly 1 (0·x = ±0, ±0 + ±0 + 1 = 1) and x / 1 = x, so skipping the
+    // divisions gives the same bits as the general path below.
+    if m[2] == [0.0, 0.0, 1.0] && p[0].is_finite() && p[1].is_finite() {
+        return Some([m[0][0] * p[0] + m[0][1] * p[1] + m[0][2], m[1][0] * p[0] + m[1][1] * p[1] + m[1][2]]);
+    }
     let w = m[2][0] * p[0] + m[2][1] * p[1] + m[2][2];
     if w <= 1e-12 || !w.is_finite() {
         return None;

@@ -23,6 +23,29 @@ use rand_core::{RngCore, SeedableRng};
 /// The generator of one pair.
 pub struct PairRng(ChaCha12Rng);
 
+/// The half-open integer range `[lo, hi)` of [`PairRng::randint_in`], with
+/// the rejection threshold of Lemire's method computed once.
+#[derive(Debug, Clone, Copy)]
+pub struct IntRange {
+    lo: i64,
+    /// `hi − lo`, or 0 for an empty range.
+    n: u64,
+    /// `2⁶⁴ mod n`: products whose low word is below it are rejected.
+    threshold: u64,
+}
+
+impl IntRange {
+    /// `[lo, hi)`; empty (every draw is `lo`) if `hi <= lo`.
+    #[must_use]
+    pub fn new(lo: i64, hi: i64) -> Self {
+        if hi <= lo {
+            return Self { lo, n: 0, threshold: 0 };
+        }
+        let n = hi.abs_diff(lo);
+        Self { lo, n, threshold: n.wrapping_neg() % n }
+    }
+}
+
 impl PairRng {
     /// The generator of pair `pair` of the frame with content hash `frame_hash` in `scene`.
     #[must_use]
@@ -71,16 +94,20 @@ impl PairRng {
 
     /// Uniform integer in [lo, hi) (torch's `randint(lo, hi)`); `lo` if the range is empty.
     pub fn randint(&mut self, lo: i64, hi: i64) -> i64 {
-        if hi <= lo {
-            return lo;
+        self.randint_in(&IntRange::new(lo, hi))
+    }
+
+    /// [`randint`](Self::randint) over a range prepared once for many draws
+    /// (the same draws: only the rejection threshold's division is hoisted).
+    pub fn randint_in(&mut self, r: &IntRange) -> i64 {
+        if r.n == 0 {
+            return r.lo;
         }
-        let n = (hi - lo) as u64;
         // Lemire: unbiased multiply-shift with rejection.
-        let threshold = n.wrapping_neg() % n;
         loop {
-            let m = u128::from(self.0.next_u64()) * u128::from(n);
-            if (m as u64) >= threshold {
-                return lo + (m >> 64) as i64;
+            let m = u128::from(self.0.next_u64()) * u128::from(r.n);
+            if (m as u64) >= r.threshold {
+                return r.lo + (m >> 64) as i64;
             }
         }
     }

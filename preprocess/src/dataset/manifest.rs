@@ -8,7 +8,7 @@ use crate::scanned::ScannedScene;
 use crate::scene::Scene;
 use crate::settings::{ShardSettings, DATASET_FORMAT_VERSION};
 use donkit_format::index::{IndexEntry, ShardIndex};
-use donkit_format::layout::{self, shard_name, temporary};
+use donkit_format::layout::{self, shard_name};
 use donkit_format::manifest::{Manifest, OutputFile, SceneEntry, UnitRecord, FORMAT};
 use donkit_schemas::meta::SceneKind;
 use std::collections::{BTreeMap, HashSet};
@@ -16,15 +16,8 @@ use std::path::Path;
 
 /// Write `bytes` to `dir/rel` via a temporary name; returns the manifest entry.
 pub fn write_atomic(dir: &Path, rel: &str, bytes: &[u8]) -> Result<OutputFile, PreprocessError> {
-    let path = dir.join(rel);
-    let err = |source| PreprocessError::Output { path: path.clone(), source };
-    if let Some(p) = path.parent() {
-        std::fs::create_dir_all(p).map_err(err)?;
-    }
-    let tmp = temporary(&path);
-    std::fs::write(&tmp, bytes).map_err(err)?;
-    std::fs::rename(&tmp, &path).map_err(err)?;
-    Ok(OutputFile { path: rel.to_owned(), size: bytes.len() as u64, blake3: blake3::hash(bytes).to_hex().to_string() })
+    use std::io::Write as _;
+    super::output::write_output_with(dir, rel, |w| w.write_all(bytes))
 }
 
 /// Fingerprint of a scene's outputs: format, settings, pairs per frame, inputs.

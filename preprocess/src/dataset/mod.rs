@@ -12,6 +12,7 @@
 
 mod frames;
 mod manifest;
+mod output;
 mod partition;
 mod sample;
 mod schedule;

@@ -2,87 +2,43 @@
 //! built in parallel, appended in order to a tar written under a
 //! temporary name and hashed as it goes.
 
+use super::output::OutputWriter;
 use super::sample::{build_sample, BuiltSample, FrameInput, SampleError};
 use crate::error::{InputError, PreprocessError};
 use crate::mcapread::McapFile;
 use crate::plan::UnitKind;
 use crate::scanned::ScannedScene;
 use crate::settings::ShardSettings;
-use donkit_format::layout::{shard_name, temporary};
+use donkit_format::layout::shard_name;
 use donkit_format::manifest::{OutputFile, UnitRecord};
 use donkit_format::tar;
 use rayon::prelude::*;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// A tar being written, hashed as it goes.
 struct ShardWriter {
-    rel: String,
-    tmp: PathBuf,
-    path: PathBuf,
-    w: std::io::BufWriter<std::fs::File>,
-    hasher: blake3::Hasher,
-    size: u64,
+    file: OutputWriter,
     samples: usize,
 }
 
-struct HashingWrite<'a>(&'a mut ShardWriter);
-
-impl Write for HashingWrite<'_> {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.0.w.write(buf)?;
-        self.0.hasher.update(&buf[..n]);
-        self.0.size += n as u64;
-        Ok(n)
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.0.w.flush()
-    }
-}
-
 impl ShardWriter {
-    fn create(out: &Path, rel: String) -> Result<Self, PreprocessError> {
-        let path = out.join(&rel);
-        let tmp = temporary(&path);
-        let err = |source| PreprocessError::Output { path: path.clone(), source };
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(err)?;
-        }
-        let f = std::fs::File::create(&tmp).map_err(err)?;
-        Ok(Self {
-            rel,
-            tmp,
-            path,
-            w: std::io::BufWriter::with_capacity(1 << 20, f),
-            hasher: blake3::Hasher::new(),
-            size: 0,
-            samples: 0,
-        })
+    fn create(out: &Path, rel: &str) -> Result<Self, PreprocessError> {
+        Ok(Self { file: OutputWriter::create(out, rel)?, samples: 0 })
     }
 
     fn append(&mut self, members: &[(String, bytes::Bytes)]) -> Result<(), PreprocessError> {
-        let path = self.path.clone();
         for (name, data) in members {
-            tar::append(&mut HashingWrite(self), name, data)
-                .map_err(|source| PreprocessError::Shard { path: path.clone(), source })?;
+            tar::append(&mut self.file, name, data)
+                .map_err(|source| PreprocessError::Shard { path: self.file.path().to_owned(), source })?;
         }
         self.samples += 1;
         Ok(())
     }
 
     fn finish(mut self) -> Result<(OutputFile, usize), PreprocessError> {
-        let path = self.path.clone();
-        let err = |source| PreprocessError::Output { path: path.clone(), source };
-        tar::finish(&mut HashingWrite(&mut self))
-            .map_err(|source| PreprocessError::Shard { path: path.clone(), source })?;
-        let f = self.w.into_inner().map_err(|e| err(e.into_error()))?;
-        f.sync_all().map_err(err)?;
-        drop(f);
-        std::fs::rename(&self.tmp, &self.path).map_err(err)?;
-        Ok((
-            OutputFile { path: self.rel, size: self.size, blake3: self.hasher.finalize().to_hex().to_string() },
-            self.samples,
-        ))
+        tar::finish(&mut self.file)
+            .map_err(|source| PreprocessError::Shard { path: self.file.path().to_owned(), source })?;
+        Ok((self.file.finish()?, self.samples))
     }
 }
 
@@ -117,7 +73,7 @@ pub fn write_shard(
     let id = scene.id.as_str();
     let frames = &sc.scan.frames;
     let batch = (rayon::current_num_threads() * 4).max(8);
-    let mut writer = ShardWriter::create(out, shard_name(id, n))?;
+    let mut writer = ShardWriter::create(out, &shard_name(id, n))?;
     let (mut pairs, mut shortfalls) = (0u64, 0u64);
     for chunk in frames_of_shard.chunks(batch) {
         // Colour and depth of this batch, each chunk of each file read once.

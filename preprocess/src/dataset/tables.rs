@@ -1,8 +1,9 @@
 //! The tables unit: `geometric/<scene>.npz` (and its augmented form
 //! `geometric_aug/<scene>.npz`) and `matches/<scene>.npz` from one pass
-//! over the scene's depth.
+//! over the scene's depth. Each table is streamed to its file (no copy of
+//! its arrays as bytes, nor of the whole `.npz`).
 
-use super::manifest::write_atomic;
+use super::output::write_output_with;
 use super::spill::DepthSpill;
 use crate::error::PreprocessError;
 use crate::plan::{ScenePlan, UnitKind};
@@ -33,7 +34,7 @@ pub fn write_tables(
     let (mut geometric, mut geometric_aug) = (None, None);
     if t.geometric_pairs > 0 {
         let g = crate::tables::geometric_pairs(s.seed, id, &plan.geo, &mut load, t)?;
-        outputs.push(write_atomic(out, &geometric_table(id), &g.table.to_npz())?);
+        outputs.push(write_output_with(out, &geometric_table(id), |w| g.table.write_npz(w).map(drop))?);
         geometric = Some(g.counts);
         if t.augment.enabled {
             // Every frame of the table is one of the plan's table frames.
@@ -45,7 +46,7 @@ pub fn write_tables(
             let size = |f: i32| sizes.get(&f).copied().expect("a table frame is a plan frame");
             let sampler = t.augment.sampler(&s.aug);
             let (a, counts) = crate::geoaug::augment_table(s.seed, id, &g.table, &size, &sampler, s.view_tries);
-            outputs.push(write_atomic(out, &geometric_aug_table(id), &a.to_npz())?);
+            outputs.push(write_output_with(out, &geometric_aug_table(id), |w| a.write_npz(w).map(drop))?);
             geometric_aug = Some(counts);
         }
     }
@@ -61,7 +62,7 @@ pub fn write_tables(
             counts: TableCounts { shortfall: t.match_pairs as u64, ..TableCounts::default() },
         },
     };
-    outputs.push(write_atomic(out, &match_table(id), &table.table.to_npz())?);
+    outputs.push(write_output_with(out, &match_table(id), |w| table.table.write_npz(w).map(drop))?);
     Ok(UnitRecord {
         geometric,
         geometric_aug,
