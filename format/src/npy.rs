@@ -311,8 +311,9 @@ impl Array {
 
 /// The `.npy` header of an array of `dtype` and `shape`: the dict, padded
 /// so that the data starts on a 64-byte boundary, with its magic and
-/// length prefix.
-fn npy_header(dtype: Dtype, shape: &[usize]) -> Vec<u8> {
+/// length prefix. A `.npy` is this followed by the little-endian values.
+#[must_use]
+pub fn npy_header(dtype: Dtype, shape: &[usize]) -> Vec<u8> {
     let shape = match shape.len() {
         1 => format!("({},)", shape[0]),
         _ => format!("({})", shape.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")),
@@ -377,13 +378,13 @@ impl Values<'_> {
     fn for_each_block<E>(&self, mut f: impl FnMut(&[u8]) -> Result<(), E>) -> Result<(), E> {
         macro_rules! blocks {
             ($v:expr, $n:literal, $to:expr) => {{
-                let mut buf = Vec::with_capacity(BLOCK_BYTES.min($v.len() * $n));
+                let mut buf = vec![0u8; BLOCK_BYTES.min($v.len() * $n)];
                 for c in $v.chunks(BLOCK_BYTES / $n) {
-                    buf.clear();
-                    for x in c {
-                        buf.extend_from_slice(&$to(x));
+                    let block = &mut buf[..c.len() * $n];
+                    for (dst, x) in block.chunks_exact_mut($n).zip(c) {
+                        dst.copy_from_slice(&$to(x));
                     }
-                    f(&buf)?;
+                    f(block)?;
                 }
                 Ok(())
             }};
@@ -438,6 +439,21 @@ impl<'a> ArrayRef<'a> {
     #[must_use]
     pub fn raw(dtype: Dtype, shape: &[usize], data: &'a [u8]) -> Self {
         Self { dtype, shape: shape.to_vec(), values: Values::Raw(data) }
+    }
+
+    /// The `.npy` bytes (those of [`Array::to_npy`]), converted once into
+    /// one buffer.
+    #[must_use]
+    pub fn to_npy(&self) -> Vec<u8> {
+        let mut out = npy_header(self.dtype, &self.shape);
+        out.reserve_exact(self.values.byte_len());
+        self.values
+            .for_each_block(|b| {
+                out.extend_from_slice(b);
+                Ok::<(), std::convert::Infallible>(())
+            })
+            .unwrap_or_else(|e| match e {});
+        out
     }
 }
 
@@ -1011,6 +1027,8 @@ mod tests {
             ],
         )
         .unwrap();
+        assert_eq!(ArrayRef::f32(&[200, 200], &f).to_npy(), Array::f32(&[200, 200], &f).to_npy());
+        assert_eq!(ArrayRef::f64(&[9_000], &d).to_npy(), Array::f64(&[9_000], &d).to_npy());
         assert_eq!(written, streamed.len() as u64);
         assert!(streamed == owned, "streamed and in-memory .npz differ");
         assert_eq!(parse_npz(&streamed).unwrap()[0].1.as_f32().unwrap(), f);

@@ -85,10 +85,18 @@ fn padding(size: u64) -> u64 {
 
 /// Append one member to `w`; returns the bytes written.
 pub fn append<W: Write>(w: &mut W, name: &str, data: &[u8]) -> Result<u64, TarError> {
-    let size = data.len() as u64;
+    append_parts(w, name, &[data])
+}
+
+/// [`append`] of a member whose bytes are the concatenation of `parts`
+/// (the same bytes, without joining them first).
+pub fn append_parts<W: Write>(w: &mut W, name: &str, parts: &[&[u8]]) -> Result<u64, TarError> {
+    let size = parts.iter().map(|p| p.len() as u64).sum();
     let io = |source| TarError::Io { name: name.to_owned(), source };
     w.write_all(&header(name, size)?).map_err(io)?;
-    w.write_all(data).map_err(io)?;
+    for p in parts {
+        w.write_all(p).map_err(io)?;
+    }
     let pad = padding(size);
     w.write_all(&[0u8; 512][..usize::try_from(pad).unwrap_or(0)]).map_err(io)?;
     Ok(BLOCK + size + pad)

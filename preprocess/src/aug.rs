@@ -291,8 +291,103 @@ pub struct Pair {
     pub corr: PairCorr,
 }
 
+/// Candidate pixels evaluated together: their arithmetic is branch-free,
+/// so the candidates' divisions and tests overlap instead of waiting on
+/// one mispredicted branch after another.
+const LANES: usize = 8;
+
+/// Lanes of points and which of them are still valid.
+type Xs = [f64; LANES];
+
+/// [`geom::apply`] on every lane: `ok` falls where it would be `None`.
+/// The same operations in the same order, so valid lanes get the same
+/// bits (for an affine map `w` is exactly 1 and `x / 1 = x`, which is what
+/// `apply`'s shortcut returns).
+#[allow(clippy::inline_always, reason = "the lane loops must inline into the AVX2 entry point to be compiled for it")]
+#[allow(clippy::needless_bitwise_bool, reason = "branch-free lane masks: `&&` would branch per lane")]
+#[inline(always)]
+fn apply_lanes(m: &Mat3, x: &Xs, y: &Xs, ok: &mut [bool; LANES]) -> (Xs, Xs) {
+    let (mut ox, mut oy) = ([0.0; LANES], [0.0; LANES]);
+    for i in 0..LANES {
+        let w = m[2][0] * x[i] + m[2][1] * y[i] + m[2][2];
+        // `apply` is `None` for `w <= 1e-12` or a non-finite `w`.
+        ok[i] &= (w > 1e-12) & (w < f64::INFINITY);
+        ox[i] = (m[0][0] * x[i] + m[0][1] * y[i] + m[0][2]) / w;
+        oy[i] = (m[1][0] * x[i] + m[1][1] * y[i] + m[1][2]) / w;
+    }
+    (ox, oy)
+}
+
+/// `[lo + 0.5, hi − 0.5]` on both axes, per lane (false for NaN).
+#[allow(clippy::inline_always, reason = "the lane loops must inline into the AVX2 entry point to be compiled for it")]
+#[allow(clippy::needless_bitwise_bool, reason = "branch-free lane masks: `&&` would branch per lane")]
+#[inline(always)]
+fn inside_lanes(x: &Xs, y: &Xs, [l, t, w, h]: [f64; 4], ok: &mut [bool; LANES]) {
+    for i in 0..LANES {
+        ok[i] &= (x[i] >= l + 0.5) & (x[i] <= l + w - 0.5) & (y[i] >= t + 0.5) & (y[i] <= t + h - 0.5);
+    }
+}
+
+impl ViewGeometry {
+    /// [`forward_valid`](Self::forward_valid) on every lane.
+    #[allow(
+        clippy::inline_always,
+        reason = "the lane loops must inline into the AVX2 entry point to be compiled for it"
+    )]
+    #[inline(always)]
+    fn forward_lanes(&self, x: &Xs, y: &Xs, ok: &mut [bool; LANES]) -> (Xs, Xs) {
+        let input = [0.0, 0.0, f64::from(self.input[0]), f64::from(self.input[1])];
+        inside_lanes(x, y, input, ok);
+        let (ax, ay) = apply_lanes(&self.affine, x, y, ok);
+        inside_lanes(&ax, &ay, input, ok);
+        let (bx, by) = apply_lanes(&self.perspective, &ax, &ay, ok);
+        inside_lanes(&bx, &by, self.crop_window, ok);
+        let (cx, cy) = apply_lanes(&self.crop, &bx, &by, ok);
+        inside_lanes(&cx, &cy, [0.0, 0.0, f64::from(self.output[0]), f64::from(self.output[1])], ok);
+        (cx, cy)
+    }
+}
+
+/// For view-1 pixels `(u, v)`: whether each is a correspondence, the
+/// original point `p` and its point in view 2 (cont), as
+/// `g1.backward_valid` then `g2.forward_valid` would give them.
+#[allow(clippy::inline_always, reason = "the lane loops must inline into the AVX2 entry point to be compiled for it")]
+#[inline(always)]
+fn correspondence_lanes(g1: &ViewGeometry, g2: &ViewGeometry, u: &Xs, v: &Xs) -> ([bool; LANES], [Xs; 4]) {
+    let mut ok = [true; LANES];
+    let (qx, qy) = (u.map(|x| x + 0.5), v.map(|y| y + 0.5));
+    let (px, py) = apply_lanes(&g1.orig_from_view, &qx, &qy, &mut ok);
+    g1.forward_lanes(&px, &py, &mut ok);
+    let (q2x, q2y) = g2.forward_lanes(&px, &py, &mut ok);
+    (ok, [px, py, q2x, q2y])
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn correspondence_lanes_avx2(g1: &ViewGeometry, g2: &ViewGeometry, u: &Xs, v: &Xs) -> ([bool; LANES], [Xs; 4]) {
+    correspondence_lanes(g1, g2, u, v)
+}
+
+/// [`correspondence_lanes`] with AVX2 where the CPU has it (the same
+/// operations, so the same bits: no fused multiply-adds).
+fn correspondence_lanes_best(g1: &ViewGeometry, g2: &ViewGeometry, u: &Xs, v: &Xs) -> ([bool; LANES], [Xs; 4]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        #[allow(unsafe_code, reason = "calls an AVX2 function after checking that the CPU has AVX2")]
+        // SAFETY: `is_x86_feature_detected!("avx2")` just returned true.
+        return unsafe { correspondence_lanes_avx2(g1, g2, u, v) };
+    }
+    correspondence_lanes(g1, g2, u, v)
+}
+
 /// Draw up to `n` distinct pixels of view 1 whose pre-image is valid in
 /// view 1 and whose image is valid in view 2, by rejection.
+///
+/// Candidates are drawn in order, as one at a time would draw them, and
+/// evaluated [`LANES`] at a time; a block never holds more candidates than
+/// correspondences are still wanted, so no candidate is drawn that the
+/// one-at-a-time loop would not draw, and the generator ends in the same
+/// state.
 fn sample_correspondences(rng: &mut PairRng, g1: &ViewGeometry, g2: &ViewGeometry, n: usize) -> Vec<[f32; 6]> {
     let [w1, h1] = g1.output;
     let total = u64::from(w1) * u64::from(h1);
@@ -303,27 +398,34 @@ fn sample_correspondences(rng: &mut PairRng, g1: &ViewGeometry, g2: &ViewGeometr
     // fractions down to a few per cent.
     let budget = (n as u64 * 40).max(1000);
     let pixels = IntRange::new(0, total as i64);
-    for _ in 0..budget {
-        if rows.len() == n {
-            break;
+    let mut drawn = 0u64;
+    let (mut ks, mut u, mut v) = ([0u64; LANES], [0.0; LANES], [0.0; LANES]);
+    while rows.len() < n && drawn < budget {
+        let m = (LANES as u64).min(budget - drawn).min((n - rows.len()) as u64) as usize;
+        for i in 0..LANES {
+            // Lanes past `m` repeat pixel 0 and are not read.
+            ks[i] = if i < m { rng.randint_in(&pixels) as u64 } else { 0 };
+            (u[i], v[i]) = ((ks[i] % u64::from(w1)) as f64, (ks[i] / u64::from(w1)) as f64);
         }
-        let k = rng.randint_in(&pixels) as u64;
-        let (word, bit) = ((k / 64) as usize, 1u64 << (k % 64));
-        if taken[word] & bit != 0 {
-            continue;
+        drawn += m as u64;
+        let (ok, [px, py, q2x, q2y]) = correspondence_lanes_best(g1, g2, &u, &v);
+        for i in 0..m {
+            let (word, bit) = ((ks[i] / 64) as usize, 1u64 << (ks[i] % 64));
+            if taken[word] & bit != 0 {
+                continue;
+            }
+            taken[word] |= bit;
+            if ok[i] {
+                rows.push([
+                    u[i] as f32,
+                    v[i] as f32,
+                    (q2x[i] - 0.5) as f32,
+                    (q2y[i] - 0.5) as f32,
+                    (px[i] - 0.5) as f32,
+                    (py[i] - 0.5) as f32,
+                ]);
+            }
         }
-        taken[word] |= bit;
-        let (u1, v1) = ((k % u64::from(w1)) as f64, (k / u64::from(w1)) as f64);
-        let Some(p) = g1.backward_valid([u1 + 0.5, v1 + 0.5]) else { continue };
-        let Some(q2) = g2.forward_valid(p) else { continue };
-        rows.push([
-            u1 as f32,
-            v1 as f32,
-            (q2[0] - 0.5) as f32,
-            (q2[1] - 0.5) as f32,
-            (p[0] - 0.5) as f32,
-            (p[1] - 0.5) as f32,
-        ]);
     }
     rows
 }
@@ -431,6 +533,87 @@ mod tests {
         let g = ViewGeometry::new(&v, 100, 100).unwrap();
         assert!(g.forward_valid([10.5, 50.5]).is_some());
         assert!(g.forward_valid([50.5, 50.5]).is_none(), "x = 110.5 after the affine");
+    }
+
+    /// The one-at-a-time rejection loop `sample_correspondences` batches.
+    fn correspondences_one_at_a_time(
+        rng: &mut PairRng,
+        g1: &ViewGeometry,
+        g2: &ViewGeometry,
+        n: usize,
+    ) -> Vec<[f32; 6]> {
+        let [w1, h1] = g1.output;
+        let total = u64::from(w1) * u64::from(h1);
+        let mut taken = vec![0u64; total.div_ceil(64) as usize];
+        let mut rows = Vec::with_capacity(n);
+        for _ in 0..(n as u64 * 40).max(1000) {
+            if rows.len() == n {
+                break;
+            }
+            let k = rng.randint(0, total as i64) as u64;
+            let (word, bit) = ((k / 64) as usize, 1u64 << (k % 64));
+            if taken[word] & bit != 0 {
+                continue;
+            }
+            taken[word] |= bit;
+            let (u1, v1) = ((k % u64::from(w1)) as f64, (k / u64::from(w1)) as f64);
+            let Some(p) = g1.backward_valid([u1 + 0.5, v1 + 0.5]) else { continue };
+            let Some(q2) = g2.forward_valid(p) else { continue };
+            rows.push([
+                u1 as f32,
+                v1 as f32,
+                (q2[0] - 0.5) as f32,
+                (q2[1] - 0.5) as f32,
+                (p[0] - 0.5) as f32,
+                (p[1] - 0.5) as f32,
+            ]);
+        }
+        rows
+    }
+
+    #[test]
+    fn batched_correspondences_are_the_one_at_a_time_ones_bit_for_bit() {
+        // Default views, and views so distorted that most pairs fall short
+        // (the budget runs out: every candidate is drawn).
+        let wild = AugSettings {
+            scale: [0.2, 3.0],
+            shear: Some([-40.0, 40.0, -40.0, 40.0]),
+            distortion: 0.95,
+            ..AugSettings::default()
+        };
+        let half = AugSettings { p: [0.5; 4], ..AugSettings::default() };
+        let mut shortfalls = 0;
+        for (k, s) in [AugSettings::default(), wild, half].iter().enumerate() {
+            for i in 0..150u32 {
+                let mut r = PairRng::new(5, "lanes", &[k as u8; 32], i);
+                let (v1, v2) = (sample_view(&mut r, s, 160, 120), sample_view(&mut r, s, 160, 120));
+                let (Some(g1), Some(g2)) = (ViewGeometry::new(&v1, 160, 120), ViewGeometry::new(&v2, 160, 120)) else {
+                    continue;
+                };
+                for n in [1, 7, 300, 5000] {
+                    let (mut a, mut b) =
+                        (PairRng::new(6, "lanes", &[k as u8; 32], i), PairRng::new(6, "lanes", &[k as u8; 32], i));
+                    let batched = sample_correspondences(&mut a, &g1, &g2, n);
+                    let single = correspondences_one_at_a_time(&mut b, &g1, &g2, n);
+                    assert!(
+                        batched.len() == single.len()
+                            && batched
+                                .iter()
+                                .flatten()
+                                .zip(single.iter().flatten())
+                                .all(|(x, y)| x.to_bits() == y.to_bits()),
+                        "settings {k}, pair {i}, n {n}"
+                    );
+                    assert_eq!(
+                        a.unit().to_bits(),
+                        b.unit().to_bits(),
+                        "the generator ends where it would: {k} {i} {n}"
+                    );
+                    shortfalls += usize::from(single.len() < n);
+                }
+            }
+        }
+        assert!(shortfalls > 50, "the shortfall path is exercised ({shortfalls})");
     }
 
     #[test]

@@ -220,19 +220,38 @@ impl<'a> RawImageView<'a> {
         let (w, h) = (self.width as usize, self.height as usize);
         let mut out = Vec::with_capacity(w * h * 3);
         for v in 0..self.height {
-            let row = self.row(v);
-            match self.encoding {
-                PixelEncoding::Rgb8 => out.extend_from_slice(row),
-                PixelEncoding::Bgr8 => row.chunks_exact(3).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
-                PixelEncoding::Rgba8 => row.chunks_exact(4).for_each(|p| out.extend_from_slice(&p[..3])),
-                PixelEncoding::Bgra8 => row.chunks_exact(4).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
-                PixelEncoding::Mono8 => row.iter().for_each(|&g| out.extend_from_slice(&[g, g, g])),
-                PixelEncoding::Depth16UC1 | PixelEncoding::Depth32FC1 => {
-                    panic!("to_rgb8 called on a {} image", self.encoding.as_str())
-                }
-            }
+            self.push_rgb8_row(v, &mut out);
         }
         out
+    }
+
+    /// [`to_rgb8`](Self::to_rgb8), borrowed where the message already is
+    /// packed rgb8 (no row padding): no copy of the pixels.
+    ///
+    /// # Panics
+    /// On a depth encoding, as `to_rgb8`.
+    #[must_use]
+    pub fn rgb8(&self) -> std::borrow::Cow<'a, [u8]> {
+        if self.encoding == PixelEncoding::Rgb8 && self.step == self.width * 3 {
+            std::borrow::Cow::Borrowed(self.data)
+        } else {
+            std::borrow::Cow::Owned(self.to_rgb8())
+        }
+    }
+
+    /// Append row `v` as packed rgb8 to `out`.
+    fn push_rgb8_row(&self, v: u32, out: &mut Vec<u8>) {
+        let row = self.row(v);
+        match self.encoding {
+            PixelEncoding::Rgb8 => out.extend_from_slice(row),
+            PixelEncoding::Bgr8 => row.chunks_exact(3).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
+            PixelEncoding::Rgba8 => row.chunks_exact(4).for_each(|p| out.extend_from_slice(&p[..3])),
+            PixelEncoding::Bgra8 => row.chunks_exact(4).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
+            PixelEncoding::Mono8 => row.iter().for_each(|&g| out.extend_from_slice(&[g, g, g])),
+            PixelEncoding::Depth16UC1 | PixelEncoding::Depth32FC1 => {
+                panic!("to_rgb8 called on a {} image", self.encoding.as_str())
+            }
+        }
     }
 
     /// This view, if it is a color image.
@@ -262,7 +281,7 @@ pub struct DepthView<'a> {
     pub unit: DepthUnit,
 }
 
-impl DepthView<'_> {
+impl<'a> DepthView<'a> {
     /// Width in pixels.
     #[must_use]
     pub fn width(&self) -> u32 {
@@ -320,6 +339,17 @@ impl DepthView<'_> {
         }
         out
     }
+
+    /// [`packed_native`](Self::packed_native), borrowed where the message
+    /// has no row padding: no copy of the samples.
+    #[must_use]
+    pub fn packed(&self) -> std::borrow::Cow<'a, [u8]> {
+        if self.img.step as usize == self.img.width as usize * self.img.encoding.bytes_per_pixel() {
+            std::borrow::Cow::Borrowed(self.img.data)
+        } else {
+            std::borrow::Cow::Owned(self.packed_native())
+        }
+    }
 }
 
 /// The content hash of a raw colour frame (dataset.md, "Frame hash"):
@@ -334,7 +364,18 @@ pub fn frame_hash_raw(view: &RawImageView<'_>) -> [u8; 32] {
     h.update(&view.width.to_le_bytes());
     h.update(&view.height.to_le_bytes());
     if view.encoding.is_color() {
-        h.update(&view.to_rgb8());
+        // Row by row: the hash of the concatenation, without a copy of the
+        // frame (rgb8 rows are hashed in place).
+        let mut row = Vec::with_capacity(view.width as usize * 3);
+        for v in 0..view.height {
+            if view.encoding == PixelEncoding::Rgb8 {
+                h.update(view.row(v));
+            } else {
+                row.clear();
+                view.push_rgb8_row(v, &mut row);
+                h.update(&row);
+            }
+        }
     } else {
         h.update(view.encoding.as_str().as_bytes());
         for v in 0..view.height {

@@ -32,7 +32,9 @@ impl OutputWriter {
             rel: rel.to_owned(),
             tmp,
             path,
-            w: std::io::BufWriter::with_capacity(1 << 20, f),
+            // Writes of at least this size bypass the buffer (no copy of
+            // the large members); small ones are gathered.
+            w: std::io::BufWriter::with_capacity(128 << 10, f),
             hasher: blake3::Hasher::new(),
             size: 0,
         })

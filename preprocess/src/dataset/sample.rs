@@ -8,7 +8,7 @@ use crate::scan::{Calib, ColorStore, FrameRec};
 use crate::settings::ShardSettings;
 use bytes::Bytes;
 use donkit_format::layout::{member, member_name, sample_key, view_member};
-use donkit_format::npy::{Array, Dtype};
+use donkit_format::npy::{npy_header, ArrayRef, Dtype};
 use donkit_format::params::PairParams;
 use donkit_format::sample::{aug_to_json, SampleMeta};
 use donkit_schemas::image::{DepthUnit, RawImageView};
@@ -48,11 +48,29 @@ fn bad(what: &'static str) -> impl Fn(String) -> SampleError {
     move |reason| SampleError::Message { what, reason }
 }
 
+/// One tar member: its name and its bytes, `head` then `body` (so that
+/// a `.npy` of a message's samples is its header and a slice of the
+/// message, not a copy).
+pub struct Member {
+    /// Member name.
+    pub name: String,
+    /// The first bytes (often empty).
+    pub head: Bytes,
+    /// The rest.
+    pub body: Bytes,
+}
+
+impl Member {
+    fn whole(name: String, body: impl Into<Bytes>) -> Self {
+        Self { name, head: Bytes::new(), body: body.into() }
+    }
+}
+
 /// A sample's members, in order, and its pair counts.
 pub struct BuiltSample {
-    /// Member names and bytes, in writing order (passed-through colour is
-    /// a slice of its chunk).
-    pub members: Vec<(String, Bytes)>,
+    /// Members in writing order (passed-through colour and packed depth
+    /// are slices of their chunk).
+    pub members: Vec<Member>,
     /// Pairs.
     pub pairs: u64,
     /// Pairs with fewer correspondences than asked.
@@ -87,8 +105,10 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
         ColorStore::Raw => {
             let img = crate::msgs::raw_image(rec.codec, &fi.color).map_err(|e| bad("colour")(e.to_string()))?;
             let v = RawImageView::new(&img).map_err(|e| bad("colour")(e.to_string()))?;
-            let rgb = v.to_rgb8();
-            (member::RGB_PNG, crate::render::encode_view_png(v.width, v.height, &rgb).into(), Some(rgb))
+            // Packed rgb8 is encoded in place; the pixels are kept only to render views.
+            let rgb = v.rgb8();
+            let png = crate::render::encode_view_png(v.width, v.height, &rgb);
+            (member::RGB_PNG, png.into(), s.render_views.then(|| rgb.into_owned()))
         }
         ColorStore::Compressed(fmt) => {
             let img = crate::msgs::compressed_image(rec.codec, &fi.color).map_err(|e| bad("colour")(e.to_string()))?;
@@ -103,7 +123,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
             (name, img.data, pixels)
         }
     };
-    members.push((member_name(&key, rgb_name), rgb_bytes));
+    members.push(Member::whole(member_name(&key, rgb_name), rgb_bytes));
     let mut depth_unit = None;
     if let Some(d) = &fi.depth {
         let codec = rec.depth.map_or(rec.codec, |d| d.codec);
@@ -123,8 +143,13 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
             DepthUnit::Metres => Dtype::F32,
         };
         depth_unit = Some(dv.unit.as_str());
-        let a = Array::raw(dtype, &[rec.height as usize, rec.width as usize], dv.packed_native());
-        members.push((member_name(&key, member::DEPTH), a.to_npy().into()));
+        let head = npy_header(dtype, &[rec.height as usize, rec.width as usize]);
+        // Unpadded samples are the message's own bytes: a slice, not a copy.
+        let body = match dv.packed() {
+            std::borrow::Cow::Borrowed(_) => img.data.clone(),
+            std::borrow::Cow::Owned(v) => v.into(),
+        };
+        members.push(Member { name: member_name(&key, member::DEPTH), head: head.into(), body });
     }
     let meta = SampleMeta {
         scene: fi.scene.to_owned(),
@@ -145,7 +170,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
         depth_unit: depth_unit.map(str::to_owned),
         config: rec.config.clone(),
     };
-    members.push((member_name(&key, member::META), meta.to_json().into()));
+    members.push(Member::whole(member_name(&key, member::META), meta.to_json()));
     // Pairs.
     let n = s.correspondences;
     let mut corr = vec![f32::NAN; p as usize * n * 6];
@@ -184,16 +209,16 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
                 // original's contrast mean) on each warped sample: docs/DATASET_FORMAT.md.
                 r.render_into(&v.jitter, g, &mut view_buf);
                 let png = crate::render::encode_view_png_with(g.output[0], g.output[1], &view_buf, s.view_png);
-                rendered.push((member_name(&key, &view_member(i as usize, second)), Bytes::from(png)));
+                rendered.push(Member::whole(member_name(&key, &view_member(i as usize, second)), png));
             }
         }
     }
     if let Some(r) = renderer {
         SPARE_RENDERER.with(|c| c.set(Some(r)));
     }
-    members.push((member_name(&key, member::CORR), Array::f32(&[p as usize, n, 6], &corr).to_npy().into()));
-    members.push((member_name(&key, member::VFO), Array::f64(&[p as usize, 2, 3, 3], &vfo).to_npy().into()));
-    members.push((member_name(&key, member::AUG), aug_to_json(&aug).into()));
+    members.push(Member::whole(member_name(&key, member::CORR), ArrayRef::f32(&[p as usize, n, 6], &corr).to_npy()));
+    members.push(Member::whole(member_name(&key, member::VFO), ArrayRef::f64(&[p as usize, 2, 3, 3], &vfo).to_npy()));
+    members.push(Member::whole(member_name(&key, member::AUG), aug_to_json(&aug)));
     members.extend(rendered);
     Ok(BuiltSample { members, pairs: u64::from(p), shortfalls })
 }

@@ -3,7 +3,7 @@
 //! temporary name and hashed as it goes.
 
 use super::output::OutputWriter;
-use super::sample::{build_sample, BuiltSample, FrameInput, SampleError};
+use super::sample::{build_sample, BuiltSample, FrameInput, Member, SampleError};
 use crate::error::{InputError, PreprocessError};
 use crate::mcapread::McapFile;
 use crate::plan::UnitKind;
@@ -26,9 +26,9 @@ impl ShardWriter {
         Ok(Self { file: OutputWriter::create(out, rel)?, samples: 0 })
     }
 
-    fn append(&mut self, members: &[(String, bytes::Bytes)]) -> Result<(), PreprocessError> {
-        for (name, data) in members {
-            tar::append(&mut self.file, name, data)
+    fn append(&mut self, members: &[Member]) -> Result<(), PreprocessError> {
+        for m in members {
+            tar::append_parts(&mut self.file, &m.name, &[&m.head, &m.body])
                 .map_err(|source| PreprocessError::Shard { path: self.file.path().to_owned(), source })?;
         }
         self.samples += 1;
