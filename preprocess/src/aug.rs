@@ -293,8 +293,12 @@ pub struct Pair {
 
 /// Candidate pixels evaluated together: their arithmetic is branch-free,
 /// so the candidates' divisions and tests overlap instead of waiting on
-/// one mispredicted branch after another.
-const LANES: usize = 8;
+/// one mispredicted branch after another. Four: one AVX2 register of f64.
+/// Measured with `bench_pairs` ("correspondences only", the same machine,
+/// alternating): 4 lanes +13 % over one candidate at a time in the dev
+/// profile and even in release; 8 lanes +18 % in release but −35 % in the
+/// dev profile (its debug assertions spill the wider masks).
+const LANES: usize = 4;
 
 /// Lanes of points and which of them are still valid.
 type Xs = [f64; LANES];
@@ -355,7 +359,10 @@ impl ViewGeometry {
 #[inline(always)]
 fn correspondence_lanes(g1: &ViewGeometry, g2: &ViewGeometry, u: &Xs, v: &Xs) -> ([bool; LANES], [Xs; 4]) {
     let mut ok = [true; LANES];
-    let (qx, qy) = (u.map(|x| x + 0.5), v.map(|y| y + 0.5));
+    let (mut qx, mut qy) = ([0.0; LANES], [0.0; LANES]);
+    for i in 0..LANES {
+        (qx[i], qy[i]) = (u[i] + 0.5, v[i] + 0.5);
+    }
     let (px, py) = apply_lanes(&g1.orig_from_view, &qx, &qy, &mut ok);
     g1.forward_lanes(&px, &py, &mut ok);
     let (q2x, q2y) = g2.forward_lanes(&px, &py, &mut ok);
