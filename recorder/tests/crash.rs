@@ -53,22 +53,35 @@ fn spawn_recorder(dir: &Path, port: u16, scene: &str) -> Child {
         .expect("spawning the recorder binary")
 }
 
-/// Publish images at ~50 Hz until `stop_after`, returning (wall ns at put, stamp ns) per message.
-fn publish_for(port: u16, stop_after: Duration) -> (zenoh::Session, Vec<(u64, u64)>) {
-    let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
+/// A publisher of `kind` on `key` that blocks rather than drops (the
+/// tests count what arrives), once the recorder has subscribed to it:
+/// within `within` (a liveness bound on a loaded 2-core CI machine, not a
+/// speed test).
+fn blocking_publisher(
+    s: &zenoh::Session,
+    key: &'static str,
+    kind: MessageKind,
+    within: Duration,
+) -> zenoh::pubsub::Publisher<'static> {
     let p = s
-        .declare_publisher("cell/cam/color/image")
-        .encoding(MessageKind::RawImage.zenoh_encoding())
+        .declare_publisher(key)
         .congestion_control(zenoh::qos::CongestionControl::Block)
+        .encoding(kind.zenoh_encoding())
         .wait()
         .unwrap();
     let t0 = Instant::now();
-    // A liveness bound, not a speed test: the recorder binary starts beside
-    // the other tests of this file on a 2-core CI machine (once seen > 20 s).
     while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(90), "recorder never subscribed");
+        assert!(t0.elapsed() < within, "the recorder never subscribed to {key}");
         std::thread::sleep(Duration::from_millis(10));
     }
+    p
+}
+
+/// Publish images at ~50 Hz until `stop_after`, returning (wall ns at put, stamp ns) per message.
+fn publish_for(port: u16, stop_after: Duration) -> (zenoh::Session, Vec<(u64, u64)>) {
+    let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
+    // The recorder binary starts beside the other tests of this file (once seen > 20 s).
+    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_secs(90));
     let t0 = Instant::now();
     let mut sent = Vec::new();
     let mut i = 0;
@@ -179,17 +192,7 @@ fn disk_full_stops_the_scene_with_a_clear_error_and_a_readable_file() {
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
     rec.start_scene(&SceneRequest::new("full", SceneKind::Sequence)).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
-    let p = s
-        .declare_publisher("cell/cam/color/image")
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .encoding(MessageKind::RawImage.zenoh_encoding())
-        .wait()
-        .unwrap();
-    let t0 = Instant::now();
-    while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_secs(60));
     let mut i = 0;
     let t0 = Instant::now();
     while rec.status().state != "error" {
@@ -226,23 +229,8 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     };
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
-    let stat = s
-        .declare_publisher("cell/tf_static")
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .encoding(MessageKind::FrameTransforms.zenoh_encoding())
-        .wait()
-        .unwrap();
-    let p = s
-        .declare_publisher("cell/cam/color/image")
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .encoding(MessageKind::RawImage.zenoh_encoding())
-        .wait()
-        .unwrap();
-    let t0 = Instant::now();
-    while !(p.matching_status().wait().unwrap().matching() && stat.matching_status().wait().unwrap().matching()) {
-        assert!(t0.elapsed() < Duration::from_secs(60));
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let stat = blocking_publisher(&s, "cell/tf_static", MessageKind::FrameTransforms, Duration::from_secs(60));
+    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_secs(60));
     let static_tf = msg::FrameTransforms {
         transforms: vec![donkit_schemas::geom::Pose::IDENTITY.to_frame_transform("world", "cam", 0)],
     };
