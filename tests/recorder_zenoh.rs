@@ -56,7 +56,7 @@ fn wait_for(rec: &Recorder, n: u64) {
         if done >= n {
             return;
         }
-        assert!(t0.elapsed() < Duration::from_secs(60), "only {done} of {n} messages arrived: {s:?}");
+        assert!(t0.elapsed() < Duration::from_mins(1), "only {done} of {n} messages arrived: {s:?}");
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -226,7 +226,7 @@ fn bad_input_is_counted_and_never_stops_the_recording() {
         .unwrap();
     let t0 = Instant::now();
     while !p.matching_status().wait().unwrap().matching() {
-        assert!(t0.elapsed() < Duration::from_secs(60));
+        assert!(t0.elapsed() < Duration::from_mins(1));
         std::thread::sleep(Duration::from_millis(10));
     }
     let mut good = 0;
@@ -252,7 +252,7 @@ fn bad_input_is_counted_and_never_stops_the_recording() {
     good += 1;
     let t0 = Instant::now();
     while rec.status().total(|t| t.received) < 22 {
-        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_mins(1), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     rec.stop_scene().unwrap();

@@ -192,11 +192,11 @@ fn disk_full_stops_the_scene_with_a_clear_error_and_a_readable_file() {
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
     rec.start_scene(&SceneRequest::new("full", SceneKind::Sequence)).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
-    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_secs(60));
+    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_mins(1));
     let mut i = 0;
     let t0 = Instant::now();
     while rec.status().state != "error" {
-        assert!(t0.elapsed() < Duration::from_secs(60), "the disk never filled: {:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_mins(1), "the disk never filled: {:?}", rec.status());
         p.put(image(i, now_ns(), 160, 120)).wait().unwrap();
         i += 1;
         std::thread::sleep(Duration::from_millis(5));
@@ -229,8 +229,8 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     };
     let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).unwrap()).unwrap();
     let s = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap()).wait().unwrap();
-    let stat = blocking_publisher(&s, "cell/tf_static", MessageKind::FrameTransforms, Duration::from_secs(60));
-    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_secs(60));
+    let stat = blocking_publisher(&s, "cell/tf_static", MessageKind::FrameTransforms, Duration::from_mins(1));
+    let p = blocking_publisher(&s, "cell/cam/color/image", MessageKind::RawImage, Duration::from_mins(1));
     let static_tf = msg::FrameTransforms {
         transforms: vec![donkit_schemas::geom::Pose::IDENTITY.to_frame_transform("world", "cam", 0)],
     };
@@ -238,7 +238,7 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     // Latched only once received: wait for it rather than for a fixed time.
     let t0 = Instant::now();
     while rec.status().topics.get("/tf_static").map_or(0, |t| t.received) < 1 {
-        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_mins(1), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     rec.start_scene(&SceneRequest::new("split", SceneKind::Sequence)).unwrap();
@@ -247,7 +247,7 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     }
     let t0 = Instant::now();
     while rec.status().total(|t| t.recorded) < 20 {
-        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_mins(1), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     for i in 20..60 {
@@ -255,7 +255,7 @@ fn files_split_by_size_with_part_numbers_and_latched_statics() {
     }
     let t0 = Instant::now();
     while rec.status().topics.get("/cam/color/image").map_or(0, |t| t.recorded) < 60 {
-        assert!(t0.elapsed() < Duration::from_secs(60), "{:?}", rec.status());
+        assert!(t0.elapsed() < Duration::from_mins(1), "{:?}", rec.status());
         std::thread::sleep(Duration::from_millis(10));
     }
     rec.stop_scene().unwrap();
