@@ -364,17 +364,23 @@ pub fn frame_hash_raw(view: &RawImageView<'_>) -> [u8; 32] {
     h.update(&view.width.to_le_bytes());
     h.update(&view.height.to_le_bytes());
     if view.encoding.is_color() {
-        // Row by row: the hash of the concatenation, without a copy of the
-        // frame (rgb8 rows are hashed in place).
-        let mut row = Vec::with_capacity(view.width as usize * 3);
-        for v in 0..view.height {
-            if view.encoding == PixelEncoding::Rgb8 {
-                h.update(view.row(v));
-            } else {
-                row.clear();
-                view.push_rgb8_row(v, &mut row);
-                h.update(&row);
+        // The hash of the packed rgb8 bytes without a copy of the frame:
+        // packed rgb8 in one update; anything else converted in bands of
+        // rows. (Large updates let blake3 hash many chunks at once with
+        // SIMD; row-sized ones would go one block at a time.)
+        if view.encoding == PixelEncoding::Rgb8 && view.step == view.width * 3 {
+            h.update(view.data);
+        } else {
+            let band = (256 * 1024 / (view.width as usize * 3)).max(1);
+            let mut buf = Vec::with_capacity(band * view.width as usize * 3);
+            for v in 0..view.height {
+                view.push_rgb8_row(v, &mut buf);
+                if buf.len() >= band * view.width as usize * 3 {
+                    h.update(&buf);
+                    buf.clear();
+                }
             }
+            h.update(&buf);
         }
     } else {
         h.update(view.encoding.as_str().as_bytes());
@@ -553,6 +559,25 @@ mod tests {
         let mut wide = rgb.clone();
         (wide.width, wide.height, wide.step) = (2, 1, 6);
         assert_ne!(a, frame_hash_raw(&RawImageView::new(&wide).unwrap()));
+    }
+
+    #[test]
+    fn frame_hash_of_large_frames_is_the_hash_of_their_packed_rgb8() {
+        // Frames spanning several conversion bands, in every colour layout.
+        let (w, h) = (300u32, 1000u32);
+        for (enc, bpp, pad) in [("rgb8", 3, 0), ("rgb8", 3, 5), ("bgr8", 3, 0), ("rgba8", 4, 2), ("mono8", 1, 3)] {
+            let step = w * bpp + pad;
+            let data: Vec<u8> = (0..step * h).map(|i| (i.wrapping_mul(2_654_435_761) >> 13).to_le_bytes()[0]).collect();
+            let img =
+                RawImage { width: w, height: h, step, encoding: enc.into(), data: data.into(), ..Default::default() };
+            let v = RawImageView::new(&img).unwrap();
+            let mut want = blake3::Hasher::new();
+            want.update(&w.to_le_bytes());
+            want.update(&h.to_le_bytes());
+            want.update(&v.to_rgb8());
+            assert_eq!(frame_hash_raw(&v), *want.finalize().as_bytes(), "{enc} padded by {pad}");
+            assert_eq!(*v.rgb8(), v.to_rgb8()[..], "{enc} padded by {pad}");
+        }
     }
 
     #[test]
