@@ -20,8 +20,9 @@ for r in $(seq 1 "$rounds"); do
       n=$((n + 1))
       out=/tmp/projection-$n
       rm -rf "$out"
-      /usr/bin/time -f "$r $size $bin %e %U %S %M" -o /dev/stdout \
-        "$bin" shard --input "$size" --output "$out" --folds 8 --pairs 10 --quiet > /tmp/projection-$n.log
+      /usr/bin/time -f "$r $size $bin %e %U %S %M" -o /tmp/projection-$n.time \
+        "$bin" shard --input "$size" --output "$out" --folds 8 --pairs 10 --quiet > /tmp/projection-$n.log 2>&1
+      cat /tmp/projection-$n.time
     done
   done
 done
