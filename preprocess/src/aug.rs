@@ -296,8 +296,9 @@ pub struct Pair {
 /// one mispredicted branch after another. Four: one AVX2 register of f64.
 /// Measured with `bench_pairs` ("correspondences only", the same machine,
 /// alternating): 4 lanes +13 % over one candidate at a time in the dev
-/// profile and even in release; 8 lanes +18 % in release but −35 % in the
-/// dev profile (its debug assertions spill the wider masks).
+/// profile and as fast in release; 8 lanes +18 % in release but −35 % in
+/// the dev profile (with its debug assertions; without them 8 lanes were
+/// as fast as one).
 const LANES: usize = 4;
 
 /// Lanes of points and which of them are still valid.
