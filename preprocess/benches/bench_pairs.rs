@@ -183,6 +183,16 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
             png_bytes += encode_view_png(g.output[0], g.output[1], img).len();
         }
     });
+    // The same bytes by the `png` crate (the encoder before `donkit_preprocess::png`), for the ratio.
+    let mut crate_bytes = 0;
+    let t_crate = time(&mut || {
+        for (img, (_, g)) in out.iter().zip(&views) {
+            let mut png = Vec::new();
+            donkit_preprocess::png::encode_with_png_crate(g.output[0], g.output[1], img, &mut png);
+            crate_bytes += png.len();
+        }
+    });
+    assert_eq!(crate_bytes, png_bytes, "the png crate's bytes");
     let mut raw_bytes = 0;
     let t_stored = time(&mut || {
         for (img, (_, g)) in out.iter().zip(&views) {
@@ -204,6 +214,7 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
             format!("PNG-encode one view (Fast, Sub filter; {:.0} KB), ms/view", png_bytes as f64 / nv / 1e3),
             ms(t_png, nv),
         ),
+        ("PNG-encode one view, the same bytes by the `png` crate, ms/view".into(), ms(t_crate, nv)),
         (
             format!("PNG-encode one view, stored (no compression; {:.0} KB), ms/view", raw_bytes as f64 / nv / 1e3),
             ms(t_stored, nv),

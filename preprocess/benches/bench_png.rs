@@ -5,7 +5,8 @@
 //! `image` crate's compression levels, on the given images (default: three
 //! frames of the simulated wrist camera); each variant is decoded again and
 //! compared with the input, and the pipeline's own encoder
-//! ([`encode_view_png`]) must give the bytes of its row. Prints a Markdown
+//! ([`encode_view_png`], timed in the first row) must give the bytes of the
+//! `png` crate's fast/sub row. Prints a Markdown
 //! table: the best of `--runs` encodes per image, the mean over the images.
 
 #![allow(
@@ -32,6 +33,9 @@ struct Args {
     /// Encodes per image and variant (the best is reported).
     #[arg(long, default_value_t = 7)]
     runs: usize,
+    /// Only the pipeline's encoder and the `png` crate's encoding of the same bytes.
+    #[arg(long)]
+    pipeline_only: bool,
 }
 
 const FILTERS: [(&str, FilterType); 6] = [
@@ -90,8 +94,34 @@ fn run() -> anyhow::Result<ExitCode> {
     println!("{what}, {}×{} rgb8, best of {} encodes each\n", frames[0].width, frames[0].height, a.runs.max(1));
     println!("| compression | filter | ms per frame | bytes per frame | of raw |");
     println!("|---|---|---|---|---|");
+    // The pipeline's encoder first: the `png` crate's fast/sub bytes (checked below), its own code.
+    let (mut seconds, mut bytes) = (0.0, 0usize);
+    for f in &frames {
+        let mut best = f64::INFINITY;
+        let mut png = Vec::new();
+        for _ in 0..a.runs.max(1) {
+            let t = Instant::now();
+            png = encode_view_png(f.width, f.height, &f.rgb);
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        if png != encode(f, CompressionType::Fast, FilterType::Sub) {
+            bail!("encode_view_png no longer gives the png crate's fast/sub bytes");
+        }
+        seconds += best;
+        bytes += png.len();
+    }
+    let n = frames.len() as f64;
+    println!(
+        "| fast, `donkit_preprocess::png` (**the pipeline's**) | sub | {:.2} | {:.0} | {:.3} |",
+        seconds / n * 1e3,
+        bytes as f64 / n,
+        bytes as f64 / raw as f64
+    );
     for (level_name, level) in LEVELS {
         for (filter_name, filter) in FILTERS {
+            if a.pipeline_only && (level_name, filter_name) != ("fast", "sub") {
+                continue;
+            }
             let (mut seconds, mut bytes) = (0.0, 0usize);
             for f in &frames {
                 let mut best = f64::INFINITY;
@@ -105,14 +135,11 @@ fn run() -> anyhow::Result<ExitCode> {
                 if back.as_raw() != &f.rgb {
                     bail!("{level_name}/{filter_name}: the decoded frame differs from the input");
                 }
-                if level_name == "fast" && filter_name == "sub" && encode_view_png(f.width, f.height, &f.rgb) != png {
-                    bail!("encode_view_png is no longer fast/sub: update this table's marker");
-                }
                 seconds += best;
                 bytes += png.len();
             }
             let n = frames.len() as f64;
-            let mark = if level_name == "fast" && filter_name == "sub" { " (the pipeline's)" } else { "" };
+            let mark = if level_name == "fast" && filter_name == "sub" { " (the pipeline's bytes)" } else { "" };
             println!(
                 "| {level_name} | {filter_name}{mark} | {:.2} | {:.0} | {:.3} |",
                 seconds / n * 1e3,

@@ -6,7 +6,8 @@
 //! This crate writes the dataset format; the format itself (names, JSON
 //! documents, `.npy`/`.npz`, tar, every setting) is defined once in
 //! `donkit-format`, which the readers share. Here live the augmentation
-//! geometry ([`aug`], [`geom`], [`render`]), its portable generator
+//! geometry ([`aug`], [`geom`], [`render`]), the PNG encoder of frames
+//! and views ([`png`]), its portable generator
 //! ([`rng`]), streaming MCAP reading ([`mcapread`]), the two payload
 //! families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic roles of
 //! our conventions and the ROS 2 drivers ([`streams`]), scene grouping of
@@ -38,6 +39,7 @@ pub mod geometric;
 pub mod mcapread;
 pub mod msgs;
 pub mod plan;
+pub mod png;
 pub mod progress;
 pub mod render;
 pub mod rng;

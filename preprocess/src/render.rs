@@ -27,9 +27,10 @@ use crate::aug::{Jitter, ViewGeometry};
 
 pub use donkit_format::settings::ViewPng;
 
-/// PNG of a rendered view (rgb8): the image crate's fastest compression
-/// (fdeflate) with the Sub filter, the same settings as the frames' own
-/// `rgb.png`. One function so that the pipeline and `bench-pairs` encode alike.
+/// PNG of a rendered view (rgb8): fdeflate's Huffman-only compression with
+/// the Sub filter, the same settings and bytes as the frames' own `rgb.png`
+/// ([`crate::png::encode_rgb8_sub`]: the `png` crate's `Fast` mode). One
+/// function so that the pipeline and `bench-pairs` encode alike.
 #[must_use]
 pub fn encode_view_png(width: u32, height: u32, rgb8: &[u8]) -> Vec<u8> {
     encode_view_png_with(width, height, rgb8, ViewPng::Fast)
@@ -40,21 +41,22 @@ pub fn encode_view_png(width: u32, height: u32, rgb8: &[u8]) -> Vec<u8> {
 pub fn encode_view_png_with(width: u32, height: u32, rgb8: &[u8], how: ViewPng) -> Vec<u8> {
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
     use image::ImageEncoder;
-    let (c, f) = match how {
-        ViewPng::Fast => (CompressionType::Fast, FilterType::Sub),
-        ViewPng::Stored => (CompressionType::Uncompressed, FilterType::NoFilter),
-    };
-    // Room for the whole file up front (fast: rendered views compress to
-    // about a third; stored: the bytes plus block headers), so the encoder's
-    // output does not grow by reallocation and copy.
-    let mut out = Vec::with_capacity(match how {
-        ViewPng::Fast => rgb8.len() / 2,
-        ViewPng::Stored => rgb8.len() + rgb8.len() / 1024 * 8 + height as usize + 1024,
-    });
-    PngEncoder::new_with_quality(&mut out, c, f)
-        .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
-        .expect("PNG encoding into memory of a consistent buffer");
-    out
+    match how {
+        ViewPng::Fast => {
+            let mut out = Vec::new();
+            crate::png::encode_rgb8_sub(width, height, rgb8, &mut out);
+            out
+        }
+        ViewPng::Stored => {
+            // Room for the whole file up front (the bytes plus block
+            // headers), so the encoder's output does not grow by copies.
+            let mut out = Vec::with_capacity(rgb8.len() + rgb8.len() / 1024 * 8 + height as usize + 1024);
+            PngEncoder::new_with_quality(&mut out, CompressionType::Uncompressed, FilterType::NoFilter)
+                .write_image(rgb8, width, height, image::ExtendedColorType::Rgb8)
+                .expect("PNG encoding into memory of a consistent buffer");
+            out
+        }
+    }
 }
 
 /// A float RGB image, channels interleaved, values in [0, 1].
