@@ -13,7 +13,7 @@
 //! `io::Write` per eight bytes, no intermediate stream copied into the
 //! file), and the CRC is computed over the finished chunk.
 //!
-//! Nothing of `fdeflate`'s code table is copied: [`Code::get`] reads it, once
+//! Nothing of `fdeflate`'s code table is copied: the encoder reads it, once
 //! per process, out of the block header that `fdeflate` itself writes, and
 //! checks the shape this encoder relies on (a distance code of one bit for
 //! distance 1); were that ever different, [`encode_rgb8_sub`] falls back to
