@@ -66,8 +66,8 @@ struct Code {
     eob: Bits,
     /// The length symbol 285 (258 bytes) followed by the distance code.
     len258: Bits,
-    /// Per run length 5..=257 (index `len - 3`): the length symbol's code,
-    /// then its extra bits, then the distance code.
+    /// Per match length 3..=258 (index `len - 3`): the length symbol's
+    /// code, then its extra bits, then the distance code.
     lengths: Vec<Bits>,
 }
 
