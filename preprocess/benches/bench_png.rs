@@ -64,6 +64,18 @@ fn encode(f: &Frame, c: CompressionType, filter: FilterType) -> Vec<u8> {
     out
 }
 
+/// The best time (s) of `runs` calls of `encode` (at least one), and its output.
+fn best_of(runs: usize, mut encode: impl FnMut() -> Vec<u8>) -> (f64, Vec<u8>) {
+    let mut best = f64::INFINITY;
+    let mut png = Vec::new();
+    for _ in 0..runs.max(1) {
+        let t = Instant::now();
+        png = encode();
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    (best, png)
+}
+
 fn inputs(a: &Args) -> anyhow::Result<(String, Vec<Frame>)> {
     if a.images.is_empty() {
         let sim = SimScene::new(&CellSettings::default(), &SceneSpec::sequence("bench", PathKind::Orbit, 24, 3));
@@ -97,13 +109,7 @@ fn run() -> anyhow::Result<ExitCode> {
     // The pipeline's encoder first: the `png` crate's fast/sub bytes (checked below), its own code.
     let (mut seconds, mut bytes) = (0.0, 0usize);
     for f in &frames {
-        let mut best = f64::INFINITY;
-        let mut png = Vec::new();
-        for _ in 0..a.runs.max(1) {
-            let t = Instant::now();
-            png = encode_view_png(f.width, f.height, &f.rgb);
-            best = best.min(t.elapsed().as_secs_f64());
-        }
+        let (best, png) = best_of(a.runs, || encode_view_png(f.width, f.height, &f.rgb));
         if png != encode(f, CompressionType::Fast, FilterType::Sub) {
             bail!("encode_view_png no longer gives the png crate's fast/sub bytes");
         }
@@ -124,13 +130,7 @@ fn run() -> anyhow::Result<ExitCode> {
             }
             let (mut seconds, mut bytes) = (0.0, 0usize);
             for f in &frames {
-                let mut best = f64::INFINITY;
-                let mut png = Vec::new();
-                for _ in 0..a.runs.max(1) {
-                    let t = Instant::now();
-                    png = encode(f, level, filter);
-                    best = best.min(t.elapsed().as_secs_f64());
-                }
+                let (best, png) = best_of(a.runs, || encode(f, level, filter));
                 let back = image::load_from_memory(&png).context("decoding the encoded frame")?.to_rgb8();
                 if back.as_raw() != &f.rgb {
                     bail!("{level_name}/{filter_name}: the decoded frame differs from the input");
