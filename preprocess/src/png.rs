@@ -8,10 +8,12 @@
 //! filtered row written as literals, with runs of zero bytes found eight
 //! bytes at a time coded as matches at distance 1. This module writes the
 //! same bit stream with less work per byte: the Sub filter, the Adler-32 and
-//! the Huffman coding run over one row in cache, the codes come from one
-//! table lookup per byte, the bits go straight into the output (no
-//! `io::Write` per eight bytes, no intermediate stream copied into the
-//! file), and the CRC is computed over the finished chunk.
+//! the Huffman coding run over one row in cache, the codes of two bytes
+//! come from one table lookup, the ends of zero runs are found without
+//! branches on the data, each row's bits are stored eight bytes at a time
+//! into a row-sized scratch and appended to the file's buffer (no
+//! `io::Write` call per eight bytes, no whole compressed stream copied into
+//! the file afterwards), and the CRC is computed over the finished chunk.
 //!
 //! Nothing of `fdeflate`'s code table is copied: the encoder reads it, once
 //! per process, out of the block header that `fdeflate` itself writes, and
