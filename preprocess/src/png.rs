@@ -406,7 +406,8 @@ fn end_chunk(out: &mut Vec<u8>, at: usize) {
 /// A PNG of packed rgb8 (`width × height × 3` bytes): 8-bit RGB, the Sub
 /// filter on every row, `fdeflate`'s Huffman-only compression, falling back
 /// to stored blocks where those are smaller — the bytes of the `png` crate
-/// (`Compression::Fast`, `Filter::Sub`), appended to `out`.
+/// (`Compression::Fast`, `Filter::Sub`), appended to `out` (whose spare
+/// capacity is then given back).
 ///
 /// # Panics
 /// If `rgb8` is not `width × height × 3` bytes.
@@ -460,6 +461,9 @@ pub fn encode_rgb8_sub(width: u32, height: u32, rgb8: &[u8], out: &mut Vec<u8>) 
     end_chunk(out, idat);
     let iend = begin_chunk(out, *b"IEND");
     end_chunk(out, iend);
+    // Give back the worst-case reserve: a frame's PNG is kept in its batch
+    // (0.3–0.5 MB used of 1.4 MB reserved at 640×480).
+    out.shrink_to_fit();
 }
 
 /// The Sub filter of one rgb8 row: each byte minus the byte one pixel to its left.

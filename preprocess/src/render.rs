@@ -45,9 +45,6 @@ pub fn encode_view_png_with(width: u32, height: u32, rgb8: &[u8], how: ViewPng) 
         ViewPng::Fast => {
             let mut out = Vec::new();
             crate::png::encode_rgb8_sub(width, height, rgb8, &mut out);
-            // The encoder reserved the worst case (1.5× the pixels); a
-            // frame's PNG is kept in its batch, so give back the rest.
-            out.shrink_to_fit();
             out
         }
         ViewPng::Stored => {
