@@ -313,6 +313,18 @@ type Xs = [f64; LANES];
 #[inline(always)]
 fn apply_lanes(m: &Mat3, x: &Xs, y: &Xs, ok: &mut [bool; LANES]) -> (Xs, Xs) {
     let (mut ox, mut oy) = ([0.0; LANES], [0.0; LANES]);
+    if m[2] == [0.0, 0.0, 1.0] {
+        // `apply`'s affine shortcut: `w` would be exactly 1 for a finite
+        // point (and NaN otherwise), so only the finiteness is tested and
+        // the divisions by 1 are skipped — the same bits, 8 of the 14
+        // divisions of a candidate fewer (affine and crop of both views).
+        for i in 0..LANES {
+            ok[i] &= x[i].is_finite() & y[i].is_finite();
+            ox[i] = m[0][0] * x[i] + m[0][1] * y[i] + m[0][2];
+            oy[i] = m[1][0] * x[i] + m[1][1] * y[i] + m[1][2];
+        }
+        return (ox, oy);
+    }
     for i in 0..LANES {
         let w = m[2][0] * x[i] + m[2][1] * y[i] + m[2][2];
         // `apply` is `None` for `w <= 1e-12` or a non-finite `w`.

@@ -380,6 +380,7 @@ impl ViewRenderer {
     /// second level's taps are then neither computed nor gathered).
     #[inline(always)]
     fn chunk(&self, m: &Mat3, u0: u32, v: u32, n: usize, s: &mut Scratch) -> bool {
+        let lanes = vector_lanes(n);
         let (x0, y) = (f64::from(u0) + 0.5, f64::from(v) + 0.5);
         // Homogeneous source coordinates at the chunk's first pixel (f64),
         // then per-pixel steps in f32 (at most CHUNK steps: no drift).
@@ -393,7 +394,7 @@ impl ViewRenderer {
         let two_hp = self.two_hp as f32;
         // All CHUNK lanes (a constant trip count vectorises without a scalar
         // tail); lanes past `n` compute unused values and are never gathered.
-        for i in 0..CHUNK {
+        for i in 0..lanes {
             let fi = i as i32 as f32;
             let (hx, hy, hw) = (hx0 + fi * m00, hy0 + fi * m10, hw0 + fi * m20);
             let inv = 1.0 / hw;
@@ -401,7 +402,7 @@ impl ViewRenderer {
             s.p[1][i] = hy * inv;
             s.inv[i] = inv;
         }
-        for i in 0..CHUNK {
+        for i in 0..lanes {
             let (p0, p1, inv) = (s.p[0][i], s.p[1][i], s.inv[i]);
             // Footprint from the analytic Jacobian of the homography.
             let dxu = (m00 - p0 * m20) * inv;
@@ -426,14 +427,14 @@ impl ViewRenderer {
         // The taps of each level, a loop per level (few live values each);
         // the second level only where the chunk blends levels at all.
         let one_level = s.t[..n.min(CHUNK)].iter().all(|&t| t == 0.0);
-        for i in 0..CHUNK {
+        for i in 0..lanes {
             let (ka, fxa, fya) = level_tap(s.p[0][i], s.p[1][i], s.la[i], stride, two_hp);
             s.k_a[i] = ka;
             s.f_a[0][i] = fxa;
             s.f_a[1][i] = fya;
         }
         if !one_level {
-            for i in 0..CHUNK {
+            for i in 0..lanes {
                 let la = s.la[i];
                 let lb = if la < top { la + 1 } else { top };
                 let (kb, fxb, fyb) = level_tap(s.p[0][i], s.p[1][i], lb, stride, two_hp);
@@ -468,6 +469,15 @@ impl ViewRenderer {
         }
         one_level
     }
+}
+
+/// The lanes a chunk of `n` pixels computes: `n` rounded up to whole
+/// AVX2 registers of f32 (8), at most [`CHUNK`]. A row's last chunk is
+/// short (a 325-pixel span ends in 5 pixels); lanes past `n` are never
+/// read, so computing fewer of them changes no byte.
+#[inline(always)]
+fn vector_lanes(n: usize) -> usize {
+    n.next_multiple_of(8).min(CHUNK)
 }
 
 /// `round(x)` for 0 ≤ x < 2^22 by the float magic number (ties to even):
@@ -592,6 +602,7 @@ impl Scratch {
     /// level's value itself, bit for bit: `a + (a - a) · 0 = a`.
     #[inline(always)]
     fn finish(&mut self, n: usize, one_level: bool, j: &Jitter, mean: f32, out: &mut [u8]) {
+        let lanes = vector_lanes(n);
         let (r, g, b) = (&mut self.r, &mut self.g, &mut self.b);
         let bil = |q: &[[u32; CHUNK]; 4], i: usize, sh: u32, fx: f32, fy: f32| {
             let c = |k: usize| ((q[k][i] >> sh) & LANE_MASK) as i32 as f32;
@@ -601,20 +612,20 @@ impl Scratch {
         };
         // Level a into the channels, then level b blended in (two loops:
         // fewer live values each).
-        for i in 0..CHUNK {
+        for i in 0..lanes {
             let (fx, fy) = (self.f_a[0][i], self.f_a[1][i]);
             r[i] = bil(&self.taps_a, i, 0, fx, fy);
             g[i] = bil(&self.taps_a, i, LANE, fx, fy);
             b[i] = bil(&self.taps_a, i, 2 * LANE, fx, fy);
         }
         if one_level {
-            for i in 0..CHUNK {
+            for i in 0..lanes {
                 r[i] *= TO_UNIT;
                 g[i] *= TO_UNIT;
                 b[i] *= TO_UNIT;
             }
         } else {
-            for i in 0..CHUNK {
+            for i in 0..lanes {
                 let (t, fx, fy) = (self.t[i], self.f_b[0][i], self.f_b[1][i]);
                 for (c, sh) in [(&mut r[i], 0), (&mut g[i], LANE), (&mut b[i], 2 * LANE)] {
                     let (a, bb) = (*c, bil(&self.taps_b, i, sh, fx, fy));
@@ -624,7 +635,7 @@ impl Scratch {
         }
         if j.applied {
             for &op in &j.order {
-                apply_op(op, j, mean, &mut r[..], &mut g[..], &mut b[..]);
+                apply_op(op, j, mean, &mut r[..lanes], &mut g[..lanes], &mut b[..lanes]);
             }
         }
         for (i, px) in out.chunks_exact_mut(3).enumerate().take(n) {
