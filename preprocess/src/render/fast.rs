@@ -392,8 +392,8 @@ impl ViewRenderer {
         let top = (self.levels - 1) as i32;
         let stride = self.stride as i32;
         let two_hp = self.two_hp as f32;
-        // All CHUNK lanes (a constant trip count vectorises without a scalar
-        // tail); lanes past `n` compute unused values and are never gathered.
+        // The pixels' lanes rounded up to whole registers (`vector_lanes`);
+        // lanes past `n` compute unused values and are never gathered.
         for i in 0..lanes {
             let fi = i as i32 as f32;
             let (hx, hy, hw) = (hx0 + fi * m00, hy0 + fi * m10, hw0 + fi * m20);
