@@ -55,9 +55,6 @@ struct Code {
     head_tail: Bits,
     /// Literal codes, one per byte value.
     lit: [Bits; 256],
-    /// Packed codes (the bits in the low 24 bits, the length in the high
-    /// 8) of one literal, by byte value.
-    one: [u32; 256],
     /// Packed codes of two literals, indexed by the bytes as a
     /// little-endian `u16` (the first byte's code first; literals are at
     /// most 12 bits).
@@ -121,7 +118,6 @@ impl Code {
         let tail_len = (head_bits % 8) as u32;
         let head_tail = Bits { bits: u32::from(empty[head_bits / 8]) & ((1 << tail_len) - 1), len: tail_len };
         let pack = |c: Bits| c.bits | (c.len << 24);
-        let one = lit.map(pack);
         let pair = (0..=u16::MAX)
             .map(|i| {
                 let [a, b] = i.to_le_bytes().map(|x| lit[usize::from(x)]);
@@ -143,7 +139,7 @@ impl Code {
             }
             runs.push(pack(c));
         }
-        Some(Self { head, head_tail, lit, one, pair, runs, eob: sym(256)?, len258, lengths })
+        Some(Self { head, head_tail, lit, pair, runs, eob: sym(256)?, len258, lengths })
     }
 }
 
@@ -334,24 +330,29 @@ fn encode_row(code: &Code, row: &[u8], o: &mut Out<'_>) {
             o.put_packed(code.runs[ended as usize]);
             o.flush();
         }
-        // Its last zero bytes start the next run; the `k` bytes between
-        // are literals, two at a time.
+        // Its last zero bytes start the next run; the bytes between are
+        // literals. With the ended run's bytes shifted out, the top `z`
+        // bytes of `v` are zeros (the next run's, and those the shift
+        // brought in), so all eight are coded two at a time, one lookup per
+        // pair, and each half's codes of those zeros are cut off its end
+        // (a length and a mask instead of a mask per pair and a second
+        // lookup for a lone byte: 10 % of the encoder's time).
         run = word.leading_zeros() / 8;
-        let k = 8 - run - lo;
         let v = word >> (8 * lo);
+        let z = run + lo;
+        let len0 = code.lit[0].len;
         for half in 0..2u32 {
             let mut bits = 0u64;
             let mut len = 0u32;
             for j in 0..2u32 {
                 let i = 2 * half + j; // the pair of bytes 2i, 2i + 1
-                let b16 = ((v >> (16 * i)) & 0xffff) as usize;
-                let two = code.pair[b16];
-                let one = code.one[b16 & 0xff];
-                let c = (two & 0u32.wrapping_sub(u32::from(2 * i + 2 <= k)))
-                    | (one & 0u32.wrapping_sub(u32::from(2 * i + 1 == k)));
+                let c = code.pair[((v >> (16 * i)) & 0xffff) as usize];
                 bits |= u64::from(c & 0x00ff_ffff).wrapping_shl(len);
                 len = len.wrapping_add(c >> 24);
             }
+            let zeros = if half == 1 { z.min(4) } else { z.saturating_sub(4) };
+            len = len.wrapping_sub(zeros * len0);
+            bits &= 1u64.wrapping_shl(len).wrapping_sub(1);
             o.acc |= bits.wrapping_shl(o.n);
             o.n = o.n.wrapping_add(len);
             o.flush();
