@@ -312,6 +312,7 @@ impl Out<'_> {
 /// or start a run, so "does it?" is a coin toss for the branch predictor.
 #[inline(always)]
 fn encode_row(code: &Code, row: &[u8], o: &mut Out<'_>) {
+    let len0 = code.lit[0].len;
     let mut run = 0u32;
     let mut chunks = row.chunks_exact(8);
     for chunk in &mut chunks {
@@ -340,7 +341,6 @@ fn encode_row(code: &Code, row: &[u8], o: &mut Out<'_>) {
         run = word.leading_zeros() / 8;
         let v = word >> (8 * lo);
         let z = run + lo;
-        let len0 = code.lit[0].len;
         for half in 0..2u32 {
             let mut bits = 0u64;
             let mut len = 0u32;

@@ -17,36 +17,30 @@ use donkit_format::manifest::OutputFile;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex};
 
 /// Bytes written between two requests for writeback ahead of the final sync.
 pub const WRITEBACK_EVERY: u64 = 32 << 20;
 
-/// A file's writeback helper: a thread that syncs the file's data when asked.
+/// A file's writeback helper: a thread that syncs the file's data when
+/// asked, and stops at the first error, which it returns.
 struct Writeback {
     /// A request (capacity 1: a request while one is waiting is dropped,
     /// the waiting one covers its bytes too).
     ask: SyncSender<()>,
-    thread: std::thread::JoinHandle<()>,
-    /// The first error of a helper's sync.
-    error: Arc<Mutex<Option<std::io::Error>>>,
+    thread: std::thread::JoinHandle<std::io::Result<()>>,
 }
 
 impl Writeback {
     fn start(file: &std::fs::File) -> std::io::Result<Self> {
         let clone = file.try_clone()?;
         let (ask, requests) = sync_channel::<()>(1);
-        let error = Arc::new(Mutex::new(None));
-        let kept = Arc::clone(&error);
         let thread = std::thread::Builder::new().name("writeback".into()).spawn(move || {
             while requests.recv().is_ok() {
-                if let Err(e) = clone.sync_data() {
-                    kept.lock().expect("writeback error slot").get_or_insert(e);
-                    return;
-                }
+                clone.sync_data()?;
             }
+            Ok(())
         })?;
-        Ok(Self { ask, thread, error })
+        Ok(Self { ask, thread })
     }
 
     fn request(&self) {
@@ -60,9 +54,7 @@ impl Writeback {
     /// Stop the helper (after its sync in progress) and return its error.
     fn finish(self) -> std::io::Result<()> {
         drop(self.ask);
-        self.thread.join().map_err(|_| std::io::Error::other("the writeback thread panicked"))?;
-        let e = self.error.lock().expect("writeback error slot").take();
-        e.map_or(Ok(()), Err)
+        self.thread.join().map_err(|_| std::io::Error::other("the writeback thread panicked"))?
     }
 }
 
