@@ -333,8 +333,10 @@ impl ViewRenderer {
     pub fn render_into_with(&self, j: &Jitter, g: &ViewGeometry, kernel: Kernel, out: &mut Vec<u8>) {
         assert_eq!(g.input, [self.width, self.height], "view geometry of another frame size");
         let [ow, oh] = g.output;
+        // Filled row by row by `rows` (zeros, then the row's valid pixels,
+        // while the row is in L1), not zeroed here as a whole first.
         out.clear();
-        out.resize(ow as usize * oh as usize * 3, 0);
+        out.reserve(ow as usize * oh as usize * 3);
         let rows = RowValidity::new(g);
         match kernel {
             #[cfg(target_arch = "x86_64")]
@@ -351,18 +353,20 @@ impl ViewRenderer {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn rows_avx2(&self, rows: &RowValidity, m: &Mat3, j: &Jitter, out: &mut [u8]) {
+    fn rows_avx2(&self, rows: &RowValidity, m: &Mat3, j: &Jitter, out: &mut Vec<u8>) {
         self.rows(rows, m, j, out);
     }
 
     /// The contrast mean, then every valid span of every row, chunk by chunk.
     #[inline(always)]
-    fn rows(&self, rows: &RowValidity, m: &Mat3, j: &Jitter, out: &mut [u8]) {
+    fn rows(&self, rows: &RowValidity, m: &Mat3, j: &Jitter, out: &mut Vec<u8>) {
         let mean = if j.applied { self.contrast_mean_inline(j) } else { 0.0 };
         let ow = rows.ow as usize;
         let mut scratch = Scratch::default();
-        for (v, row) in out.chunks_exact_mut(ow * 3).enumerate() {
-            let v = v as u32;
+        for v in 0..rows.oh {
+            let start = out.len();
+            out.resize(start + ow * 3, 0);
+            let row = &mut out[start..];
             let Some((u0, u1)) = rows.span(v) else { continue };
             let mut u = u0;
             while u <= u1 {
@@ -649,6 +653,7 @@ impl Scratch {
 /// The per-stage validity of a view's pixels, solved per row.
 struct RowValidity {
     ow: u32,
+    oh: u32,
     /// View (cont) → after perspective (the crop's input; affine).
     to_b: Mat3,
     /// View → after affine (the perspective's input).
@@ -665,6 +670,7 @@ impl RowValidity {
         let persp_inv = geom::inverse(&g.perspective).expect("perspective is invertible");
         Self {
             ow: g.output[0],
+            oh: g.output[1],
             to_b: crop_inv,
             to_a: geom::mul(&persp_inv, &crop_inv),
             to_p: g.orig_from_view,
