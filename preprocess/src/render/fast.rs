@@ -65,11 +65,8 @@ fn pack(r: u32, g: u32, b: u32) -> u32 {
 #[inline]
 fn shr_round_even(num: u32, shift: u32) -> u32 {
     let (q, r, half) = (num >> shift, num & ((1 << shift) - 1), (1u32 << shift) >> 1);
-    if shift > 0 && (r > half || (r == half && q % 2 == 1)) {
-        q + 1
-    } else {
-        q
-    }
+    // Without branches (ties are data): up when past half, or at half and odd.
+    q + u32::from(shift > 0 && ((r > half) | ((r == half) & (q % 2 == 1))))
 }
 
 /// One frame prepared for rendering any number of its views: the box
@@ -137,6 +134,30 @@ impl ViewRenderer {
     /// the preparation's box sums, a quarter of the atlas, are kept for the
     /// next reset): the same state as [`ViewRenderer::new`] of that frame.
     pub fn reset(&mut self, width: u32, height: u32, rgb8: &[u8]) {
+        match Kernel::best() {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => {
+                #[allow(unsafe_code, reason = "calls an AVX2 function after checking that the CPU has AVX2")]
+                // SAFETY: `best()` returns Avx2 only where `is_x86_feature_detected!("avx2")`.
+                unsafe {
+                    self.reset_avx2(width, height, rgb8);
+                }
+            }
+            _ => self.reset_with(width, height, rgb8),
+        }
+    }
+
+    /// [`ViewRenderer::reset`]'s integer loops compiled for AVX2 (the same
+    /// values: integer operations only, and the float planes from the
+    /// same conversions).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn reset_avx2(&mut self, width: u32, height: u32, rgb8: &[u8]) {
+        self.reset_with(width, height, rgb8);
+    }
+
+    #[inline(always)]
+    fn reset_with(&mut self, width: u32, height: u32, rgb8: &[u8]) {
         assert!(width > 0 && height > 0, "empty frame");
         assert_eq!(rgb8.len(), width as usize * height as usize * 3, "rgb8 buffer of a {width}x{height} frame");
         // Level sizes, with the reference's edge replication for odd sizes.
@@ -196,14 +217,22 @@ impl ViewRenderer {
                 let out = &mut next[y * nw..][..nw];
                 if l == 1 {
                     let (r0, r1) = (&rgb8[y0 * w * 3..][..w * 3], &rgb8[y1 * w * 3..][..w * 3]);
-                    for (x, o) in out.iter_mut().enumerate() {
-                        let (x0, x1) = (2 * x * 3, (2 * x + 1).min(w - 1) * 3);
+                    // Whole 2×2 blocks (six bytes of each row), then an
+                    // odd width's last column with itself.
+                    let box4 = |o: &mut [u32; 3], (x0, x1): (usize, usize)| {
                         for k in 0..3 {
                             o[k] = u32::from(r0[x0 + k])
                                 + u32::from(r0[x1 + k])
                                 + u32::from(r1[x0 + k])
                                 + u32::from(r1[x1 + k]);
                         }
+                    };
+                    let whole = w / 2;
+                    for (x, o) in out[..whole].iter_mut().enumerate() {
+                        box4(o, (6 * x, 6 * x + 3));
+                    }
+                    if let Some(o) = out.get_mut(whole) {
+                        box4(o, (6 * whole, 6 * whole));
                     }
                 } else {
                     let (r0, r1) = (&prev[y0 * w..][..w], &prev[y1 * w..][..w]);
@@ -226,10 +255,8 @@ impl ViewRenderer {
                 row[nw] = row[nw - 1];
             }
             if l == lc {
-                for v in &next {
-                    for (plane, &c) in self.coarse.iter_mut().zip(v) {
-                        plane.push((f64::from(c) / den) as f32);
-                    }
+                for (k, plane) in self.coarse.iter_mut().enumerate() {
+                    plane.extend(next.iter().map(|v| (f64::from(v[k]) / den) as f32));
                 }
             }
             std::mem::swap(&mut prev, &mut next);
