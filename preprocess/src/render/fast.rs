@@ -66,7 +66,9 @@ fn pack(r: u32, g: u32, b: u32) -> u32 {
 fn shr_round_even(num: u32, shift: u32) -> u32 {
     let (q, r, half) = (num >> shift, num & ((1 << shift) - 1), (1u32 << shift) >> 1);
     // Without branches (ties are data): up when past half, or at half and odd.
-    q + u32::from(shift > 0 && ((r > half) | ((r == half) & (q % 2 == 1))))
+    // A shift of 0 has no remainder (r == half == 0) and never rounds up.
+    let up = u32::from(r > half) | (u32::from(r == half) & q & 1);
+    q + (up & u32::from(shift > 0))
 }
 
 /// One frame prepared for rendering any number of its views: the box
