@@ -946,6 +946,64 @@ mod tests {
     /// A renderer reset onto frames of other sizes is the renderer `new`
     /// makes of each (odd sizes, single rows and columns, 1×1).
     #[test]
+    fn the_atlas_holds_the_box_pyramid() {
+        // Every level's texels are the reference's float box pyramid
+        // (odd edges replicated) in quarter grey levels, rounded (ties to
+        // even); each
+        // level's extra column and row replicate its last; the coarse
+        // planes are level 2 (or the last level) as means in [0, 1].
+        for (w, h) in [(161u32, 119u32), (160, 120), (1, 1), (2, 1), (1, 3), (3, 5), (37, 2), (7, 33)] {
+            let img = frame(w, h);
+            let r = ViewRenderer::new(w, h, &img);
+            let pyr = Pyramid::new(RgbF::from_rgb8(w, h, &img), LEVELS);
+            assert_eq!(r.levels, pyr.levels.len(), "{w}x{h}");
+            let hp2 = r.two_hp as usize;
+            let texel = |l: usize, x: usize, y: usize| {
+                let t = r.tex[(hp2 - (hp2 >> l) + y) * r.stride + x];
+                [t & LANE_MASK, (t >> LANE) & LANE_MASK, (t >> (2 * LANE)) & LANE_MASK]
+            };
+            for (l, level) in pyr.levels.iter().enumerate() {
+                let (lw, lh) = (level.width as usize, level.height as usize);
+                for y in 0..=lh {
+                    for x in 0..=lw {
+                        let (sx, sy) = (x.min(lw - 1), y.min(lh - 1));
+                        let got = texel(l, x, y);
+                        for (c, &g) in got.iter().enumerate() {
+                            let want = f64::from(level.data[(sy * lw + sx) * 3 + c]) * 255.0 * f64::from(TEXEL_SCALE);
+                            // The exact value is a multiple of 4^-l, far from a
+                            // tie or at one (to the reference's float error): ties
+                            // round to even.
+                            let (fl, frac) = (want.floor(), want - want.floor());
+                            let rounded = if (frac - 0.5).abs() < 1e-3 {
+                                if fl % 2.0 == 0.0 {
+                                    fl
+                                } else {
+                                    fl + 1.0
+                                }
+                            } else {
+                                want.round()
+                            };
+                            assert!(
+                                f64::from(g) == rounded,
+                                "{w}x{h} level {l} texel ({x}, {y}) channel {c}: {g} against {want}"
+                            );
+                        }
+                    }
+                }
+            }
+            let lc = 2.min(r.levels - 1);
+            let level = &pyr.levels[lc];
+            for (c, plane) in r.coarse.iter().enumerate() {
+                assert_eq!(plane.len(), (level.width * level.height) as usize, "{w}x{h}");
+                for (i, &v) in plane.iter().enumerate() {
+                    let want = level.data[i * 3 + c];
+                    assert!((v - want).abs() <= 1e-5, "{w}x{h} coarse {c}[{i}]: {v} against {want}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn reset_is_new() {
         let mut reused = ViewRenderer::new(3, 3, &[7u8; 27]);
         for (w, h) in [(161u32, 119u32), (1, 1), (2, 1), (1, 2), (3, 5), (37, 2), (7, 200), (162, 100)] {
