@@ -943,15 +943,12 @@ mod tests {
         let spread = out.iter().map(|&x| i32::from(x) - 128).map(i32::abs).max().unwrap();
         assert!(spread <= 2, "zoomed-out checkerboard not grey: {spread}");
     }
-    /// A renderer reset onto frames of other sizes is the renderer `new`
-    /// makes of each (odd sizes, single rows and columns, 1×1).
+    /// Every level's texels are the reference's float box pyramid (odd
+    /// edges replicated) in quarter grey levels, rounded with ties to even;
+    /// each level's extra column and row replicate its last; the coarse
+    /// planes are level 2 (or the last level) as means in [0, 1].
     #[test]
     fn the_atlas_holds_the_box_pyramid() {
-        // Every level's texels are the reference's float box pyramid
-        // (odd edges replicated) in quarter grey levels, rounded (ties to
-        // even); each
-        // level's extra column and row replicate its last; the coarse
-        // planes are level 2 (or the last level) as means in [0, 1].
         for (w, h) in [(161u32, 119u32), (160, 120), (1, 1), (2, 1), (1, 3), (3, 5), (37, 2), (7, 33)] {
             let img = frame(w, h);
             let r = ViewRenderer::new(w, h, &img);
@@ -970,19 +967,10 @@ mod tests {
                         let got = texel(l, x, y);
                         for (c, &g) in got.iter().enumerate() {
                             let want = f64::from(level.data[(sy * lw + sx) * 3 + c]) * 255.0 * f64::from(TEXEL_SCALE);
-                            // The exact value is a multiple of 4^-l, far from a
-                            // tie or at one (to the reference's float error): ties
-                            // round to even.
-                            let (fl, frac) = (want.floor(), want - want.floor());
-                            let rounded = if (frac - 0.5).abs() < 1e-3 {
-                                if fl % 2.0 == 0.0 {
-                                    fl
-                                } else {
-                                    fl + 1.0
-                                }
-                            } else {
-                                want.round()
-                            };
+                            // The exact value is a multiple of 4^-l (the reference's
+                            // float error is far below half of that step).
+                            let step = f64::from(1u32 << (2 * l));
+                            let rounded = ((want * step).round() / step).round_ties_even();
                             assert!(
                                 f64::from(g) == rounded,
                                 "{w}x{h} level {l} texel ({x}, {y}) channel {c}: {g} against {want}"
@@ -1003,6 +991,8 @@ mod tests {
         }
     }
 
+    /// A renderer reset onto frames of other sizes is the renderer `new`
+    /// makes of each (odd sizes, single rows and columns, 1×1).
     #[test]
     fn reset_is_new() {
         let mut reused = ViewRenderer::new(3, 3, &[7u8; 27]);
