@@ -943,6 +943,7 @@ mod tests {
         let spread = out.iter().map(|&x| i32::from(x) - 128).map(i32::abs).max().unwrap();
         assert!(spread <= 2, "zoomed-out checkerboard not grey: {spread}");
     }
+
     /// Every level's texels are the reference's float box pyramid (odd
     /// edges replicated) in quarter grey levels, rounded with ties to even;
     /// each level's extra column and row replicate its last; the coarse
@@ -961,15 +962,15 @@ mod tests {
             };
             for (l, level) in pyr.levels.iter().enumerate() {
                 let (lw, lh) = (level.width as usize, level.height as usize);
+                // The exact value is a multiple of 4^-l (the reference's
+                // float error is far below half of that step).
+                let step = f64::from(1u32 << (2 * l));
                 for y in 0..=lh {
                     for x in 0..=lw {
                         let (sx, sy) = (x.min(lw - 1), y.min(lh - 1));
                         let got = texel(l, x, y);
                         for (c, &g) in got.iter().enumerate() {
                             let want = f64::from(level.data[(sy * lw + sx) * 3 + c]) * 255.0 * f64::from(TEXEL_SCALE);
-                            // The exact value is a multiple of 4^-l (the reference's
-                            // float error is far below half of that step).
-                            let step = f64::from(1u32 << (2 * l));
                             let rounded = ((want * step).round() / step).round_ties_even();
                             assert!(
                                 f64::from(g) == rounded,
