@@ -38,7 +38,7 @@ def rate(root, fold, fresh, seed, pairs):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("dataset")
     ap.add_argument("--fold", type=int, default=0)
     ap.add_argument("--pairs", type=int, default=400, help="timed pairs per run")
