@@ -5,7 +5,7 @@ fold's test frames for `evaluate --desc`.
 
     # once, outside the repository (torch is never installed in CI)
     python -m venv /work/tv-venv && /work/tv-venv/bin/pip install torch pillow ./python
-    cargo run -p donkit-tools --bin donkit-demo            # the simulated cell's dataset
+    cargo run -p donkit-cell-tools --bin donkit-demo            # the simulated cell's dataset
     /work/tv-venv/bin/python examples/train_don.py out/demo/dataset --method synthetic --out out/don-synthetic
     cargo run --release -p donkit-dataset-tools --bin evaluate -- out/demo/dataset --desc out/don-synthetic/desc
 

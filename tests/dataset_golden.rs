@@ -17,7 +17,7 @@
 //! `folds.json` (`geometric_aug` per role), and added the four
 //! `geometric_aug/<scene>.npz`; every other byte is unchanged. Their
 //! geometric tables are empty at this size: the augmented rows' bytes are
-//! pinned by `preprocess/src/geoaug.rs`'s golden test. Then producer
+//! pinned by `views/src/geoaug.rs`'s golden test. Then producer
 //! revision 2 (matches placed with the local plane's depth) re-blessed the
 //! manifests and the one non-empty match table, `matches/inv-twist.npz`, of
 //! each dataset.

@@ -109,7 +109,7 @@ pub fn read_mcap(path: &Path) -> (Vec<ReadMessage>, BTreeMap<String, BTreeMap<St
 /// # Panics
 /// On a message missing, doubled or unexpected.
 #[must_use]
-pub fn check_exactly_once(published: &donkit_tools::cell::Published, path: &Path) -> usize {
+pub fn check_exactly_once(published: &donkit_cell_tools::cell::Published, path: &Path) -> usize {
     let (msgs, meta) = read_mcap(path);
     assert!(meta.contains_key("scene") && meta.contains_key("recorder"), "{}", path.display());
     let mut in_file: std::collections::HashMap<(String, u64, [u8; 32]), usize> = std::collections::HashMap::new();

@@ -25,8 +25,8 @@ use donkit_schemas::meta::SceneKind;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 use donkit_tests::{check_exactly_once, python, workspace_root};
-use donkit_tools::cell::{CellPublisher, PublishOptions};
-use donkit_tools::live_client::{Event, LiveClient};
+use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
+use donkit_cell_tools::live_client::{Event, LiveClient};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::Path;
@@ -107,7 +107,7 @@ const OURS: Topics = Topics {
     calibration: "/wrist_camera/color/camera_info",
 };
 
-/// realsense-ros under rmw_zenoh (`tools/src/ros2cell.rs`).
+/// realsense-ros under rmw_zenoh (`tools/cell/src/ros2cell.rs`).
 const REALSENSE: Topics = Topics {
     colour: "/camera/camera/color/image_raw",
     depth: "/camera/camera/aligned_depth_to_color/image_raw",
@@ -330,7 +330,7 @@ fn clients_over_the_limit_silent_flooding_or_stalled_are_refused_or_cut_off() {
         };
         let p = cell.publish_scene(&sim, opts).unwrap();
         let expected: u64 =
-            published.iter().map(|(p, _): &(donkit_tools::cell::Published, _)| p.messages.len() as u64).sum::<u64>()
+            published.iter().map(|(p, _): &(donkit_cell_tools::cell::Published, _)| p.messages.len() as u64).sum::<u64>()
                 + p.messages.len() as u64;
         wait_until("the recording", Duration::from_secs(30), || rec.status().total(|t| t.received) >= expected);
         rec.stop_scene().unwrap();

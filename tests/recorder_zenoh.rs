@@ -22,7 +22,7 @@ use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 use donkit_tests::{check_exactly_once, read_mcap, run_python};
-use donkit_tools::cell::{CellPublisher, PublishOptions, Published};
+use donkit_cell_tools::cell::{CellPublisher, PublishOptions, Published};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use zenoh::Wait;

@@ -178,9 +178,9 @@ fn augmented_pairs_agree_with_the_geometric_ones(
     g: &std::collections::BTreeMap<String, donkit_format::npy::Array>,
 ) {
     use donkit_format::tables::AugmentedGeometricTable;
-    use donkit_preprocess::aug::ViewGeometry;
-    use donkit_preprocess::geom;
-    use donkit_preprocess::render::ViewRenderer;
+    use donkit_views::aug::ViewGeometry;
+    use donkit_views::geom;
+    use donkit_views::render::ViewRenderer;
     let a = AugmentedGeometricTable::from_npz(&std::fs::read(out.join("geometric_aug/orbit.npz")).unwrap()).unwrap();
     let (count, gua, gub) = (g["count"].to_f64(), g["uv_a"].to_f64(), g["uv_b"].to_f64());
     assert_eq!((a.pairs(), a.correspondences), (30, 500));

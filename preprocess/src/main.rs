@@ -170,8 +170,8 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
     }
     if let Some(v) = &a.view_png {
         s.view_png = match v.as_str() {
-            "fast" => donkit_preprocess::render::ViewPng::Fast,
-            "stored" => donkit_preprocess::render::ViewPng::Stored,
+            "fast" => donkit_views::render::ViewPng::Fast,
+            "stored" => donkit_views::render::ViewPng::Stored,
             _ => anyhow::bail!("--view-png `{v}`: expected fast or stored"),
         };
     }
@@ -220,7 +220,7 @@ fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.cmd {
         Cmd::AugSample { width, height, n, seed, size, geometric } => {
-            let mut aug = donkit_preprocess::aug::AugSettings::default();
+            let mut aug = donkit_views::aug::AugSettings::default();
             if let Some(sz) = size {
                 let (h, w) = sz.split_once('x').with_context(|| format!("--size `{sz}`: expected HxW"))?;
                 aug.size = Some([h.parse()?, w.parse()?]);
@@ -230,8 +230,8 @@ fn run() -> anyhow::Result<ExitCode> {
                 let sampler = donkit_format::settings::GeometricAugSettings::default().sampler(&aug);
                 (0..n.div_ceil(2) as usize)
                     .flat_map(|pair| {
-                        let mut rng = donkit_preprocess::geoaug::pair_rng(seed, "aug-sample", pair, None);
-                        let p = donkit_preprocess::geoaug::augment_pair(
+                        let mut rng = donkit_views::geoaug::pair_rng(seed, "aug-sample", pair, None);
+                        let p = donkit_views::geoaug::augment_pair(
                             &mut rng,
                             &sampler,
                             [width, height],
@@ -247,8 +247,8 @@ fn run() -> anyhow::Result<ExitCode> {
             } else {
                 (0..n)
                     .map(|i| {
-                        let mut rng = donkit_preprocess::rng::PairRng::new(seed, "aug-sample", &[0u8; 32], i);
-                        case(donkit_preprocess::aug::sample_view(&mut rng, &aug, width, height))
+                        let mut rng = donkit_views::rng::PairRng::new(seed, "aug-sample", &[0u8; 32], i);
+                        case(donkit_views::aug::sample_view(&mut rng, &aug, width, height))
                     })
                     .collect()
             };

@@ -12,7 +12,7 @@
     reason = "pixel strides and point counts convert to f64 for the geometry"
 )]
 
-use crate::rng::PairRng;
+use donkit_views::rng::PairRng;
 use donkit_schemas::geom::{cross, dot, normalize, sub};
 
 pub use donkit_format::manifest::{Plane, Support, Wall};

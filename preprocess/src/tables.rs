@@ -21,7 +21,7 @@
 )]
 
 use crate::geometric::{b_from_a, fits_plane, project_visible, Depth, Tolerance, View, Visible};
-use crate::rng::PairRng;
+use donkit_views::rng::PairRng;
 use crate::support::{fit_support, Support, SupportSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::{dot, Pose};

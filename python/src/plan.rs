@@ -10,7 +10,7 @@
 use donkit_format::folds::FoldsDoc;
 use donkit_format::read::{Dataset, ReadError};
 use donkit_format::tables::GeometricTable;
-use donkit_preprocess::rng::PairRng;
+use donkit_views::rng::PairRng;
 use std::collections::BTreeMap;
 
 /// Which units.

@@ -14,9 +14,9 @@ use donkit_format::read::{Dataset, ReadError, Shard};
 use donkit_format::sample::aug_from_json;
 use donkit_format::settings::{AugSettings, ShardSettings};
 use donkit_format::tables::{AugmentedGeometricTable, GeometricTable};
-use donkit_preprocess::aug::{sample_pair, ViewGeometry, ViewParams};
-use donkit_preprocess::render::ViewRenderer;
-use donkit_preprocess::rng::PairRng;
+use donkit_views::aug::{sample_pair, ViewGeometry, ViewParams};
+use donkit_views::render::ViewRenderer;
+use donkit_views::rng::PairRng;
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
@@ -535,7 +535,7 @@ impl Stream {
         } else {
             let table = self.geometric_table(t)?;
             let n = table.correspondences;
-            let (uv_a, uv_b) = donkit_preprocess::geoaug::pair_rows(table, m);
+            let (uv_a, uv_b) = donkit_views::geoaug::pair_rows(table, m);
             let mut corr = vec![f32::NAN; n * 4];
             for (j, (a, b)) in uv_a.iter().zip(&uv_b).enumerate() {
                 corr[j * 4..j * 4 + 4].copy_from_slice(&[a[0], a[1], b[0], b[1]]);
@@ -543,8 +543,8 @@ impl Stream {
             if self.opts.augmented {
                 // Fresh views: deterministic in (seed, epoch, scene, pair).
                 let (sa, sb) = (self.cached_size(ia)?, self.cached_size(ib)?);
-                let mut rng = donkit_preprocess::geoaug::pair_rng(self.opts.seed, &scene, m, Some(self.opts.epoch));
-                let p = donkit_preprocess::geoaug::augment_pair(
+                let mut rng = donkit_views::geoaug::pair_rng(self.opts.seed, &scene, m, Some(self.opts.epoch));
+                let p = donkit_views::geoaug::augment_pair(
                     &mut rng,
                     &self.aug,
                     [sa.0, sa.1],

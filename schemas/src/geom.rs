@@ -8,6 +8,7 @@
 //! `child_frame_id = C` is the pose of `C` in `P`, i.e. `P_from_C`.
 //! Camera optical frames are x right, y down, z forward.
 
+#[cfg(feature = "messages")]
 use foxglove::messages::{FrameTransform, Quaternion, Vector3};
 use std::ops::Mul;
 
@@ -238,6 +239,7 @@ impl Pose {
         Self { rotation: self.rotation.slerp(o.rotation, t), translation: tr }
     }
 
+    #[cfg(feature = "messages")]
     /// The `parent_from_child` pose of a Foxglove transform (missing
     /// translation or rotation fields read as zero and identity).
     #[must_use]
@@ -247,6 +249,7 @@ impl Pose {
         Self { rotation: q, translation: tr }
     }
 
+    #[cfg(feature = "messages")]
     /// A Foxglove transform saying this pose is `parent_from_child`.
     #[must_use]
     pub fn to_frame_transform(&self, parent: &str, child: &str, stamp_ns: u64) -> FrameTransform {
@@ -356,6 +359,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg(feature = "messages")]
     fn frame_transform_is_parent_from_child() {
         let world_from_flange = Pose::new(Quat::from_axis_angle([0.0, 0.0, 1.0], 0.3), [0.5, 0.1, 0.8]);
         let msg = world_from_flange.to_frame_transform("world", "flange", 5);

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Golden data from torchvision itself, for the augmentation geometry and the
-colour jitter of `preprocess/src/aug.rs` and `preprocess/src/render.rs`
+colour jitter of `views/src/aug.rs` and `views/src/render.rs`
 (formulas: `shared/design/augmentations.md`).
 
 Run by hand, where torch and torchvision are installed; never in CI (they

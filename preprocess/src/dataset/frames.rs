@@ -1,6 +1,6 @@
 //! The frame table unit: `frames/<scene>.json`.
 
-use super::manifest::write_atomic;
+use super::output::write_atomic;
 use crate::error::PreprocessError;
 use crate::plan::{ScenePlan, UnitKind};
 use crate::scanned::ScannedScene;

@@ -1,87 +1,15 @@
 //! The end of a run: the wids index, folds.json and the manifest, written
-//! last and atomically; and what the previous manifest lets a run reuse.
+//! last and atomically from the draft and every unit's record.
 
-use super::partition::Draft;
+use super::draft::Draft;
+use super::output::write_atomic;
 use crate::error::PreprocessError;
-use crate::plan::ScenePlan;
-use crate::scanned::ScannedScene;
-use crate::scene::Scene;
-use crate::settings::{ShardSettings, DATASET_FORMAT_VERSION};
+use crate::settings::DATASET_FORMAT_VERSION;
 use donkit_format::index::{IndexEntry, ShardIndex};
-use donkit_format::layout::{self, shard_name};
-use donkit_format::manifest::{Manifest, OutputFile, SceneEntry, UnitRecord, FORMAT};
-use donkit_schemas::meta::SceneKind;
+use donkit_format::layout;
+use donkit_format::manifest::{Manifest, OutputFile, UnitRecord, FORMAT};
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
-
-/// Write `bytes` to `dir/rel` via a temporary name; returns the manifest entry.
-pub fn write_atomic(dir: &Path, rel: &str, bytes: &[u8]) -> Result<OutputFile, PreprocessError> {
-    use std::io::Write as _;
-    super::output::write_output_with(dir, rel, |w| w.write_all(bytes))
-}
-
-/// Fingerprint of a scene's outputs: format, settings, pairs per frame, inputs.
-/// The revision of what the producer writes for given inputs and settings,
-/// within one format version: bumped when the same inputs would give other
-/// bytes (so that a re-run rebuilds instead of reusing the old outputs).
-/// 1: the tables' back-facing test (2026-12-17). 2: matches placed with the
-/// local plane fit's depth (2026-12-18).
-pub const PRODUCER_REVISION: u32 = 2;
-
-fn fingerprint(scene: &Scene, s: &ShardSettings, p: u32) -> String {
-    let mut h = blake3::Hasher::new();
-    h.update(format!("donkit-dataset v{DATASET_FORMAT_VERSION}").as_bytes());
-    if PRODUCER_REVISION > 0 {
-        h.update(format!(" r{PRODUCER_REVISION}").as_bytes());
-    }
-    h.update(&donkit_format::json::to_vec(s));
-    h.update(&p.to_le_bytes());
-    for f in &scene.files {
-        h.update(f.rel.as_bytes());
-        h.update(f.blake3.as_bytes());
-    }
-    h.finalize().to_hex().to_string()
-}
-
-/// Do the files still have the sizes and hashes the manifest lists?
-pub fn verify_outputs(out: &Path, files: &[OutputFile]) -> bool {
-    files.iter().all(|f| {
-        let p = out.join(&f.path);
-        std::fs::metadata(&p).is_ok_and(|m| m.len() == f.size)
-            && donkit_format::read::hash_file(&p).is_ok_and(|(_, h)| h == f.blake3)
-    })
-}
-
-/// The previous run's manifest, if there is one of this format version
-/// (anything else is not reused).
-pub fn read_manifest(out: &Path) -> Option<Manifest> {
-    let b = std::fs::read(out.join(layout::MANIFEST)).ok()?;
-    Manifest::from_json(&b).ok()
-}
-
-/// The scene entry before its units ran.
-pub fn scene_header(sc: &ScannedScene, plan: &ScenePlan, s: &ShardSettings, p: u32) -> SceneEntry {
-    let scene = &sc.scene;
-    SceneEntry {
-        id: scene.id.to_string(),
-        kind: scene.kind,
-        role: scene.record.role,
-        files: scene.files.iter().map(|f| f.rel.clone()).collect(),
-        fingerprint: fingerprint(scene, s, p),
-        frames: sc.scan.frames.len() as u64,
-        duplicates: sc.scan.duplicates,
-        pairs: 0,
-        shortfalls: 0,
-        no_pose: sc.no_pose.clone(),
-        no_depth: if scene.kind == SceneKind::Sequence { sc.scan.unpaired } else { 0 },
-        table_frames: plan.geo.len() as u64,
-        left_out: plan.left_out.clone(),
-        shards: (0..plan.shards.len()).map(|n| shard_name(scene.id.as_str(), n)).collect(),
-        outputs: Vec::new(),
-        units: Vec::new(),
-        reused: false,
-    }
-}
 
 /// Index, folds and manifest from the draft and every unit's record.
 pub fn finalize(
@@ -191,26 +119,3 @@ pub fn finalize(
     Ok(manifest)
 }
 
-/// Per scene: were all its units reused?
-pub fn reused_scenes(draft: &Draft, done: &[(usize, UnitRecord)], fresh: &HashSet<(usize, String)>) -> Vec<bool> {
-    (0..draft.scenes.len())
-        .map(|si| done.iter().filter(|(s, _)| *s == si).all(|(s, r)| !fresh.contains(&(*s, r.unit.clone()))))
-        .collect()
-}
-
-/// Units that were written by this run (not reused).
-pub fn fresh_units(
-    previous: Option<&Manifest>,
-    draft: &Draft,
-    done: &[(usize, UnitRecord)],
-) -> HashSet<(usize, String)> {
-    done.iter()
-        .filter(|(si, r)| {
-            let header = &draft.scenes[*si];
-            !previous
-                .and_then(|m| m.scenes.iter().find(|e| e.id == header.id && e.fingerprint == header.fingerprint))
-                .is_some_and(|e| e.units.iter().any(|x| x == r))
-        })
-        .map(|(si, r)| (*si, r.unit.clone()))
-        .collect()
-}

@@ -147,6 +147,12 @@ pub fn write_output_with(
     w.finish()
 }
 
+/// Write `bytes` to `dir/rel` via a temporary name; returns the manifest entry.
+pub fn write_atomic(dir: &Path, rel: &str, bytes: &[u8]) -> Result<OutputFile, PreprocessError> {
+    use std::io::Write as _;
+    write_output_with(dir, rel, |w| w.write_all(bytes))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,17 +1,15 @@
 //! Partitions of a run for batch schedulers (`--partition I/N`): the
 //! draft every partition shares, what each leaves behind, and `merge`.
 
-use super::manifest::{finalize, fresh_units, read_manifest, reused_scenes, scene_header, write_atomic};
+use super::draft::Draft;
+use super::manifest::finalize;
+use super::output::write_atomic;
+use super::reuse::{fresh_units, read_manifest, reused_scenes};
+use super::run::{prepare, RunOptions};
+use super::schedule::execute;
 use crate::error::PreprocessError;
-use crate::plan::Plan;
-use crate::scan::ScanResult;
-use crate::scanned::ScannedScene;
-use crate::scene::Warning;
-use crate::settings::ShardSettings;
-use donkit_format::folds::FoldsDoc;
-use donkit_format::manifest::{InputEntry, Manifest, SceneEntry, UnitRecord};
+use donkit_format::manifest::{Manifest, UnitRecord};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// A `--partition` argument that is not `I/N` with `0 <= I < N`.
@@ -54,29 +52,6 @@ pub fn partition_file(p: Partition) -> String {
     format!("partitions/part-{:04}-of-{:04}.json", p.index, p.count)
 }
 
-/// Everything of a run except the units' results: the same on every partition.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Draft {
-    /// The settings.
-    pub settings: ShardSettings,
-    /// Pairs per frame.
-    pub pairs_per_frame: u32,
-    /// Inputs.
-    pub inputs: Vec<InputEntry>,
-    /// Scene entries without their units' results.
-    pub scenes: Vec<SceneEntry>,
-    /// Unit names per scene, in order.
-    pub units: Vec<Vec<String>>,
-    /// Samples per shard, per scene.
-    pub nsamples: Vec<Vec<usize>>,
-    /// Frame hashes in more than one scene.
-    pub cross_scene_duplicates: BTreeMap<String, Vec<String>>,
-    /// Warnings.
-    pub warnings: Vec<Warning>,
-    /// folds.json, with `--folds`.
-    pub folds: Option<FoldsDoc>,
-}
-
 /// What a partition wrote (`partitions/part-IIII-of-NNNN.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct PartitionDoc {
@@ -100,41 +75,15 @@ pub struct PartitionReport {
     pub frames: u64,
 }
 
-/// The draft of a run from its scan and plan.
-pub fn make_draft(scanned: &[ScannedScene], plan: &Plan, s: &ShardSettings, p: u32, warnings: Vec<Warning>) -> Draft {
-    let scan_refs: Vec<(String, &ScanResult)> = scanned.iter().map(|x| (x.scene.id.to_string(), &x.scan)).collect();
-    Draft {
-        settings: s.clone(),
-        pairs_per_frame: p,
-        inputs: scanned
-            .iter()
-            .flat_map(|x| {
-                x.scene.files.iter().map(|f| InputEntry {
-                    file: f.rel.clone(),
-                    size: f.size,
-                    blake3: f.blake3.clone(),
-                    scene: x.scene.id.to_string(),
-                })
-            })
-            .collect(),
-        scenes: scanned.iter().zip(&plan.scenes).map(|(sc, sp)| scene_header(sc, sp, s, p)).collect(),
-        units: plan.scenes.iter().map(|sp| sp.units.iter().map(|u| u.name()).collect()).collect(),
-        nsamples: plan.scenes.iter().map(|sp| sp.shards.iter().map(Vec::len).collect()).collect(),
-        cross_scene_duplicates: crate::scan::cross_scene_duplicates(&scan_refs),
-        warnings,
-        folds: s.folds.and_then(|k| crate::plan::folds_doc(plan, scanned, k, s)),
-    }
-}
-
 /// Run partition `part` of `preprocess shard`: the units it owns, into the
 /// shared output directory, plus `partitions/part-IIII-of-NNNN.json` for
 /// `merge`. No index, folds or manifest: `merge` writes those.
-pub fn run_partition(opts: &super::RunOptions, part: Partition) -> Result<PartitionReport, PreprocessError> {
-    let (scanned, plan, draft) = super::prepare(opts)?;
+pub fn run_partition(opts: &RunOptions, part: Partition) -> Result<PartitionReport, PreprocessError> {
+    let (scanned, plan, draft) = prepare(opts)?;
     let out = &opts.output;
     let previous = read_manifest(out);
     let owned = |i: usize| i % part.count as usize == part.index as usize;
-    let (done, reused) = super::schedule::execute(
+    let (done, reused) = execute(
         out,
         &scanned,
         &plan,

@@ -2,8 +2,8 @@
 //! pairs (`corr.npy`, `vfo.npy`, `aug.json`) and, with `--render-views`,
 //! the rendered views.
 
-use crate::aug::{sample_pair, Pair};
-use crate::rng::PairRng;
+use donkit_views::aug::{sample_pair, Pair};
+use donkit_views::rng::PairRng;
 use crate::scan::{Calib, ColorStore, FrameRec};
 use crate::settings::ShardSettings;
 use bytes::Bytes;
@@ -41,7 +41,7 @@ pub enum SampleError {
 thread_local! {
     /// The renderer of this thread's previous frame, kept for the next one
     /// (one atlas per worker thread: bounded by the thread count).
-    static SPARE_RENDERER: std::cell::Cell<Option<crate::render::ViewRenderer>> = const { std::cell::Cell::new(None) };
+    static SPARE_RENDERER: std::cell::Cell<Option<donkit_views::render::ViewRenderer>> = const { std::cell::Cell::new(None) };
 }
 
 fn bad(what: &'static str) -> impl Fn(String) -> SampleError {
@@ -107,7 +107,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
             let v = RawImageView::new(&img).map_err(|e| bad("colour")(e.to_string()))?;
             // Packed rgb8 is encoded in place; the pixels are kept only to render views.
             let rgb = v.rgb8();
-            let png = crate::render::encode_view_png(v.width, v.height, &rgb);
+            let png = donkit_views::render::encode_view_png(v.width, v.height, &rgb);
             (member::RGB_PNG, png.into(), s.render_views.then(|| rgb.into_owned()))
         }
         ColorStore::Compressed(fmt) => {
@@ -183,7 +183,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     // reused, so no page faults), or a new one.
     let renderer = if s.render_views {
         pixels.as_ref().map(|px| {
-            crate::render::ViewRenderer::reuse(SPARE_RENDERER.with(std::cell::Cell::take), rec.width, rec.height, px)
+            donkit_views::render::ViewRenderer::reuse(SPARE_RENDERER.with(std::cell::Cell::take), rec.width, rec.height, px)
         })
     } else {
         None
@@ -208,7 +208,7 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
                 // One warp of the composed matrix; the jitter (in float, with the
                 // original's contrast mean) on each warped sample: docs/DATASET_FORMAT.md.
                 r.render_into(&v.jitter, g, &mut view_buf);
-                let png = crate::render::encode_view_png_with(g.output[0], g.output[1], &view_buf, s.view_png);
+                let png = donkit_views::render::encode_view_png_with(g.output[0], g.output[1], &view_buf, s.view_png);
                 rendered.push(Member::whole(member_name(&key, &view_member(i as usize, second)), png));
             }
         }

@@ -2,8 +2,8 @@
 //! results in unit order whatever the scheduling.
 
 use super::frames::write_frames;
-use super::manifest::verify_outputs;
-use super::partition::Draft;
+use super::reuse::verify_outputs;
+use super::draft::Draft;
 use super::shard::write_shard;
 use super::tables::write_tables;
 use crate::error::PreprocessError;

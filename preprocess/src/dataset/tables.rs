@@ -45,7 +45,7 @@ pub fn write_tables(
                 .collect();
             let size = |f: i32| sizes.get(&f).copied().expect("a table frame is a plan frame");
             let sampler = t.augment.sampler(&s.aug);
-            let (a, counts) = crate::geoaug::augment_table(s.seed, id, &g.table, &size, &sampler, s.view_tries);
+            let (a, counts) = donkit_views::geoaug::augment_table(s.seed, id, &g.table, &size, &sampler, s.view_tries);
             outputs.push(write_output_with(out, &geometric_aug_table(id), |w| a.write_npz(w).map(drop))?);
             geometric_aug = Some(counts);
         }

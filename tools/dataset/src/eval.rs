@@ -586,7 +586,7 @@ struct Bar {
 impl Bar {
     fn new(enabled: bool, len: u64, what: &'static str) -> Self {
         Self {
-            pb: donkit_preprocess::progress::progress(enabled, len, what),
+            pb: if enabled { indicatif::ProgressBar::new(len) } else { indicatif::ProgressBar::hidden() },
             start: std::time::Instant::now(),
             estimated: std::cell::Cell::new(!enabled),
             what,
@@ -638,7 +638,7 @@ fn predictions(opts: &EvalOptions, unit: &Unit, t: &MatchTable, bar: &Bar) -> Re
             let frames = FrameTable::read(&opts.dataset, &unit.scene)?;
             let mut sizes = BTreeMap::new();
             let k = t.keypoints;
-            let base = seed ^ donkit_sim::rng::fnv1a(unit.scene.as_bytes());
+            let base = seed ^ donkit_schemas::fnv1a(unit.scene.as_bytes());
             let mut pred = vec![0.0f32; t.pairs() * k * 2];
             for m in 0..t.pairs() {
                 let fb = t.frame_b[m];

@@ -7,7 +7,7 @@
 //! the writing of scenes as MCAP files in the recording conventions.
 //!
 //! It does not depend on zenoh: publishing the cell over Zenoh lives in
-//! `donkit-tools`, which drives the same [`cell::SimScene::messages`] stream.
+//! `donkit-cell-tools`, which drives the same [`cell::SimScene::messages`] stream.
 //!
 //! ```
 //! use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
@@ -28,5 +28,4 @@ pub mod motion;
 pub mod render;
 pub mod rng;
 pub mod scene;
-pub mod sheet;
 pub mod texture;

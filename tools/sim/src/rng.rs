@@ -9,6 +9,7 @@
     reason = "the generator maps integers to floats in [0, 1)"
 )]
 
+use donkit_schemas::fnv1a;
 use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};
 
@@ -44,15 +45,4 @@ impl SimRng {
     pub fn next_u64(&mut self) -> u64 {
         self.0.next_u64()
     }
-}
-
-/// 64-bit FNV-1a.
-#[must_use]
-pub fn fnv1a(bytes: &[u8]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for &b in bytes {
-        h ^= u64::from(b);
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    h
 }

@@ -11,9 +11,8 @@
     reason = "drawing converts coordinates to pixel positions within the canvas"
 )]
 
-pub use donkit_sim::sheet::Rgb8;
+pub use donkit_views::sheet::Rgb8;
 
-use super::Shown;
 
 /// A picture being drawn on.
 pub type Canvas = Rgb8;
@@ -98,11 +97,11 @@ pub fn row(tiles: &[&Shown], th: u32, gap: u32, lines: &[(usize, [f64; 2], [f64;
         tile_point(p, t.width, t.height, widths[k], th, offsets[k])
     };
     for &(i, a, b) in lines {
-        line(&mut c, place(linked[0], a), place(linked[1], b), super::point_color(i));
+        line(&mut c, place(linked[0], a), place(linked[1], b), point_color(i));
     }
     for (k, t) in tiles.iter().enumerate() {
         for &(i, p) in &t.points {
-            dot(&mut c, place(k, p), super::point_color(i));
+            dot(&mut c, place(k, p), point_color(i));
         }
     }
     c
@@ -133,6 +132,38 @@ pub fn side_by_side(a: &Rgb8, b: &Rgb8) -> Rgb8 {
     c
 }
 
+/// The colour of correspondence `i` (the same in every picture and topic):
+/// hues spaced by the golden ratio, full saturation.
+#[must_use]
+pub fn point_color(i: usize) -> [u8; 3] {
+    let h = (i as f64 * 0.618_033_988_749_895).fract() * 6.0;
+    let x = 1.0 - (h % 2.0 - 1.0).abs();
+    let (r, g, b) = match h as u32 {
+        0 => (1.0, x, 0.0),
+        1 => (x, 1.0, 0.0),
+        2 => (0.0, 1.0, x),
+        3 => (0.0, x, 1.0),
+        4 => (x, 0.0, 1.0),
+        _ => (1.0, 0.0, x),
+    };
+    let c = |v: f64| (55.0 + 200.0 * v).round() as u8;
+    [c(r), c(g), c(b)]
+}
+
+/// One image with its points (idx convention) for drawing and annotating.
+#[derive(Debug, Clone)]
+pub struct Shown {
+    /// Picture.
+    pub image: Rgb8,
+    /// Encoded bytes for the MCAP (`png` or `jpeg`).
+    pub encoded: Vec<u8>,
+    /// `png` or `jpeg`.
+    pub format: &'static str,
+    /// Points, idx, with the index of their colour.
+    pub points: Vec<(usize, [f64; 2])>,
+}
+
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -151,10 +182,10 @@ mod tests {
         };
         // The dot of A at idx (10, 5) scaled ×2 sits at (4 + 21, 11) in pixel-corner coordinates.
         assert_eq!(tile_point([10.0, 5.0], 40, 30, 80, 60, 4), [25.0, 11.0]);
-        assert_eq!(at(&r, [25.0, 11.0]), super::super::point_color(0));
+        assert_eq!(at(&r, [25.0, 11.0]), super::point_color(0));
         // Half-way along the line, away from both dots, the line has the point's colour.
         let mid = [f64::midpoint(25.0, 149.0), f64::midpoint(11.0, 41.0)];
-        let ok = (-1..=1).any(|d| at(&r, [mid[0], mid[1] + f64::from(d)]) == super::super::point_color(0));
+        let ok = (-1..=1).any(|d| at(&r, [mid[0], mid[1] + f64::from(d)]) == super::point_color(0));
         assert!(ok, "line pixel near {mid:?}");
         let s = stack(&[r.clone(), r], 4);
         assert_eq!((s.width, s.height), (172, 4 + 60 + 4 + 60 + 4));

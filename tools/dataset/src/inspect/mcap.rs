@@ -9,7 +9,9 @@
 //! (`foxglove.ImageAnnotations`), stamped with the step's time, plus
 //! `/inspect/info` (JSON) describing the step.
 
-use super::{point_color, InspectError, InspectOptions, Shown, StepPictures};
+use super::draw::{point_color, Shown};
+use super::options::{InspectError, InspectOptions};
+use super::steps::StepPictures;
 use donkit_format::manifest::{Manifest, SceneEntry};
 use donkit_schemas::msg::{self, CompressedImage, ImageAnnotations, MessageKind, MCAP_JSON, MCAP_PROTOBUF};
 use foxglove::messages::{points_annotation, Color, KeyValuePair, Point2, PointsAnnotation};
@@ -117,7 +119,7 @@ pub(super) fn write(
         .compression(Some(::mcap::Compression::Zstd))
         .chunk_size(Some(4 << 20))
         .profile("")
-        .library(concat!("donkit-tools inspect ", env!("CARGO_PKG_VERSION")))
+        .library(concat!("donkit-cell-tools inspect ", env!("CARGO_PKG_VERSION")))
         .create(BufWriter::new(file))
         .map_err(mc)?;
     let mut w = Writer { w, schemas: HashMap::new(), channels: HashMap::new(), messages: 0 };

@@ -1,7 +1,7 @@
 //! `folds.json`: every fold scene tested once, roles disjoint, the files
 //! of each role exactly those of its scenes.
 
-use super::{Checked, Problems};
+use super::problems::{Checked, Problems};
 use donkit_format::folds::{FoldsDoc, RoleFiles};
 use donkit_format::manifest::{Manifest, SceneEntry};
 use donkit_schemas::meta::SceneRole;

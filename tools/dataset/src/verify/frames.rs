@@ -1,7 +1,7 @@
 //! The frame tables (`frames/<scene>.json`) and the wids index
 //! (`shards/index.json`).
 
-use super::Problems;
+use super::problems::Problems;
 use donkit_format::frames::FramesTable;
 use donkit_format::index::{ShardIndex, WIDS_KIND};
 use donkit_format::layout::{sample_key, shard_name, SHARD_INDEX};

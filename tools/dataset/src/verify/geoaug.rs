@@ -9,9 +9,9 @@
     reason = "row indices are checked to be non-negative and within N before they index"
 )]
 
-use super::{Problem, Problems};
+use super::problems::{Problem, Problems};
 use donkit_format::tables::{AugmentedGeometricTable, GeometricTable};
-use donkit_preprocess::aug::ViewGeometry;
+use donkit_views::aug::ViewGeometry;
 use std::collections::BTreeMap;
 
 /// How far a stored view coordinate may be from `vfo` applied to its
@@ -135,7 +135,7 @@ mod tests {
         }
         let g = GeometricTable { correspondences: n, frame_a: vec![0], frame_b: vec![1], uv_a, uv_b, count: vec![50] };
         let s = GeometricAugSettings::default().sampler(&AugSettings::default());
-        let (a, _) = donkit_preprocess::geoaug::augment_table(4, "s", &g, &|_| [64, 48], &s, 3);
+        let (a, _) = donkit_views::geoaug::augment_table(4, "s", &g, &|_| [64, 48], &s, 3);
         (g, a)
     }
 

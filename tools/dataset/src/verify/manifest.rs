@@ -1,7 +1,7 @@
 //! The manifest's own consistency: counts that add up, scenes and their
 //! outputs, seed and format.
 
-use super::Problems;
+use super::problems::Problems;
 use donkit_format::layout::shard_name;
 use donkit_format::manifest::{Manifest, SceneEntry};
 use std::collections::BTreeSet;

@@ -22,11 +22,15 @@
 pub mod folds;
 pub mod frames;
 pub mod geoaug;
+pub mod hashing;
 pub mod manifest;
+pub mod problems;
 pub mod sample;
 pub mod shard;
 pub mod tables;
 
+pub use hashing::{compare_hash, HashingReader};
+pub use problems::{Checked, Problem, Problems, Report};
 pub use tables::{check_table, TableKind};
 
 use donkit_format::layout;
@@ -36,116 +40,10 @@ use donkit_schemas::meta::SceneKind;
 use frames::FrameRow;
 use rayon::prelude::*;
 use sample::{SampleRules, ShardOutcome};
-use serde::Serialize;
 use shard::check_shard;
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
-
-/// Tolerance of coordinates against their image bounds, px (float32 rounding).
-const RANGE_TOL_PX: f64 = 1e-3;
-/// Tolerance of `vfo · (u, v)` against the stored view coordinates, px.
-const MAP_TOL_PX: f64 = 0.05;
-
-/// One thing wrong with a dataset.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct Problem {
-    /// The file, relative to the dataset (`manifest.json`, `shards/x-000000.tar`).
-    pub file: String,
-    /// What inside the file: a tar member, an array, a field, a fold (may be empty).
-    pub item: String,
-    /// What is wrong.
-    pub what: String,
-}
-
-impl std::fmt::Display for Problem {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if self.item.is_empty() {
-            write!(f, "{}: {}", self.file, self.what)
-        } else {
-            write!(f, "{}: {}: {}", self.file, self.item, self.what)
-        }
-    }
-}
-
-/// What was looked at.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
-pub struct Checked {
-    /// Files hashed.
-    pub files: u64,
-    /// Bytes hashed.
-    pub bytes: u64,
-    /// Scenes in the manifest.
-    pub scenes: u64,
-    /// Shards read.
-    pub shards: u64,
-    /// Samples read.
-    pub samples: u64,
-    /// Pairs (`aug.json` entries) checked.
-    pub pairs: u64,
-    /// Valid correspondence rows checked.
-    pub correspondences: u64,
-    /// Match and geometric tables checked.
-    pub tables: u64,
-    /// Folds checked.
-    pub folds: u64,
-    /// Checks skipped and why (e.g. no folds.json because the dataset has no folds).
-    pub skipped: Vec<String>,
-}
-
-/// The outcome of [`verify`].
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct Report {
-    /// The dataset directory.
-    pub dataset: String,
-    /// Everything wrong, in a fixed order (manifest, files, shards, tables, folds).
-    pub problems: Vec<Problem>,
-    /// What was checked.
-    pub checked: Checked,
-}
-
-impl Report {
-    /// True when nothing is wrong.
-    #[must_use]
-    pub fn is_clean(&self) -> bool {
-        self.problems.is_empty()
-    }
-
-    /// Process exit status: 0 when clean, 1 when anything is wrong.
-    #[must_use]
-    pub fn exit_status(&self) -> u8 {
-        u8::from(!self.is_clean())
-    }
-
-    /// The problems about one file.
-    #[must_use]
-    pub fn problems_of(&self, file: &str) -> Vec<&Problem> {
-        self.problems.iter().filter(|p| p.file == file).collect()
-    }
-
-    /// A human-readable summary line.
-    #[must_use]
-    #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
-    pub fn summary(&self) -> String {
-        let c = &self.checked;
-        format!(
-            "{}: {} problem(s); checked {} files ({:.1} MB), {} scenes, {} shards, {} samples, {} pairs, \
-             {} correspondences, {} tables, {} folds",
-            self.dataset,
-            self.problems.len(),
-            c.files,
-            c.bytes as f64 / 1e6,
-            c.scenes,
-            c.shards,
-            c.samples,
-            c.pairs,
-            c.correspondences,
-            c.tables,
-            c.folds
-        )
-    }
-}
 
 /// Verification could not start.
 #[derive(Debug, Error)]
@@ -164,48 +62,6 @@ pub enum VerifyError {
         /// The error.
         source: std::io::Error,
     },
-}
-
-/// A reader that hashes (blake3) and counts what passes through.
-pub struct HashingReader<R: Read> {
-    inner: R,
-    hasher: blake3::Hasher,
-    bytes: u64,
-}
-
-impl<R: Read> HashingReader<R> {
-    /// Wrap `inner`.
-    pub fn new(inner: R) -> Self {
-        Self { inner, hasher: blake3::Hasher::new(), bytes: 0 }
-    }
-
-    /// Read the rest, then return (bytes, blake3 hex) of everything read.
-    pub fn finish(mut self) -> std::io::Result<(u64, String)> {
-        std::io::copy(&mut self, &mut std::io::sink())?;
-        Ok((self.bytes, self.hasher.finalize().to_hex().to_string()))
-    }
-}
-
-impl<R: Read> Read for HashingReader<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.hasher.update(&buf[..n]);
-        self.bytes += n as u64;
-        Ok(n)
-    }
-}
-
-// ---------------------------------------------------------------------------
-// Problem collection.
-
-/// Problems found so far.
-pub struct Problems(pub Vec<Problem>);
-
-impl Problems {
-    /// Note a problem.
-    pub fn add(&mut self, file: &str, item: impl Into<String>, what: impl Into<String>) {
-        self.0.push(Problem { file: file.to_owned(), item: item.into(), what: what.into() });
-    }
 }
 
 fn walk(dir: &Path, rel: &str, out: &mut Vec<String>) -> Result<(), VerifyError> {
@@ -245,16 +101,6 @@ fn check_whole_file(root: &Path, o: &OutputFile, pr: &mut Problems, c: &mut Chec
             pr.add(&o.path, "", format!("cannot read: {e}"));
             None
         }
-    }
-}
-
-/// Compare a file's size and hash with its manifest entry.
-pub fn compare_hash(rel: &str, size: u64, hash: &str, o: &OutputFile, pr: &mut Problems) {
-    if size != o.size {
-        pr.add(rel, "", format!("size {size} bytes, the manifest says {}", o.size));
-    }
-    if hash != o.blake3 {
-        pr.add(rel, "", format!("blake3 {hash} does not match the manifest's {}", o.blake3));
     }
 }
 

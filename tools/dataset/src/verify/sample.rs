@@ -2,12 +2,16 @@
 //! (`aug.json`, `vfo.npy`, `corr.npy`) and rendered views.
 
 use super::frames::FrameRow;
-use super::{Problem, Problems, MAP_TOL_PX, RANGE_TOL_PX};
+use super::problems::{Problem, Problems};
+use super::tables::RANGE_TOL_PX;
+
+/// Tolerance of `vfo · (u, v)` against the stored view coordinates, px.
+const MAP_TOL_PX: f64 = 0.05;
 use donkit_format::layout::{key_index, member, view_member};
 use donkit_format::npy::{parse_npy, Array, Dtype};
 use donkit_format::params::PairParams;
 use donkit_format::sample::SampleMeta;
-use donkit_preprocess::aug::{ViewGeometry, ViewParams};
+use donkit_views::aug::{ViewGeometry, ViewParams};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Settings every sample is checked against.

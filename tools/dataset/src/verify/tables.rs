@@ -1,6 +1,9 @@
 //! The match and geometric tables: dtypes, shapes, ranges, counts.
 
-use super::{Problem, Problems, RANGE_TOL_PX};
+use super::problems::{Problem, Problems};
+
+/// Tolerance of coordinates against their image bounds, px (float32 rounding).
+pub(super) const RANGE_TOL_PX: f64 = 1e-3;
 use donkit_format::npy::{parse_npz, Array, Dtype};
 use std::collections::BTreeMap;
 

@@ -17,7 +17,7 @@
 
 use anyhow::{bail, Context};
 use clap::Parser;
-use donkit_preprocess::render::encode_view_png;
+use donkit_views::render::encode_view_png;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
@@ -118,7 +118,7 @@ fn run() -> anyhow::Result<ExitCode> {
     }
     let n = frames.len() as f64;
     println!(
-        "| fast, `donkit_preprocess::png` (**the pipeline's**) | sub | {:.2} | {:.0} | {:.3} |",
+        "| fast, `donkit_views::png` (**the pipeline's**) | sub | {:.2} | {:.0} | {:.3} |",
         seconds / n * 1e3,
         bytes as f64 / n,
         bytes as f64 / raw as f64

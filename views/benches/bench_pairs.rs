@@ -20,11 +20,11 @@
 
 use anyhow::Context;
 use clap::Parser;
-use donkit_preprocess::aug::{sample_pair, AugSettings, Pair};
-use donkit_preprocess::render::{
+use donkit_views::aug::{sample_pair, AugSettings, Pair};
+use donkit_views::render::{
     encode_view_png, encode_view_png_with, render_view_reference, Kernel, ViewPng, ViewRenderer,
 };
-use donkit_preprocess::rng::PairRng;
+use donkit_views::rng::PairRng;
 use rayon::prelude::*;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -183,12 +183,12 @@ fn stages(img: &(u32, u32, Vec<u8>), n: usize, per_frame: usize) -> Vec<(String,
             png_bytes += encode_view_png(g.output[0], g.output[1], img).len();
         }
     });
-    // The same bytes by the `png` crate (the encoder before `donkit_preprocess::png`), for the ratio.
+    // The same bytes by the `png` crate (the encoder before `donkit_views::png`), for the ratio.
     let mut crate_bytes = 0;
     let t_crate = time(&mut || {
         for (img, (_, g)) in out.iter().zip(&views) {
             let mut png = Vec::new();
-            donkit_preprocess::png::encode_with_png_crate(g.output[0], g.output[1], img, &mut png);
+            donkit_views::png::encode_with_png_crate(g.output[0], g.output[1], img, &mut png);
             crate_bytes += png.len();
         }
     });

@@ -4,7 +4,7 @@
 use anyhow::Context;
 use donkit_sim::cell::{default_scenes, CellSettings, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
-use donkit_sim::sheet::{contact_sheet, Rgb8};
+use donkit_views::sheet::{contact_sheet, Rgb8};
 use std::path::Path;
 
 /// The default scene list: `sequences` orbit scenes, one stills scene with

@@ -4,7 +4,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use donkit_sim::cell::CellSettings;
 use donkit_sim::mcap_out::McapOptions;
-use donkit_tools::simcli;
+use donkit_cell_tools::simcli;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -128,10 +128,10 @@ fn run() -> anyhow::Result<ExitCode> {
             let spec = SessionSpec { mode: Some("peer".into()), listen, connect, no_multicast: zenoh_config.is_none() };
             let config = spec.build(zenoh_config.as_deref())?;
             let mut cell = match ros2 {
-                Some(style) => donkit_tools::cell::CellPublisher::open_ros2(config, &prefix, style.into())?,
-                None => donkit_tools::cell::CellPublisher::open(config, &prefix)?,
+                Some(style) => donkit_cell_tools::cell::CellPublisher::open_ros2(config, &prefix, style.into())?,
+                None => donkit_cell_tools::cell::CellPublisher::open(config, &prefix)?,
             };
-            let opts = donkit_tools::cell::PublishOptions { speed, live_clock, ..Default::default() };
+            let opts = donkit_cell_tools::cell::PublishOptions { speed, live_clock, ..Default::default() };
             let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
             let settings = settings(&scenes);
             for spec in &specs {

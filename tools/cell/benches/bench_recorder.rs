@@ -1,5 +1,5 @@
 //! `bench_recorder` (`cargo build --release -p donkit-recorder && cargo bench
-//! -p donkit-tools --bench bench_recorder -- ARGS`): sustained throughput of the recorder binary at
+//! -p donkit-cell-tools --bench bench_recorder -- ARGS`): sustained throughput of the recorder binary at
 //! increasing offered load (simulated RGB-D cameras at 30 Hz over Zenoh on
 //! loopback), with drops, queue peak and peak RSS, next to `dd` writing the
 //! same bytes with the same sync cadence in the same run.
@@ -25,7 +25,7 @@ use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
-use donkit_tools::live_client::{Event, LiveClient};
+use donkit_cell_tools::live_client::{Event, LiveClient};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};

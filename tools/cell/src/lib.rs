@@ -11,7 +11,7 @@
 //! by `cargo tree` in CI).
 //!
 //! ```
-//! use donkit_tools::simcli::scenes_from_counts;
+//! use donkit_cell_tools::simcli::scenes_from_counts;
 //! let scenes = scenes_from_counts(8, 30, 10);
 //! assert_eq!(scenes.iter().filter(|s| s.role == donkit_schemas::meta::SceneRole::Fold).count(), 8);
 //! ```

@@ -17,7 +17,7 @@
     reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
 )]
 
-use donkit_preprocess::aug::{ViewGeometry, ViewParams};
+use donkit_views::aug::{ViewGeometry, ViewParams};
 use serde_json::Value;
 
 fn fixture(name: &str) -> Value {
@@ -127,8 +127,8 @@ fn jitter_matches_torchvision() {
     for k in 0..6 {
         let view: ViewParams = serde_json::from_value(views[k]["view"].clone()).unwrap();
         assert!(view.jitter.applied);
-        let mut img = donkit_preprocess::render::RgbF::from_rgb8(input.width(), input.height(), input.as_raw());
-        donkit_preprocess::render::jitter(&mut img, &view.jitter);
+        let mut img = donkit_views::render::RgbF::from_rgb8(input.width(), input.height(), input.as_raw());
+        donkit_views::render::jitter(&mut img, &view.jitter);
         let ours = img.to_rgb8();
         let theirs = image::open(format!("{dir}/jitter_tv_{k}.png")).unwrap().to_rgb8().into_raw();
         let worst = ours.iter().zip(&theirs).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
@@ -148,8 +148,8 @@ fn jitter_matches_torchvision() {
 /// estimate are tested) agrees with `jitter_tv_K.png` to one grey level.
 #[test]
 fn fast_renderer_jitter_matches_torchvision() {
-    use donkit_preprocess::aug::{identity_view, AugSettings};
-    use donkit_preprocess::render::ViewRenderer;
+    use donkit_views::aug::{identity_view, AugSettings};
+    use donkit_views::render::ViewRenderer;
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures");
     let input = image::open(format!("{dir}/jitter_input.png")).unwrap().to_rgb8();
     let (w, h) = (input.width(), input.height());
@@ -177,7 +177,7 @@ fn fast_renderer_jitter_matches_torchvision() {
 /// PSNR over the valid pixels.
 #[test]
 fn per_pixel_jitter_agrees_with_jitter_first() {
-    use donkit_preprocess::render::{render_view_fast as render_view, render_view_reference};
+    use donkit_views::render::{render_view_fast as render_view, render_view_reference};
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures");
     let input = image::open(format!("{dir}/jitter_input.png")).unwrap().to_rgb8();
     let (w, h) = (input.width(), input.height());
@@ -186,9 +186,9 @@ fn per_pixel_jitter_agrees_with_jitter_first() {
     for k in 0..6 {
         let mut view: ViewParams = serde_json::from_value(views[k]["view"].clone()).unwrap();
         // Re-target the sampled geometry to this image's size.
-        view = donkit_preprocess::aug::sample_view(
-            &mut donkit_preprocess::rng::PairRng::from_key([k as u8; 32]),
-            &donkit_preprocess::aug::AugSettings::default(),
+        view = donkit_views::aug::sample_view(
+            &mut donkit_views::rng::PairRng::from_key([k as u8; 32]),
+            &donkit_views::aug::AugSettings::default(),
             w,
             h,
         )
@@ -274,7 +274,7 @@ fn blur(img: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
 /// and aliasing, not only by our renderer.
 #[test]
 fn rendered_views_match_torchvision_replay() {
-    use donkit_preprocess::render::{render_view_reference, ViewRenderer};
+    use donkit_views::render::{render_view_reference, ViewRenderer};
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fixtures");
     let input = image::open(format!("{dir}/view_input.png")).unwrap().to_rgb8();
     let (w, h) = (input.width(), input.height());

@@ -4,9 +4,9 @@
 //! it; the independent check is the Python `websockets` client of the tests.
 //!
 //! ```no_run
-//! let mut c = donkit_tools::live_client::LiveClient::connect("127.0.0.1:8765".parse()?, std::time::Duration::from_secs(2))?;
+//! let mut c = donkit_cell_tools::live_client::LiveClient::connect("127.0.0.1:8765".parse()?, std::time::Duration::from_secs(2))?;
 //! loop {
-//!     if let donkit_tools::live_client::Event::Message { channel, payload, .. } = c.next_event()? {
+//!     if let donkit_cell_tools::live_client::Event::Message { channel, payload, .. } = c.next_event()? {
 //!         println!("{}: {} bytes", c.topic(channel).unwrap_or("?"), payload.len());
 //!     }
 //! }

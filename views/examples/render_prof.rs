@@ -8,9 +8,9 @@
     clippy::cast_lossless,
     reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
 )]
-use donkit_preprocess::aug::{sample_pair, AugSettings};
-use donkit_preprocess::render::render_view_reference;
-use donkit_preprocess::rng::PairRng;
+use donkit_views::aug::{sample_pair, AugSettings};
+use donkit_views::render::render_view_reference;
+use donkit_views::rng::PairRng;
 fn main() {
     let img: Vec<u8> = (0..640u64 * 480 * 3).map(|i| ((i * 7919) % 251) as u8).collect();
     let t = std::time::Instant::now();
