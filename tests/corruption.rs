@@ -11,15 +11,6 @@
 //! cross-check (a hash, a count, a path) and may otherwise pass; the test
 //! counts those cases and prints them.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_dataset_tools::eval::{evaluate, EvalOptions, Source};
 use donkit_dataset_tools::inspect::{inspect, InspectOptions};
 use donkit_dataset_tools::verify::verify;

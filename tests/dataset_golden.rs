@@ -27,15 +27,6 @@
 //! `DONKIT_GOLDEN_KEEP=DIR` keeps the recordings and settings, so another
 //! build of `preprocess` can be run on the same inputs.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_preprocess::dataset::{run, RunOptions};
 use donkit_preprocess::settings::ShardSettings;
 use donkit_schemas::calib::Intrinsics;

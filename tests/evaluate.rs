@@ -8,15 +8,6 @@
 //! not depend on the producer in `preprocess`; the producer's own tables,
 //! when it writes non-empty ones, are evaluated too.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_dataset_tools::eval::baseline::PatchSettings;
 use donkit_dataset_tools::eval::data::MatchTable;
 use donkit_dataset_tools::eval::{
@@ -25,7 +16,7 @@ use donkit_dataset_tools::eval::{
 use donkit_preprocess::dataset::{run, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
-use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::cell::{SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_sim::scene::ID_FIRST_OBJECT;
@@ -38,15 +29,9 @@ const FRAMES: u32 = 10;
 const PAIRS: usize = 16;
 const KEYPOINTS: usize = 60;
 
-fn cell() -> CellSettings {
-    let mut s = CellSettings::default();
-    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
-    s.wrist.rate_hz = 2.0; // frames 0.5 s apart: real motion between them
-    s
-}
 
 fn sims() -> Vec<SimScene> {
-    let s = cell();
+    let s = donkit_tests::cells::moving(donkit_tests::cells::small_wrist());
     SCENES.iter().map(|&(id, path, seed)| SimScene::new(&s, &SceneSpec::sequence(id, path, FRAMES, seed))).collect()
 }
 
@@ -267,7 +252,7 @@ fn patch_baseline_lies_between_ground_truth_and_random() {
 fn dataset_of_every_role(rec: &Path, out: &Path) {
     use donkit_schemas::meta::{InvarianceAxis, SceneRole};
     use donkit_sim::scene::ObjectFamily;
-    let mut s = cell();
+    let mut s = donkit_tests::cells::moving(donkit_tests::cells::small_wrist());
     s.bin.intrinsics = Intrinsics::new(96, 64, 88.0, 88.0, 48.0, 32.0);
     let mut specs: Vec<SceneSpec> =
         SCENES.iter().map(|&(id, path, seed)| SceneSpec::sequence(id, path, FRAMES, seed)).collect();

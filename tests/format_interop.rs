@@ -3,15 +3,6 @@
 //! numpy and webdataset; `.npy` of every dtype and `numpy.savez` output
 //! written by numpy are read here (tests/python/check_format.py).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_format::npy::{parse_npy, parse_npz, to_npz_zip64, Array, Dtype};
 use donkit_tests::run_python;
 

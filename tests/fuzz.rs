@@ -16,15 +16,6 @@
 //! DONKIT_FUZZ_ONLY=npy,npz cargo test -p donkit-tests --test fuzz --
 //! --nocapture` (the figures of a run are printed per decoder).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_format::folds::FoldsDoc;
 use donkit_format::frames::FramesTable;
 use donkit_format::index::ShardIndex;

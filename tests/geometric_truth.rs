@@ -3,15 +3,6 @@
 //! matches must agree with the true correspondence (median ≤ 0.25 px,
 //! 99th percentile ≤ 1 px) and occluded points must not leak (< 0.5 %).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_preprocess::geometric::{b_from_a, project, Depth, Projection, Tolerance, View};
 use donkit_schemas::calib::Intrinsics;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};

@@ -4,15 +4,6 @@
 //! the views `preprocess --render-views` writes for the same seed, and the
 //! contact sheet of the documented size with the dots where they belong.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_dataset_tools::inspect::{draw, inspect, point_color, InspectOptions, SHEET_GAP};
 use donkit_format::npy::parse_npy;
 use donkit_format::tar::TarReader;

@@ -2,15 +2,6 @@
 //! the `mcap` crate, and running the independent Python readers in the
 //! project's venv (created on first use by `.ci/python-env`).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -284,13 +275,10 @@ pub fn small_dataset_with(
     root: &Path,
     adjust: impl FnOnce(&mut donkit_preprocess::settings::ShardSettings),
 ) -> (PathBuf, PathBuf) {
-    use donkit_schemas::calib::Intrinsics;
-    use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+    use donkit_sim::cell::{SceneSpec, SimScene};
     use donkit_sim::mcap_out::{write_scene, McapOptions};
     use donkit_sim::motion::PathKind;
-    let mut s = CellSettings::default();
-    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
-    s.bin.intrinsics = Intrinsics::new(162, 100, 148.0, 148.0, 80.6, 50.1);
+    let s = cells::small();
     let rec = root.join("rec");
     std::fs::create_dir_all(&rec).unwrap();
     for spec in [
@@ -542,5 +530,44 @@ pub mod occlusion {
     #[must_use]
     pub fn pairs(frames: u32, min_gap: u32, max_gap: u32) -> Vec<(u32, u32)> {
         (0..frames).flat_map(|i| (i + min_gap..=(i + max_gap).min(frames - 1)).map(move |j| (i, j))).collect()
+    }
+}
+
+/// The simulated cells of the tests: small cameras, so that a dataset of
+/// several scenes is made in seconds.
+pub mod cells {
+    use donkit_schemas::calib::Intrinsics;
+    use donkit_sim::cell::CellSettings;
+
+    /// A 160×120 wrist camera and the default bin camera.
+    #[must_use]
+    pub fn small_wrist() -> CellSettings {
+        let mut s = CellSettings::default();
+        s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
+        s
+    }
+
+    /// A 160×120 wrist camera and a 162×100 bin camera.
+    #[must_use]
+    pub fn small() -> CellSettings {
+        let mut s = small_wrist();
+        s.bin.intrinsics = Intrinsics::new(162, 100, 148.0, 148.0, 80.6, 50.1);
+        s
+    }
+
+    /// A 320×240 wrist camera and the default bin camera.
+    #[must_use]
+    pub fn qvga() -> CellSettings {
+        let mut s = CellSettings::default();
+        s.wrist.intrinsics = Intrinsics::new(320, 240, 307.0, 308.0, 161.2, 119.1);
+        s
+    }
+
+    /// `s` with the wrist camera at 2 Hz: frames 0.5 s apart, real motion
+    /// between them.
+    #[must_use]
+    pub fn moving(mut s: CellSettings) -> CellSettings {
+        s.wrist.rate_hz = 2.0;
+        s
     }
 }

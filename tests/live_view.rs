@@ -8,13 +8,6 @@
 //! what is recorded: every published message is in the file exactly once,
 //! none dropped.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    reason = "test arithmetic on small, known sizes"
-)]
-
 use donkit_recorder::config::{OverflowPolicy, RecorderConfig};
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::live::settings::LiveSettings;

@@ -3,33 +3,16 @@
 //! error; a stills-only dataset is split into folds by bin configuration
 //! and no shard mixes folds.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_preprocess::dataset::{merge, run, run_partition, Partition, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
-use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::meta::SceneRole;
-use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::cell::{SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_tests::all_bytes;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-fn cell() -> CellSettings {
-    let mut s = CellSettings::default();
-    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
-    s.wrist.rate_hz = 2.0;
-    s.bin.intrinsics = Intrinsics::new(162, 100, 148.0, 148.0, 80.6, 50.1);
-    s
-}
 
 fn settings() -> ShardSettings {
     let mut s = ShardSettings {
@@ -56,7 +39,7 @@ fn three_partitions_and_a_merge_equal_one_run() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     std::fs::create_dir_all(&rec).unwrap();
-    let c = cell();
+    let c = donkit_tests::cells::moving(donkit_tests::cells::small());
     for (i, id) in ["s-a", "s-b", "s-c"].iter().enumerate() {
         let sim = SimScene::new(&c, &SceneSpec::sequence(id, PathKind::Orbit, 7, i as u64));
         write_scene(&sim, &rec.join(format!("{id}.mcap")), McapOptions::default()).unwrap();
@@ -98,7 +81,7 @@ fn a_stills_only_dataset_is_split_by_bin_configuration() {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     std::fs::create_dir_all(&rec).unwrap();
-    let c = cell();
+    let c = donkit_tests::cells::moving(donkit_tests::cells::small());
     let st = SceneSpec::stills("bin", 7, 4);
     assert_eq!(st.role, SceneRole::Fold);
     write_scene(&SimScene::new(&c, &st), &rec.join("bin.mcap"), McapOptions::default()).unwrap();

@@ -3,34 +3,18 @@
 //! threads and across runs; incremental reuse; correspondences checked
 //! against the rendered views; clear errors on bad input.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_preprocess::dataset::{run, Manifest, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
-use donkit_schemas::calib::Intrinsics;
-use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::cell::{SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_tests::{all_bytes, run_python};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-fn cell() -> CellSettings {
-    let mut s = CellSettings::default();
-    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
-    s.bin.intrinsics = Intrinsics::new(162, 100, 148.0, 148.0, 80.6, 50.1);
-    s
-}
 
 fn recordings(dir: &Path) {
-    let s = cell();
+    let s = donkit_tests::cells::small();
     write_scene(
         &SimScene::new(&s, &SceneSpec::sequence("seq-a", PathKind::Orbit, 7, 1)),
         &dir.join("seq-a.mcap"),
@@ -113,7 +97,7 @@ fn identical_bytes_for_one_and_two_threads_and_incremental_reruns() {
         assert!(v == &again[k], "{} changed on a rerun", k.display());
     }
     // A changed input rebuilds only its scene; a changed setting rebuilds all.
-    let s = cell();
+    let s = donkit_tests::cells::small();
     write_scene(
         &SimScene::new(&s, &SceneSpec::sequence("seq-b", PathKind::Zoom, 6, 99)),
         &rec.path().join("seq-b.mcap"),

@@ -4,15 +4,6 @@
 //! recordings in our conventions (recording.md): colours at ground-truth
 //! matches agree far better than at shuffled pairs.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_format::npy::{parse_npz, Array};
 use donkit_preprocess::dataset::{run, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};

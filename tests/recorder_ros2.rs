@@ -8,15 +8,6 @@
 //! is seen, arrive; bad input is counted with its reason; the file decodes
 //! with `mcap-ros2-support` and `rosbags`.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::ros2::{Ros2Settings, Ros2Source, Ros2Style};

@@ -4,15 +4,6 @@
 //! crate and the Python readers; every published message is there exactly
 //! once, byte for byte (exact duplicate stills excepted: skipped and counted).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::zconf::{free_port, SessionSpec};

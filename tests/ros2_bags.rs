@@ -9,15 +9,6 @@
 //! conventions. Bad bags are clear errors naming file and topic, with no
 //! manifest written.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_format::npy::Array;
 use donkit_preprocess::dataset::{run, Manifest, RunOptions};
 use donkit_preprocess::scene::load_scene_map;
@@ -33,12 +24,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 fn cell() -> CellSettings {
-    let mut s = CellSettings::default();
+    let mut s = donkit_tests::cells::moving(donkit_tests::cells::qvga());
     // A RealSense-like colour lens (plumb_bob) and a Zivid-like one (rational_polynomial),
     // strong enough that ignoring them would cost pixels at the borders.
-    s.wrist.intrinsics = Intrinsics::new(320, 240, 307.0, 308.0, 161.2, 119.1)
-        .with_distortion(Distortion::PlumbBob([-0.11, 0.07, 8e-4, -6e-4, -0.02]));
-    s.wrist.rate_hz = 2.0;
+    s.wrist.intrinsics = s.wrist.intrinsics.with_distortion(Distortion::PlumbBob([-0.11, 0.07, 8e-4, -6e-4, -0.02]));
     let bin = s.bin.intrinsics.clone();
     s.bin.intrinsics = bin.with_distortion(Distortion::Rational([0.4, -0.2, 3e-4, 2e-4, 0.01, 0.45, -0.15, 0.02]));
     s

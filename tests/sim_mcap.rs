@@ -2,15 +2,6 @@
 //! exactly what the simulator rendered: read back with the `mcap` crate and
 //! with the independent Python readers.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
 use donkit_schemas::image::RawImageView;

@@ -7,31 +7,15 @@
 //! the camera poses resolved through the transform tree agree with the true
 //! ones.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_preprocess::dataset::{run, scan_all, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
-use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;
 use donkit_schemas::meta::{InvarianceAxis, SceneRole};
-use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::cell::{SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_tests::truth::{score_row, tables, Score};
 
-fn cell() -> CellSettings {
-    let mut s = CellSettings::default();
-    s.wrist.intrinsics = Intrinsics::new(320, 240, 307.0, 308.0, 161.2, 119.1);
-    s.wrist.rate_hz = 2.0;
-    s
-}
 
 fn specs() -> Vec<SceneSpec> {
     let mut inv = SceneSpec::sequence("inv-twist", PathKind::Twist, 8, 5);
@@ -59,7 +43,7 @@ fn match_tables_and_geometric_pairs_agree_with_the_exact_truth() {
     let dir = tempfile::tempdir().unwrap();
     let (rec, out) = (dir.path().join("rec"), dir.path().join("out"));
     std::fs::create_dir_all(&rec).unwrap();
-    let c = cell();
+    let c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
     let sims: Vec<SimScene> = specs().iter().map(|s| SimScene::new(&c, s)).collect();
     for sim in &sims {
         write_scene(sim, &rec.join(format!("{}.mcap", sim.spec.id)), McapOptions::default()).unwrap();
@@ -265,7 +249,7 @@ fn augmented_pairs_agree_with_the_geometric_ones(
 #[test]
 fn camera_poses_through_the_transform_tree_agree_with_the_truth() {
     let dir = tempfile::tempdir().unwrap();
-    let c = cell();
+    let c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
     let sim = SimScene::new(&c, &specs()[0]);
     write_scene(&sim, &dir.path().join("orbit.mcap"), McapOptions::default()).unwrap();
     let (scanned, _) = scan_all(&[dir.path().to_owned()], &settings(), false).unwrap();
@@ -294,7 +278,7 @@ fn the_occlusion_check_leaks_at_most_a_tenth_of_a_percent_on_exact_and_noisy_dep
     use donkit_tests::occlusion::{measure, pairs};
     let spec = SceneSpec::sequence("orbit", PathKind::Orbit, 24, 21);
     for (noise, min_recall, max_median, max_p99) in [(0.0, 0.8, 0.25, 1.0), (0.004, 0.7, 0.25, 1.0)] {
-        let mut c = cell();
+        let mut c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
         c.depth_noise_per_m = noise;
         let sim = SimScene::new(&c, &spec);
         let ps: Vec<_> = pairs(24, 1, 23).into_iter().step_by(5).collect();
@@ -314,7 +298,7 @@ fn match_tables_from_noisy_depth_keep_leaks_under_a_tenth_of_a_percent() {
     let dir = tempfile::tempdir().unwrap();
     let (rec, out) = (dir.path().join("rec"), dir.path().join("out"));
     std::fs::create_dir_all(&rec).unwrap();
-    let mut c = cell();
+    let mut c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
     c.depth_noise_per_m = 0.004;
     let sim = SimScene::new(&c, &SceneSpec::sequence("orbit", PathKind::Orbit, 16, 21));
     write_scene(&sim, &rec.join("orbit.mcap"), McapOptions::default()).unwrap();

@@ -3,22 +3,12 @@
 //! missing shard, a scene in two roles of a fold, an array of the wrong
 //! shape) reported against the right file with a non-zero exit status.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_dataset_tools::verify::{verify, Report};
 use donkit_format::npy::{parse_npy, Array};
 use donkit_format::tar::TarReader;
 use donkit_preprocess::dataset::{run, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
-use donkit_schemas::calib::Intrinsics;
-use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::cell::{SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use std::path::Path;
@@ -26,17 +16,11 @@ use std::path::Path;
 const PAIRS: u32 = 2;
 const CORR: usize = 120;
 
-fn cell() -> CellSettings {
-    let mut s = CellSettings::default();
-    s.wrist.intrinsics = Intrinsics::new(160, 120, 150.0, 151.0, 81.3, 58.9);
-    s.bin.intrinsics = Intrinsics::new(162, 100, 148.0, 148.0, 80.6, 50.1);
-    s
-}
 
 /// Three sequences and a stills scene (all role `fold`), three folds,
 /// rendered views, shards of 3 samples.
 fn dataset(rec: &Path, out: &Path) {
-    let s = cell();
+    let s = donkit_tests::cells::small();
     for (id, path, frames, seed) in
         [("seq-a", PathKind::Orbit, 5, 1), ("seq-b", PathKind::Zoom, 4, 2), ("seq-c", PathKind::Twist, 4, 3)]
     {

@@ -12,13 +12,6 @@
 //!
 //! `cargo bench -p donkit-tests --bench bench_occlusion -- [--scenes N] [--stride S] [--tol T0_M,K_PER_M]... [--dataset DIR]`
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    reason = "figure arithmetic on small counts"
-)]
-
 use donkit_format::settings::Tolerance;
 use donkit_sim::cell::{default_scenes, CellSettings, SimScene};
 use donkit_tests::occlusion::{measure, pairs, Figures};

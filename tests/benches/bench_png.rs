@@ -9,12 +9,6 @@
 //! `png` crate's fast/sub row. Prints a Markdown
 //! table: the best of `--runs` encodes per image, the mean over the images.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    reason = "benchmark arithmetic on small, known sizes"
-)]
-
 use anyhow::{bail, Context};
 use clap::Parser;
 use donkit_views::render::encode_view_png;

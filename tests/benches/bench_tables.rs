@@ -9,15 +9,6 @@
 //! the same frames, which also cross-checks the visible counts. Prints a
 //! Markdown table and a JSON line.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use anyhow::Context;
 use clap::Parser;
 use donkit_format::npy::Array;

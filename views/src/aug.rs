@@ -6,15 +6,6 @@
 //! Everything follows `shared/design/augmentations.md`; maths in cont
 //! (pixel i covers [i, i+1)), storage in idx (`idx = cont − 0.5`).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "pixel coordinates and torchvision parameters convert between integer pixels and f64 throughout, within image bounds"
-)]
-
 use crate::geom::{self, Mat3};
 use crate::rng::{IntRange, PairRng};
 

@@ -11,14 +11,6 @@
 //! The pairs are drawn per pair index, in parallel, and collected in
 //! order: the table does not depend on the thread count.
 
-#![allow(
-    clippy::cast_possible_truncation,
-    clippy::cast_possible_wrap,
-    clippy::cast_sign_loss,
-    clippy::cast_precision_loss,
-    reason = "row indices (< N ≤ 2^31), counts and small test coordinates convert within the table's bounds"
-)]
-
 use crate::aug::{identity_view, sample_view, AugSettings, ViewGeometry, ViewParams};
 use crate::rng::PairRng;
 use donkit_format::manifest::AugCounts;

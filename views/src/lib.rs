@@ -26,6 +26,15 @@
 //! assert!((m[2][2] - 1.0).abs() < 1e-12);
 //! ```
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "pixel indices, sample coordinates and matrix entries convert between integer and float types within image bounds throughout this crate"
+)]
+
 pub mod aug;
 pub mod geoaug;
 pub mod geom;

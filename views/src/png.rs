@@ -27,11 +27,6 @@
     clippy::inline_always,
     reason = "the bit writer's steps must inline into the row loop, where its state stays in registers (measured)"
 )]
-#![allow(
-    clippy::cast_possible_truncation,
-    reason = "bit counts, code lengths (< 16) and the accumulator's low byte, within their ranges by construction"
-)]
-
 use std::sync::OnceLock;
 
 /// The Sub filter's row tag.

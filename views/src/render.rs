@@ -9,15 +9,6 @@
 //! pixel) and [`render_view_reference`] (the literal order of the design
 //! note, float throughout, slow), which the tests hold the fast one to.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "pixel indices and sample coordinates convert between usize/u32 and f32/f64 within image bounds"
-)]
-
 mod colour;
 mod fast;
 

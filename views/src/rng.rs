@@ -8,15 +8,6 @@
 //! - `randint(lo, hi)`: half-open, unbiased (Lemire's multiply-shift with rejection);
 //! - `randperm(n)`: Fisher–Yates from the last index down.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "the portable generator maps 53-bit integers to floats and floats to bounded integers, as numpy does"
-)]
-
 use rand_chacha::ChaCha12Rng;
 use rand_core::{RngCore, SeedableRng};
 

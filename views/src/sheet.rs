@@ -1,14 +1,5 @@
 //! Contact sheets: several rgb8 images tiled into one picture.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "the contact sheet converts between pixel positions and float values"
-)]
-
 /// An rgb8 image.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Rgb8 {

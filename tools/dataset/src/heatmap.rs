@@ -6,15 +6,6 @@
 //! Written as float32 H×W `.npy` and as a colour-mapped PNG, optionally
 //! blended over the RGB frame.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "pixel indices and coordinates convert within image bounds"
-)]
-
 use crate::eval::desc::{self, DescError, DescImage};
 use rayon::prelude::*;
 use std::collections::BTreeMap;

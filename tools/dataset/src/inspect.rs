@@ -20,15 +20,6 @@
 //! annotations put the origin at the top-left corner of the top-left pixel,
 //! so every annotation point is the stored coordinate + 0.5.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "drawing converts coordinates to pixel positions within the canvas"
-)]
-
 pub mod draw;
 pub mod mcap;
 pub mod options;

@@ -17,6 +17,15 @@
 //! assert_eq!(pck_sorted(&[1.0, 2.0, 4.0, 10.0], 3.0), 0.5);
 //! ```
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "the dataset tools convert between pixel coordinates, pixel indices, counts and statistics throughout"
+)]
+
 pub mod eval;
 pub mod heatmap;
 pub mod inspect;

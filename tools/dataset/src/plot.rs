@@ -3,15 +3,6 @@
 //! fonts), lines, markers and bars, and a legend. Pure integer pixel
 //! operations, so the same chart gives the same bytes on every machine.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "plot coordinates convert between data values and pixel positions within the canvas"
-)]
-
 use image::{Rgb, RgbImage};
 use std::path::{Path, PathBuf};
 

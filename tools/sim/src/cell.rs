@@ -3,15 +3,6 @@
 //! re-shuffled heaps), as a time-ordered stream of messages in the
 //! recording conventions, plus the exact ground truth of every frame.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "rendering and timing convert between frame indices, pixel positions and float times"
-)]
-
 use crate::motion::{frames, PathKind, Robot, WristPath};
 use crate::render::{render, RenderedFrame};
 use crate::scene::{ObjectFamily, Scene, SceneConfig};

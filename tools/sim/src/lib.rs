@@ -22,6 +22,15 @@
 //! assert!(sim.messages().any(|m| m.topic == "/wrist_camera/depth/image"));
 //! ```
 
+#![allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    clippy::cast_possible_wrap,
+    clippy::cast_lossless,
+    reason = "the simulator converts between pixel positions, frame indices and float coordinates and times throughout"
+)]
+
 pub mod cell;
 pub mod mcap_out;
 pub mod motion;

@@ -4,15 +4,6 @@
 //! convention: direction `R·[(u − cx)/fx, (v − cy)/fy, 1]` from the camera
 //! centre, so the ray parameter of a hit is its depth Z along the optical axis.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "ray casting converts between pixel positions and float coordinates"
-)]
-
 use crate::scene::{Scene, ID_NONE};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::Pose;

@@ -1,14 +1,5 @@
 //! A small seeded, portable generator for the simulator (ChaCha8).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "the generator maps integers to floats in [0, 1)"
-)]
-
 use donkit_schemas::fnv1a;
 use rand_chacha::ChaCha8Rng;
 use rand_core::{RngCore, SeedableRng};

@@ -1,15 +1,6 @@
 //! The procedural scene: a table, a bin, and a heap of textured objects,
 //! with exact ray casting.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "ray casting converts between pixel positions and float coordinates"
-)]
-
 use crate::rng::SimRng;
 use crate::texture::Texture;
 use donkit_schemas::geom::{dot, mat3_mul_vec, Pose, Quat};

@@ -2,15 +2,6 @@
 //! surface point in the object's own frame, so it is the same from every
 //! viewpoint (what descriptor learning needs) and sharp at any distance.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "procedural textures convert between pixel positions and float coordinates"
-)]
-
 /// Parameters of one object's texture.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Texture {

@@ -12,14 +12,6 @@
 //! golden tests check it against torchvision's own output).
 
 #![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "8-bit colour values and their float forms convert within [0, 255]"
-)]
-#![allow(
     clippy::inline_always,
     reason = "the pixel loops must be inlined into the AVX2 entry point to be compiled for AVX2"
 )]

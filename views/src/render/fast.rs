@@ -27,14 +27,6 @@
 //! design note's replay criteria against torchvision itself.
 
 #![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "pixel indices and sample coordinates convert between usize/u32 and f32/f64 within image bounds"
-)]
-#![allow(
     clippy::inline_always,
     reason = "the pixel loops must be inlined into the AVX2 entry point to be compiled for AVX2"
 )]

@@ -2,15 +2,6 @@
 //! by side, filled dots with a dark ring at the correspondences, 1-px lines
 //! between linked pictures, rows stacked with gaps. No text (no fonts).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "drawing converts coordinates to pixel positions within the canvas"
-)]
-
 pub use donkit_views::sheet::Rgb8;
 
 

@@ -3,15 +3,6 @@
 //! original, the two views and their correspondences of each pair, and the
 //! rows of the tables, as pictures with their points.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "drawing converts coordinates to pixel positions within the canvas"
-)]
-
 use super::draw::{Rgb8, Shown};
 use super::draw;
 use super::options::{ds_err, InspectError, InspectOptions, Step};

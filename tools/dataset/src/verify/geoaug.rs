@@ -3,12 +3,6 @@
 //! (`vfo` equal to the views' parameters), valid at every stage of both
 //! views, and NaN / −1 past `count`.
 
-#![allow(
-    clippy::cast_sign_loss,
-    clippy::cast_possible_truncation,
-    reason = "row indices are checked to be non-negative and within N before they index"
-)]
-
 use super::problems::{Problem, Problems};
 use donkit_format::tables::{AugmentedGeometricTable, GeometricTable};
 use donkit_views::aug::ViewGeometry;
