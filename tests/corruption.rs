@@ -11,9 +11,9 @@
 //! cross-check (a hash, a count, a path) and may otherwise pass; the test
 //! counts those cases and prints them.
 
-use donkit_dataset_tools::eval::{evaluate, EvalOptions, Source};
 use donkit_dataset_tools::inspect::{inspect, InspectOptions};
 use donkit_dataset_tools::verify::verify;
+use donkit_eval::{evaluate, EvalOptions, Source};
 use donkit_tests::damage::{guarded, quiet_panics_in_cases, Gen, Watchdog};
 use std::time::Duration;
 

@@ -8,11 +8,9 @@
 //! not depend on the producer in `preprocess`; the producer's own tables,
 //! when it writes non-empty ones, are evaluated too.
 
-use donkit_dataset_tools::eval::baseline::PatchSettings;
-use donkit_dataset_tools::eval::data::MatchTable;
-use donkit_dataset_tools::eval::{
-    evaluate, write_patch_descriptors, write_plots, EvalOptions, Evaluation, Selection, Source,
-};
+use donkit_eval::baseline::PatchSettings;
+use donkit_eval::data::MatchTable;
+use donkit_eval::{evaluate, write_patch_descriptors, write_plots, EvalOptions, Evaluation, Selection, Source};
 use donkit_preprocess::dataset::{run, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use donkit_schemas::calib::Intrinsics;
@@ -28,7 +26,6 @@ const SCENES: [(&str, PathKind, u64); 3] =
 const FRAMES: u32 = 10;
 const PAIRS: usize = 16;
 const KEYPOINTS: usize = 60;
-
 
 fn sims() -> Vec<SimScene> {
     let s = donkit_tests::cells::moving(donkit_tests::cells::small_wrist());
@@ -277,7 +274,7 @@ fn dataset_of_every_role(rec: &Path, out: &Path) {
 
 #[test]
 fn evaluation_sets_select_scenes_by_role_and_compare_sources_side_by_side() {
-    use donkit_dataset_tools::eval::sets::{compare, present, EvalSet, NamedSource};
+    use donkit_eval::sets::{compare, present, EvalSet, NamedSource};
     let rec = tempfile::tempdir().unwrap();
     let out = tempfile::tempdir().unwrap();
     dataset_of_every_role(rec.path(), out.path());

@@ -8,6 +8,8 @@
 //! what is recorded: every published message is in the file exactly once,
 //! none dropped.
 
+use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
+use donkit_cell_tools::live_client::{Event, LiveClient};
 use donkit_recorder::config::{OverflowPolicy, RecorderConfig};
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::live::settings::LiveSettings;
@@ -18,8 +20,6 @@ use donkit_schemas::meta::SceneKind;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 use donkit_tests::{check_exactly_once, python, workspace_root};
-use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
-use donkit_cell_tools::live_client::{Event, LiveClient};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::Path;
@@ -322,9 +322,11 @@ fn clients_over_the_limit_silent_flooding_or_stalled_are_refused_or_cut_off() {
             ..PublishOptions::default()
         };
         let p = cell.publish_scene(&sim, opts).unwrap();
-        let expected: u64 =
-            published.iter().map(|(p, _): &(donkit_cell_tools::cell::Published, _)| p.messages.len() as u64).sum::<u64>()
-                + p.messages.len() as u64;
+        let expected: u64 = published
+            .iter()
+            .map(|(p, _): &(donkit_cell_tools::cell::Published, _)| p.messages.len() as u64)
+            .sum::<u64>()
+            + p.messages.len() as u64;
         wait_until("the recording", Duration::from_secs(30), || rec.status().total(|t| t.received) >= expected);
         rec.stop_scene().unwrap();
         rec.flush().unwrap();

@@ -13,7 +13,6 @@ use donkit_tests::all_bytes;
 use std::collections::BTreeMap;
 use std::path::Path;
 
-
 fn settings() -> ShardSettings {
     let mut s = ShardSettings {
         seed: 5,

@@ -12,7 +12,6 @@ use donkit_tests::{all_bytes, run_python};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-
 fn recordings(dir: &Path) {
     let s = donkit_tests::cells::small();
     write_scene(

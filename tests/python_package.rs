@@ -4,7 +4,7 @@
 //! DataLoader where they are installed); here its evaluation is compared
 //! with the Rust one.
 
-use donkit_dataset_tools::eval::{evaluate, EvalOptions, Source};
+use donkit_eval::{evaluate, EvalOptions, Source};
 
 #[test]
 fn the_python_package_serves_what_the_dataset_holds() {

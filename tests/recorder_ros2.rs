@@ -122,8 +122,8 @@ fn bridge_cell_is_recorded_like_rosbag2() {
 /// One simulated orbit scene through the whole pipeline: cell → Zenoh →
 /// recorder → preprocess, in our conventions and as ROS 2 drivers publish it.
 fn pipeline(style: Option<Ros2Style>, out: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
-    use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
     use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
+    use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
     let mut c = CellSettings::default();
     c.wrist.intrinsics = donkit_schemas::calib::Intrinsics::new(160, 120, 154.0, 154.0, 80.2, 59.6);
     c.wrist.rate_hz = 2.0;

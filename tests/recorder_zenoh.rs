@@ -4,6 +4,7 @@
 //! crate and the Python readers; every published message is there exactly
 //! once, byte for byte (exact duplicate stills excepted: skipped and counted).
 
+use donkit_cell_tools::cell::{CellPublisher, PublishOptions, Published};
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::zconf::{free_port, SessionSpec};
@@ -13,7 +14,6 @@ use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
 use donkit_tests::{check_exactly_once, read_mcap, run_python};
-use donkit_cell_tools::cell::{CellPublisher, PublishOptions, Published};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use zenoh::Wait;

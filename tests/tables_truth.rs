@@ -16,7 +16,6 @@ use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_tests::truth::{score_row, tables, Score};
 
-
 fn specs() -> Vec<SceneSpec> {
     let mut inv = SceneSpec::sequence("inv-twist", PathKind::Twist, 8, 5);
     inv.role = SceneRole::Invariance(InvarianceAxis::Twist);

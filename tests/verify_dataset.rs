@@ -16,7 +16,6 @@ use std::path::Path;
 const PAIRS: u32 = 2;
 const CORR: usize = 120;
 
-
 /// Three sequences and a stills scene (all role `fold`), three folds,
 /// rendered views, shards of 3 samples.
 fn dataset(rec: &Path, out: &Path) {

@@ -12,8 +12,8 @@
     reason = "pixel strides and point counts convert to f64 for the geometry"
 )]
 
-use donkit_views::rng::PairRng;
 use donkit_schemas::geom::{cross, dot, normalize, sub};
+use donkit_views::rng::PairRng;
 
 pub use donkit_format::manifest::{Plane, Support, Wall};
 pub use donkit_format::settings::SupportSettings;

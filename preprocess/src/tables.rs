@@ -21,10 +21,10 @@
 )]
 
 use crate::geometric::{b_from_a, fits_plane, project_visible, Depth, Tolerance, View, Visible};
-use donkit_views::rng::PairRng;
 use crate::support::{fit_support, Support, SupportSettings};
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::{dot, Pose};
+use donkit_views::rng::PairRng;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::sync::Arc;

@@ -204,7 +204,7 @@ fn match_table<'py>(
             return Err(dataset_error(py, "the dataset has no folds".into(), &ds.path("folds.json")));
         }
     };
-    let path = donkit_dataset_tools::eval::data::table_path(&dataset, entry, role, scene);
+    let path = donkit_eval::data::table_path(&dataset, entry, role, scene);
     let t = py
         .detach(|| donkit_format::read::read_match_table(&path))
         .map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
@@ -239,8 +239,8 @@ fn evaluate_json(
     threads: usize,
     set: Option<String>,
 ) -> PyResult<String> {
-    use donkit_dataset_tools::eval::sets::EvalSet;
-    use donkit_dataset_tools::eval::{self, EvalOptions, Role, Selection, Source};
+    use donkit_eval::sets::EvalSet;
+    use donkit_eval::{self as eval, EvalOptions, Role, Selection, Source};
     let need_path = |what: &str| {
         path.clone().ok_or_else(|| PyValueError::new_err(format!("source {what:?} needs a directory (path=)")))
     };

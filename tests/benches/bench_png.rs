@@ -11,9 +11,9 @@
 
 use anyhow::{bail, Context};
 use clap::Parser;
-use donkit_views::render::encode_view_png;
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
+use donkit_views::render::encode_view_png;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::ImageEncoder;
 use std::process::ExitCode;

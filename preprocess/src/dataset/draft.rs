@@ -109,4 +109,3 @@ pub fn scene_header(sc: &ScannedScene, plan: &ScenePlan, s: &ShardSettings, p: u
         reused: false,
     }
 }
-

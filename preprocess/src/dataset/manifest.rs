@@ -118,4 +118,3 @@ pub fn finalize(
     write_atomic(out, layout::MANIFEST, &m_json.to_json())?;
     Ok(manifest)
 }
-

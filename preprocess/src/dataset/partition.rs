@@ -83,16 +83,8 @@ pub fn run_partition(opts: &RunOptions, part: Partition) -> Result<PartitionRepo
     let out = &opts.output;
     let previous = read_manifest(out);
     let owned = |i: usize| i % part.count as usize == part.index as usize;
-    let (done, reused) = execute(
-        out,
-        &scanned,
-        &plan,
-        &draft,
-        &opts.settings,
-        previous.as_ref(),
-        &owned,
-        opts.progress,
-    )?;
+    let (done, reused) =
+        execute(out, &scanned, &plan, &draft, &opts.settings, previous.as_ref(), &owned, opts.progress)?;
     let units_total = plan.units().len();
     let frames = done
         .iter()

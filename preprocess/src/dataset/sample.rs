@@ -2,8 +2,6 @@
 //! pairs (`corr.npy`, `vfo.npy`, `aug.json`) and, with `--render-views`,
 //! the rendered views.
 
-use donkit_views::aug::{sample_pair, Pair};
-use donkit_views::rng::PairRng;
 use crate::scan::{Calib, ColorStore, FrameRec};
 use crate::settings::ShardSettings;
 use bytes::Bytes;
@@ -12,6 +10,8 @@ use donkit_format::npy::{npy_header, ArrayRef, Dtype};
 use donkit_format::params::PairParams;
 use donkit_format::sample::{aug_to_json, SampleMeta};
 use donkit_schemas::image::{DepthUnit, RawImageView};
+use donkit_views::aug::{sample_pair, Pair};
+use donkit_views::rng::PairRng;
 
 /// Why a frame's messages cannot become a sample.
 #[derive(Debug, thiserror::Error)]
@@ -183,7 +183,12 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
     // reused, so no page faults), or a new one.
     let renderer = if s.render_views {
         pixels.as_ref().map(|px| {
-            donkit_views::render::ViewRenderer::reuse(SPARE_RENDERER.with(std::cell::Cell::take), rec.width, rec.height, px)
+            donkit_views::render::ViewRenderer::reuse(
+                SPARE_RENDERER.with(std::cell::Cell::take),
+                rec.width,
+                rec.height,
+                px,
+            )
         })
     } else {
         None

@@ -1,9 +1,9 @@
 //! Running the units of a plan: two workers, one unit each at a time,
 //! results in unit order whatever the scheduling.
 
+use super::draft::Draft;
 use super::frames::write_frames;
 use super::reuse::verify_outputs;
-use super::draft::Draft;
 use super::shard::write_shard;
 use super::tables::write_tables;
 use crate::error::PreprocessError;

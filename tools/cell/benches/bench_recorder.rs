@@ -21,11 +21,11 @@
 
 use anyhow::Context;
 use clap::Parser;
+use donkit_cell_tools::live_client::{Event, LiveClient};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
-use donkit_cell_tools::live_client::{Event, LiveClient};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};

@@ -6,7 +6,7 @@
 //! Written as float32 H×W `.npy` and as a colour-mapped PNG, optionally
 //! blended over the RGB frame.
 
-use crate::eval::desc::{self, DescError, DescImage};
+use donkit_eval::desc::{self, DescError, DescImage};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -28,10 +28,10 @@ mod steps;
 pub use draw::{point_color, Shown};
 pub use options::{InspectError, InspectOptions, InspectSummary, Step};
 
-use draw::{Canvas, Rgb8};
-use options::ds_err;
 use donkit_format::manifest::Manifest;
 use donkit_format::sample::SampleMeta;
+use draw::{Canvas, Rgb8};
+use options::ds_err;
 use std::collections::{BTreeMap, BTreeSet};
 use steps::{decode, frame_rows, pair_steps, read_samples, rgb_member, table_rows, StepPictures};
 

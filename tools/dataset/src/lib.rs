@@ -1,20 +1,25 @@
-//! The dataset tools of a training machine: [`verify`] (a dataset against
-//! its manifest and the format), [`eval`] (the method's metrics over the
-//! match tables), [`inspect`] (recordings and datasets at a glance, as
-//! text and pictures) and [`heatmap`] (descriptor heatmaps), with the
-//! [`plot`]s they draw.
+//! The commands of a training machine over a dataset: [`verify`] (a
+//! dataset against its manifest and the format), [`inspect`] (recordings
+//! and datasets at a glance, as Foxglove MCAP and PNG contact sheets) and
+//! [`heatmap`] (descriptor heatmaps); the `evaluate` binary runs
+//! `donkit-eval`, the library the Python package shares.
 //!
 //! Every dataset file is read through `donkit-format`, the one typed
-//! definition of the format, and never re-parsed here. This crate must not
-//! link zenoh or tokio (`cargo install --path tools/dataset` on a training
-//! workstation builds without the cell's network stack; checked by
-//! `cargo tree` in CI). Its readers report damage as errors naming the
-//! file and the place in it; they do not panic.
+//! definition of the format, and never re-parsed here; views are rendered
+//! by `donkit-views`, the pipeline's own renderer. This crate must not link
+//! the batch pipeline, the simulator, the cell tools, the recorder, zenoh
+//! or tokio (`cargo install --path tools/dataset` on a training
+//! workstation; checked by `cargo tree` in `.ci/invariants`). Its readers
+//! report damage as errors naming the file and the place in it; they do
+//! not panic.
 //!
 //! ```
-//! use donkit_dataset_tools::eval::metrics::pck_sorted;
-//! // PCK@3: the fraction of (sorted) pixel errors below 3 px.
-//! assert_eq!(pck_sorted(&[1.0, 2.0, 4.0, 10.0], 3.0), 0.5);
+//! use donkit_dataset_tools::verify::verify;
+//!
+//! // `verify` checks every file of a dataset against its manifest and the
+//! // format; what is not a dataset directory is an error that names it.
+//! let err = verify(std::path::Path::new("no/such/dataset")).unwrap_err();
+//! assert_eq!(err.to_string(), "no/such/dataset: not a dataset directory");
 //! ```
 
 #![allow(
@@ -26,8 +31,6 @@
     reason = "the dataset tools convert between pixel coordinates, pixel indices, counts and statistics throughout"
 )]
 
-pub mod eval;
 pub mod heatmap;
 pub mod inspect;
-pub mod plot;
 pub mod verify;

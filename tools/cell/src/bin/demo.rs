@@ -5,13 +5,13 @@
 
 use anyhow::Context;
 use clap::Parser;
+use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
+use donkit_cell_tools::simcli;
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::Recorder;
 use donkit_recorder::ros2::{Ros2Settings, Ros2Style};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_sim::cell::{CellSettings, SimScene};
-use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
-use donkit_cell_tools::simcli;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};

@@ -2,9 +2,9 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use donkit_cell_tools::simcli;
 use donkit_sim::cell::CellSettings;
 use donkit_sim::mcap_out::McapOptions;
-use donkit_cell_tools::simcli;
 use std::path::PathBuf;
 use std::process::ExitCode;
 

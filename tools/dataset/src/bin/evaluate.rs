@@ -4,12 +4,14 @@
 
 use anyhow::Context;
 use clap::Parser;
-use donkit_dataset_tools::eval::baseline::PatchSettings;
-use donkit_dataset_tools::eval::metrics::{parse_edges, MotionBins};
-use donkit_dataset_tools::eval::sets::{self, EvalSet, NamedSource};
-use donkit_dataset_tools::eval::{self, EvalOptions, Role, Selection, Source};
+use donkit_eval::baseline::PatchSettings;
+use donkit_eval::metrics::{parse_edges, MotionBins};
+use donkit_eval::sets::{self, EvalSet, NamedSource};
+use donkit_eval::{EvalOptions, NoProgress, Progress, Role, Selection, Source};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::time::Instant;
 
 #[derive(Parser)]
 #[command(
@@ -144,6 +146,71 @@ fn emit(table: &str, json: &str, json_to: Option<&std::path::Path>) -> anyhow::R
     Ok(())
 }
 
+/// The progress of an evaluation on stderr (drawn when that is a
+/// terminal): a bar of its work (B frames searched, or tables) and, once
+/// 2 % of it is done, an estimate of the whole run's time when that is a
+/// minute or more. A comparison draws one bar per set and source.
+#[derive(Default)]
+struct Bar {
+    run: Mutex<Option<Run>>,
+}
+
+/// The bar of the evaluation under way.
+struct Run {
+    pb: indicatif::ProgressBar,
+    start: Instant,
+    estimated: bool,
+    what: &'static str,
+}
+
+impl Bar {
+    fn run(&self) -> MutexGuard<'_, Option<Run>> {
+        self.run.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+impl Progress for Bar {
+    fn start(&self, len: u64, what: &'static str) {
+        let pb = indicatif::ProgressBar::new(len);
+        pb.set_style(
+            indicatif::ProgressStyle::with_template("{msg:>12} [{bar:40}] {pos}/{len} {per_sec} eta {eta}")
+                .expect("template")
+                .progress_chars("=> "),
+        );
+        pb.set_message(what);
+        *self.run() = Some(Run { pb, start: Instant::now(), estimated: false, what });
+    }
+
+    #[allow(clippy::cast_precision_loss, reason = "counts of frames or tables, far below 2^52")]
+    fn step(&self, n: u64) {
+        let mut run = self.run();
+        let Some(r) = run.as_mut() else { return };
+        r.pb.inc(n);
+        let (pos, len) = (r.pb.position(), r.pb.length().unwrap_or(0));
+        let elapsed = r.start.elapsed().as_secs_f64();
+        if r.estimated || pos == 0 || pos * 50 < len || elapsed < 1.0 {
+            return;
+        }
+        r.estimated = true;
+        let total_s = elapsed * len as f64 / pos as f64;
+        if total_s >= 60.0 {
+            r.pb.suspend(|| {
+                eprintln!(
+                    "evaluate: {len} {} to go through, about {:.0} min in all (the first {pos} took {elapsed:.0} s)",
+                    r.what,
+                    total_s / 60.0
+                );
+            });
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(r) = self.run().take() {
+            r.pb.finish_and_clear();
+        }
+    }
+}
+
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     let patch = PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() };
@@ -225,6 +292,8 @@ fn run() -> anyhow::Result<ExitCode> {
         Selection::Auto
     };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).build()?;
+    let bar = Bar::default();
+    let progress: &dyn Progress = if cli.quiet { &NoProgress } else { &bar };
     if comparing {
         anyhow::ensure!(
             cli.plots.is_none() && cli.write_desc.is_none(),
@@ -239,9 +308,8 @@ fn run() -> anyhow::Result<ExitCode> {
             source: named[0].source.clone(),
             round_truth: cli.round,
             bins,
-            progress: !cli.quiet,
         };
-        let cmp = pool.install(|| sets::compare(&base, &eval_sets, &named))?;
+        let cmp = pool.install(|| sets::compare_with(&base, &eval_sets, &named, progress))?;
         let md = cmp.markdown();
         emit(&md, &serde_json::to_string_pretty(&cmp)?, cli.json.as_deref())?;
         if let Some(p) = &cli.markdown {
@@ -254,25 +322,18 @@ fn run() -> anyhow::Result<ExitCode> {
         cli.write_desc.is_none() || matches!(source, Source::Patch(_)),
         "--write-desc needs --baseline patch"
     );
-    let opts = EvalOptions {
-        dataset: cli.dataset.clone(),
-        selection,
-        source,
-        round_truth: cli.round,
-        bins,
-        progress: !cli.quiet,
-    };
-    let ev = pool.install(|| eval::evaluate(&opts))?;
+    let opts = EvalOptions { dataset: cli.dataset.clone(), selection, source, round_truth: cli.round, bins };
+    let ev = pool.install(|| donkit_eval::evaluate_with(&opts, progress))?;
     emit(&ev.report.table(), &serde_json::to_string_pretty(&ev.report)?, cli.json.as_deref())?;
     if let (Some(dir), Source::Patch(s)) = (&cli.write_desc, &opts.source) {
         let mut seen = std::collections::BTreeSet::new();
         for sc in ev.report.scenes.iter().filter(|sc| seen.insert(sc.scene.clone())) {
-            let n = pool.install(|| eval::write_patch_descriptors(&opts.dataset, &sc.scene, s, dir))?;
+            let n = pool.install(|| donkit_eval::write_patch_descriptors(&opts.dataset, &sc.scene, s, dir))?;
             eprintln!("wrote {n} descriptor images of {} into {}", sc.scene, dir.display());
         }
     }
     if let Some(dir) = &cli.plots {
-        for p in eval::write_plots(&ev, dir)? {
+        for p in donkit_eval::write_plots(&ev, dir)? {
             eprintln!("wrote {}", p.display());
         }
     }

@@ -3,8 +3,8 @@
 
 use anyhow::Context;
 use clap::Parser;
-use donkit_dataset_tools::eval::{data, desc};
 use donkit_dataset_tools::heatmap;
+use donkit_eval::{data, desc};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 

@@ -4,7 +4,6 @@
 
 pub use donkit_views::sheet::Rgb8;
 
-
 /// A picture being drawn on.
 pub type Canvas = Rgb8;
 
@@ -153,7 +152,6 @@ pub struct Shown {
     /// Points, idx, with the index of their colour.
     pub points: Vec<(usize, [f64; 2])>,
 }
-
 
 #[cfg(test)]
 mod tests {

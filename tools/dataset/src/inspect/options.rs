@@ -111,7 +111,7 @@ pub struct Step {
     pub stored_views: bool,
 }
 
-/// What [`inspect`] wrote.
+/// What [`inspect`](super::inspect) wrote.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct InspectSummary {
     /// The scene.
@@ -123,4 +123,3 @@ pub struct InspectSummary {
     /// Messages written to the MCAP, when written.
     pub mcap_messages: u64,
 }
-

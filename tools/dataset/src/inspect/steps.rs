@@ -3,8 +3,8 @@
 //! original, the two views and their correspondences of each pair, and the
 //! rows of the tables, as pictures with their points.
 
-use super::draw::{Rgb8, Shown};
 use super::draw;
+use super::draw::{Rgb8, Shown};
 use super::options::{ds_err, InspectError, InspectOptions, Step};
 use donkit_format::frames::FramesTable;
 use donkit_format::manifest::SceneEntry;
@@ -262,4 +262,3 @@ pub(super) fn table_rows(
     }
     Ok(out)
 }
-

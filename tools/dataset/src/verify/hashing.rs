@@ -44,4 +44,3 @@ pub fn compare_hash(rel: &str, size: u64, hash: &str, o: &OutputFile, pr: &mut P
         pr.add(rel, "", format!("blake3 {hash} does not match the manifest's {}", o.blake3));
     }
 }
-

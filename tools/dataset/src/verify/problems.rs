@@ -50,7 +50,7 @@ pub struct Checked {
     pub skipped: Vec<String>,
 }
 
-/// The outcome of [`verify`].
+/// The outcome of [`verify`](super::verify).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct Report {
     /// The dataset directory.
@@ -112,4 +112,3 @@ impl Problems {
         self.0.push(Problem { file: file.to_owned(), item: item.into(), what: what.into() });
     }
 }
-

@@ -1,11 +1,11 @@
 //! One shard: read once, one member at a time, hashed while parsed.
 
 use super::frames::FrameRow;
+use super::hashing::{compare_hash, HashingReader};
+use super::problems::Problems;
 use super::sample::{
     check_rgb, finish_sample, image_dims, parse_json_member, parse_npy_member, SampleAcc, SampleRules, ShardOutcome,
 };
-use super::hashing::{compare_hash, HashingReader};
-use super::problems::Problems;
 use donkit_format::layout::member;
 use donkit_format::manifest::OutputFile;
 use donkit_format::tar::{split_member, TarReader};

@@ -9,15 +9,6 @@
 //! with the distance summed in f64 from the f32 values. The answer is the
 //! exhaustive argmin of that f64 distance, the same as [`nearest_naive`].
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "pixel indices of descriptor images (< 2^32 pixels) convert to and from u32"
-)]
-
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 

@@ -7,90 +7,16 @@
 //! the paper's layout: one row per figure (mean, median, q75/q90/q95,
 //! PCK@3/5/10/25/50, AUC), one column per source; as Markdown and JSON.
 
+pub use crate::roles::{EvalSet, Skipped, UnknownSet};
+
 use super::metrics::{Summary, PCK_THRESHOLDS_PX};
-use super::Source;
-use donkit_schemas::meta::{InvarianceAxis, SceneRole};
+use crate::data::DataError;
+use crate::error::EvalError;
+use crate::options::{EvalOptions, Selection, Source};
+use crate::progress::Progress;
+use crate::run::{evaluate, evaluate_with};
 use std::fmt::Write as _;
 use std::path::PathBuf;
-
-/// One evaluation set.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum EvalSet {
-    /// The test scenes of every fold of `folds.json`.
-    Folds,
-    /// Scenes of role `novel` (objects never trained on).
-    Novel,
-    /// Scenes of role `holdout`.
-    Holdout,
-    /// Scenes of role `invariance:<axis>`, every axis when `None`.
-    Invariance(Option<InvarianceAxis>),
-}
-
-/// A set name that is not one of the sets.
-#[derive(Debug, thiserror::Error)]
-#[error("unknown evaluation set `{given}`: the sets are folds, novel, holdout, invariance, invariance:twist, invariance:zoom, invariance:tilt and all")]
-pub struct UnknownSet {
-    /// What was given.
-    pub given: String,
-}
-
-impl EvalSet {
-    /// Parse a set name; `all` gives every set, invariance split by axis.
-    pub fn parse_list(s: &str) -> Result<Vec<Self>, UnknownSet> {
-        Ok(match s {
-            "folds" => vec![Self::Folds],
-            "novel" => vec![Self::Novel],
-            "holdout" => vec![Self::Holdout],
-            "invariance" => vec![Self::Invariance(None)],
-            "invariance:twist" | "invariance:zoom" | "invariance:tilt" => match SceneRole::parse(s) {
-                Some(SceneRole::Invariance(a)) => vec![Self::Invariance(Some(a))],
-                _ => unreachable!("the three invariance roles parse"),
-            },
-            "all" => {
-                let mut v = vec![Self::Folds, Self::Novel, Self::Holdout];
-                v.extend(
-                    [InvarianceAxis::Twist, InvarianceAxis::Zoom, InvarianceAxis::Tilt]
-                        .map(|a| Self::Invariance(Some(a))),
-                );
-                v
-            }
-            _ => return Err(UnknownSet { given: s.to_owned() }),
-        })
-    }
-
-    /// The set's name (what [`EvalSet::parse_list`] reads).
-    #[must_use]
-    pub fn name(self) -> String {
-        match self {
-            Self::Folds => "folds".into(),
-            Self::Novel => "novel".into(),
-            Self::Holdout => "holdout".into(),
-            Self::Invariance(None) => "invariance".into(),
-            Self::Invariance(Some(a)) => SceneRole::Invariance(a).as_str().into(),
-        }
-    }
-
-    /// Whether a scene of `role` belongs to this set.
-    #[must_use]
-    pub fn has(self, role: SceneRole) -> bool {
-        match (self, role) {
-            (Self::Folds, SceneRole::Fold) | (Self::Novel, SceneRole::Novel) | (Self::Holdout, SceneRole::Holdout) => {
-                true
-            }
-            (Self::Invariance(want), SceneRole::Invariance(a)) => want.is_none_or(|w| w == a),
-            _ => false,
-        }
-    }
-}
-
-/// A scene of a set that has no table to evaluate.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
-pub struct Skipped {
-    /// Scene id.
-    pub scene: String,
-    /// Why it has no table.
-    pub reason: String,
-}
 
 /// A prediction source of a comparison, with its column name.
 #[derive(Debug, Clone, PartialEq)]
@@ -249,10 +175,10 @@ impl Comparison {
 /// The sets of `sets` that have at least one scene in the dataset at
 /// `root` (the fold set: a `folds.json`), for `--set all` on a dataset
 /// without, say, invariance recordings.
-pub fn present(root: &std::path::Path, sets: &[EvalSet]) -> Result<Vec<EvalSet>, super::EvalError> {
-    let ds = donkit_format::read::Dataset::open(root).map_err(super::DataError::from)?;
-    let manifest = ds.manifest().map_err(super::DataError::from)?;
-    let has_folds = ds.folds().map_err(super::DataError::from)?.is_some();
+pub fn present(root: &std::path::Path, sets: &[EvalSet]) -> Result<Vec<EvalSet>, EvalError> {
+    let ds = donkit_format::read::Dataset::open(root).map_err(DataError::from)?;
+    let manifest = ds.manifest().map_err(DataError::from)?;
+    let has_folds = ds.folds().map_err(DataError::from)?.is_some();
     Ok(sets
         .iter()
         .copied()
@@ -264,14 +190,31 @@ pub fn present(root: &std::path::Path, sets: &[EvalSet]) -> Result<Vec<EvalSet>,
 }
 
 /// Evaluate every source on every set: the comparison. `base` gives the
-/// dataset, rounding, bins and progress; for the fold set a `base`
+/// dataset, rounding and bins; for the fold set a `base`
 /// selection of folds (`--fold`, `--val`) is kept, every other set selects
 /// its scenes by role.
-pub fn compare(
-    base: &super::EvalOptions,
+pub fn compare(base: &EvalOptions, sets: &[EvalSet], sources: &[NamedSource]) -> Result<Comparison, EvalError> {
+    comparison(base, sets, sources, None)
+}
+
+/// [`compare`], reporting each evaluation's work to `progress` (one
+/// [`start`](Progress::start) per set and source, see
+/// [`evaluate_with`]).
+pub fn compare_with(
+    base: &EvalOptions,
     sets: &[EvalSet],
     sources: &[NamedSource],
-) -> Result<Comparison, super::EvalError> {
+    progress: &dyn Progress,
+) -> Result<Comparison, EvalError> {
+    comparison(base, sets, sources, Some(progress))
+}
+
+fn comparison(
+    base: &EvalOptions,
+    sets: &[EvalSet],
+    sources: &[NamedSource],
+    progress: Option<&dyn Progress>,
+) -> Result<Comparison, EvalError> {
     let mut tables = Vec::new();
     for &set in sets {
         let mut table = SetTable { set: set.name(), scenes: Vec::new(), skipped: Vec::new(), columns: Vec::new() };
@@ -279,10 +222,13 @@ pub fn compare(
             let mut opts = base.clone();
             opts.source = ns.source.clone();
             opts.selection = match (&base.selection, set) {
-                (sel @ super::Selection::Folds { .. }, EvalSet::Folds) => sel.clone(),
-                _ => super::Selection::Set(set),
+                (sel @ Selection::Folds { .. }, EvalSet::Folds) => sel.clone(),
+                _ => Selection::Set(set),
             };
-            let ev = super::evaluate(&opts)?;
+            let ev = match progress {
+                Some(p) => evaluate_with(&opts, p)?,
+                None => evaluate(&opts)?,
+            };
             let r = ev.report;
             if table.columns.is_empty() {
                 table.scenes = r
@@ -302,30 +248,6 @@ pub fn compare(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn set_names_round_trip_and_all_splits_invariance() {
-        for n in ["folds", "novel", "holdout", "invariance", "invariance:twist", "invariance:zoom", "invariance:tilt"] {
-            let v = EvalSet::parse_list(n).unwrap();
-            assert_eq!(v.len(), 1);
-            assert_eq!(v[0].name(), n);
-        }
-        let all: Vec<String> = EvalSet::parse_list("all").unwrap().into_iter().map(EvalSet::name).collect();
-        assert_eq!(all, ["folds", "novel", "holdout", "invariance:twist", "invariance:zoom", "invariance:tilt"]);
-        let e = EvalSet::parse_list("test").unwrap_err().to_string();
-        assert!(e.contains("`test`") && e.contains("novel"), "{e}");
-    }
-
-    #[test]
-    fn sets_select_roles() {
-        use SceneRole as R;
-        assert!(EvalSet::Folds.has(R::Fold) && !EvalSet::Folds.has(R::Novel));
-        assert!(EvalSet::Novel.has(R::Novel) && !EvalSet::Novel.has(R::Holdout));
-        assert!(EvalSet::Holdout.has(R::Holdout) && !EvalSet::Holdout.has(R::Fold));
-        let tw = R::Invariance(InvarianceAxis::Twist);
-        assert!(EvalSet::Invariance(None).has(tw) && EvalSet::Invariance(Some(InvarianceAxis::Twist)).has(tw));
-        assert!(!EvalSet::Invariance(Some(InvarianceAxis::Zoom)).has(tw) && !EvalSet::Invariance(None).has(R::Fold));
-    }
 
     #[test]
     fn sources_parse_with_names() {

@@ -3,15 +3,6 @@
 //! around the pixel at one or more sampling strides, each scale normalised
 //! to zero mean and unit standard deviation (borders clamp to the edge).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "pixel indices and coordinates convert within image bounds"
-)]
-
 use super::desc::DescImage;
 use rayon::prelude::*;
 

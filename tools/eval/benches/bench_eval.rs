@@ -1,4 +1,4 @@
-//! `bench_eval` (`cargo bench -p donkit-dataset-tools --bench bench_eval -- ARGS`):
+//! `bench_eval` (`cargo bench -p donkit-eval --bench bench_eval -- ARGS`):
 //! speed of the descriptor-based prediction of the evaluation
 //! (exact nearest descriptor, grouped by frame B) at the method's scale —
 //! by default 1000 pairs × 200 keypoints at 640×480×64 float32 — on 1 and
@@ -22,7 +22,7 @@
 
 use anyhow::Context;
 use clap::Parser;
-use donkit_dataset_tools::eval::desc::{nearest, nearest_naive, DescImage};
+use donkit_eval::desc::{nearest, nearest_naive, DescImage};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 use std::time::Instant;
@@ -113,7 +113,7 @@ fn python() -> Option<PathBuf> {
     if let Ok(p) = std::env::var("DONKIT_PYTHON") {
         return Some(PathBuf::from(p));
     }
-    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
     venv.exists().then_some(venv)
 }
 

@@ -3,15 +3,6 @@
 //! PCK@k (fraction of keypoints with error < k px) and the AUC of PCK@1…100;
 //! and the camera-motion bins the invariance study groups by.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "counts become fractions and quantile positions (numpy's arithmetic)"
-)]
-
 use serde::{Deserialize, Serialize};
 
 /// The PCK thresholds of the method's table, px.
