@@ -1,10 +1,11 @@
 //! `donkit._native`: the Rust side of the Python package `donkit`. It owns
 //! the binding only: datasets are read through `donkit-format`, views are
-//! rendered by `donkit-preprocess`'s renderer (the one of `preprocess
+//! rendered by `donkit-views` (the renderer of `preprocess
 //! --render-views`, so views are byte-identical for the same parameters),
-//! and the evaluation is `donkit-dataset-tools`' (the `evaluate` binary's
-//! figures). It must not depend on zenoh or the recorder (it runs on
-//! training machines; `.ci/invariants` checks it with `cargo tree`), and it
+//! and the evaluation is `donkit-eval`'s (the `evaluate` binary's
+//! figures). It must not depend on the batch pipeline, the simulator, the
+//! dataset tools, mcap, zenoh or the recorder (it runs on training
+//! machines; `.ci/invariants` checks it with `cargo tree`), and it
 //! starts no thread before a DataLoader forks its workers: a stream is made
 //! in the worker, and the evaluation runs in a pool of its own that ends
 //! with the call.

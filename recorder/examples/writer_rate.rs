@@ -2,14 +2,6 @@
 //! frames (from `cargo run -p donkit-sim --example dump_frame`, else a flat
 //! image) through `SceneFile`, per codec and compressor thread count.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
 use donkit_recorder::ingest::{Encoding, Incoming};
 use donkit_recorder::mcapw::Codec;
 use donkit_recorder::writer::{FileOptions, SceneFile};
@@ -42,8 +34,11 @@ fn main() {
             f.write(&m, i).unwrap();
         }
         f.flush().unwrap();
-        let rate = (n as f64 * payload.len() as f64) / t.elapsed().as_secs_f64() / 1e6;
-        let size = std::fs::metadata(f.part_path()).unwrap().len() as f64 / 1e6;
+        #[allow(clippy::cast_precision_loss, reason = "byte counts as MB, far below 2^52")]
+        let (rate, size) = (
+            (n as f64 * payload.len() as f64) / t.elapsed().as_secs_f64() / 1e6,
+            std::fs::metadata(f.part_path()).unwrap().len() as f64 / 1e6,
+        );
         println!("{codec:?}, {threads} compressor thread(s): {rate:.0} MB/s, file {size:.0} MB");
         let p = f.part_path().to_owned();
         drop(f.abandon());

@@ -4,15 +4,6 @@
 //! itself; a full disk stops the scene with a clear error and leaves a
 //! file that ends on a whole chunk.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::{now_ns, Recorder, SceneRequest};
 use donkit_recorder::zconf::{free_port, SessionSpec};
@@ -28,7 +19,7 @@ const FLUSH_MS: u64 = 200;
 fn image(i: u64, stamp_ns: u64, w: u32, h: u32) -> Vec<u8> {
     let mut data = vec![0u8; (w * h * 3) as usize];
     for (k, b) in data.iter_mut().enumerate() {
-        *b = (k as u64 ^ i.wrapping_mul(2_654_435_761)) as u8;
+        *b = (k as u64 ^ i.wrapping_mul(2_654_435_761)).to_le_bytes()[0];
     }
     msg::encode(&RawImage {
         timestamp: Some(donkit_schemas::timestamp_from_ns(stamp_ns)),
@@ -129,7 +120,7 @@ fn kill_9_then_recover_keeps_everything_older_than_the_flush_interval() {
     let buf = std::fs::read(&fixed).unwrap();
     let summary = mcap::Summary::read(&buf).unwrap().expect("summary rebuilt");
     assert!(summary.metadata_indexes.iter().any(|m| m.name == "scene"));
-    assert_eq!(summary.stats.unwrap().message_count as usize, got.len());
+    assert_eq!(usize::try_from(summary.stats.unwrap().message_count).unwrap(), got.len());
 }
 
 #[test]

@@ -4,15 +4,6 @@
 //! recorded, the process ends on time, and the log has a handful of lines
 //! with counts.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_recorder::daemon::now_ns;
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_schemas::msg::{self, MessageKind, RawImage};

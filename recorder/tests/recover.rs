@@ -1,15 +1,6 @@
 //! Recovery keeps exactly the messages of complete chunks, wherever the
 //! file was cut.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use bytes::Bytes;
 use donkit_recorder::ingest::{Encoding, Incoming};
 use donkit_recorder::mcapw::Codec;
@@ -70,7 +61,7 @@ fn cut_anywhere_keeps_exactly_the_complete_chunks() {
             // Messages of every chunk that lies wholly before the cut.
             let expect = 5 * chunks.iter().filter(|c| c.1 <= cut).count() as u64;
             let case = dir.path().join(format!("case_{cut}.mcap.part"));
-            std::fs::write(&case, &full[..cut as usize]).unwrap();
+            std::fs::write(&case, &full[..usize::try_from(cut).unwrap()]).unwrap();
             let r = recover(&case, Some(mcap::Compression::Lz4)).unwrap();
             assert_eq!(r.messages, expect, "{compression:?} cut at {cut}");
             let buf = std::fs::read(&r.path).unwrap();

@@ -4,15 +4,6 @@
 //! The hex strings were checked independently by decoding them with the
 //! Python `foxglove-schemas-protobuf` classes (see the comment of each).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_schemas::calib::Intrinsics;
 use donkit_schemas::geom::{Pose, Quat};
 use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole};

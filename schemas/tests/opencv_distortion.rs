@@ -4,15 +4,6 @@
 //! plumb_bob and rational_polynomial cameras from RealSense-like to
 //! strongly distorted. Projection and undistortion agree within 1e-3 px.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
-
 use donkit_schemas::calib::{Distortion, Intrinsics};
 
 #[test]
@@ -30,8 +21,8 @@ fn projection_and_undistortion_agree_with_opencv() {
         let d = Distortion::parse(c["model"].as_str().unwrap(), &nums(&c["D"])).unwrap();
         assert!(!d.is_none());
         let cam = Intrinsics::new(
-            c["width"].as_u64().unwrap() as u32,
-            c["height"].as_u64().unwrap() as u32,
+            u32::try_from(c["width"].as_u64().unwrap()).unwrap(),
+            u32::try_from(c["height"].as_u64().unwrap()).unwrap(),
             k[0],
             k[4],
             k[2],

@@ -1,4 +1,4 @@
-//! `bench_png` (`cargo bench -p donkit-preprocess --bench bench_png -- [IMAGE ...]`):
+//! `bench_png` (`cargo bench -p donkit-tests --bench bench_png -- [IMAGE ...]`):
 //! the bytes against the time of lossless PNG encodings of raw colour
 //! frames (what `preprocess shard` writes as `rgb.png` for frames that
 //! arrive as raw `rgb8`). Every filter of the PNG standard with each of the

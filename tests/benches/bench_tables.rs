@@ -1,4 +1,4 @@
-//! `bench_tables` (`cargo bench -p donkit-preprocess --bench bench_tables -- ARGS`):
+//! `bench_tables` (`cargo bench -p donkit-tests --bench bench_tables -- ARGS`):
 //! the geometric tables at 640×480 on simulated wrist
 //! frames (depth as the camera delivers it, in millimetres): match tables
 //! (1000 pairs × 200 object keypoints) and geometric pairs (1000 × 2048)

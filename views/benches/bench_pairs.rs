@@ -1,4 +1,4 @@
-//! `bench_pairs` (`cargo bench -p donkit-preprocess --bench bench_pairs -- ARGS`):
+//! `bench_pairs` (`cargo bench -p donkit-views --bench bench_pairs -- ARGS`):
 //! synthetic pairs per second at 640×480 (2048
 //! correspondences per pair), with and without rendered views, on 1 and 2
 //! threads; prints Markdown tables (rates and scaling, then the cost of each
@@ -13,9 +13,8 @@
     clippy::cast_precision_loss,
     clippy::cast_possible_truncation,
     clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
     clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+    reason = "the benchmark's rates and statistics over run counts and sizes"
 )]
 
 use anyhow::Context;

@@ -1,13 +1,5 @@
 //! Profile aid: render 40 jittered views at 640x480 as the pipeline does.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
 use donkit_views::aug::{sample_pair, AugSettings};
 use donkit_views::render::render_view_reference;
 use donkit_views::rng::PairRng;

@@ -13,8 +13,7 @@
     clippy::cast_possible_truncation,
     clippy::cast_sign_loss,
     clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+    reason = "the golden fixtures hold pixel coordinates and values as JSON numbers"
 )]
 
 use donkit_views::aug::{ViewGeometry, ViewParams};

@@ -14,10 +14,7 @@
 #![allow(
     clippy::cast_precision_loss,
     clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
+    reason = "the benchmark's synthetic descriptor images and rates"
 )]
 
 use anyhow::Context;

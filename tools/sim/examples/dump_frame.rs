@@ -1,13 +1,5 @@
 //! Write one 1280x720 rendered frame as raw rgb (profiling aid).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
 fn main() {
     let mut s = donkit_sim::cell::CellSettings::default();
     s.wrist.intrinsics = donkit_schemas::calib::Intrinsics::new(1280, 720, 1229.0, 1229.0, 640.0, 360.0);

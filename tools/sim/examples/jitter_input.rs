@@ -1,13 +1,5 @@
 //! Write the colour-jitter fixture input: a 96x72 rendered frame as PNG.
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
 fn main() {
     let mut s = donkit_sim::cell::CellSettings::default();
     s.wrist.intrinsics = donkit_schemas::calib::Intrinsics::new(96, 72, 92.0, 92.0, 47.5, 35.5);

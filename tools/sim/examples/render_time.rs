@@ -1,13 +1,5 @@
 //! Time one 640x480 render (a quick profile aid).
 
-#![allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    clippy::cast_possible_wrap,
-    clippy::cast_lossless,
-    reason = "test and benchmark arithmetic on small, known sizes and pixel coordinates"
-)]
 fn main() {
     let s = donkit_sim::cell::CellSettings::default();
     let sim = donkit_sim::cell::SimScene::new(
