@@ -3,7 +3,9 @@
 //! lying length fields, spliced copies) of real files — a simulated
 //! recording, and the dataset `preprocess shard` makes of it — through
 //! `.npy`, `.npz`, the two tables, tar (streamed and seeking), every JSON
-//! document of the format, MCAP (`preprocess`'s reader) and ROS 2 CDR.
+//! document of the format, MCAP (`preprocess`'s reader), ROS 2 CDR, ROS 1
+//! bags (`preprocess::bag1`, lz4 and uncompressed; the seeds are written by
+//! `rosbags`) and ROS 1 messages.
 //!
 //! Every case must return (an error or a value consistent with its input),
 //! never panic, never allocate from an unchecked header field (what a decoder
@@ -12,7 +14,8 @@
 //!
 //! In CI each decoder gets a bounded number of cases. By hand, for as long
 //! as you like per decoder family (npy, npz, tar, json, mcap, cdr; the
-//! family's time is shared among its decoders): `DONKIT_FUZZ_SECS=600
+//! family's time is shared among its decoders; also bag1, ros1):
+//! `DONKIT_FUZZ_SECS=600
 //! DONKIT_FUZZ_ONLY=npy,npz cargo test -p donkit-tests --test fuzz --
 //! --nocapture` (the figures of a run are printed per decoder).
 
@@ -24,6 +27,7 @@ use donkit_format::npy::{parse_npy, parse_npz};
 use donkit_format::sample::{aug_from_json, SampleMeta};
 use donkit_format::tables::{GeometricTable, MatchTable};
 use donkit_format::tar::{find_member, TarReader};
+use donkit_preprocess::bag1::BagFile;
 use donkit_preprocess::mcapread::McapFile;
 use donkit_tests::damage::{guarded, quiet_panics_in_cases, Gen, Watchdog};
 use std::collections::BTreeMap;
@@ -126,6 +130,24 @@ fn seeds() -> Seeds {
     files.insert("frames", read("frames/seq-a.json"));
     files.insert("index", read("shards/index.json"));
     files.insert("folds", read("folds.json"));
+    // ROS 1 bags in librealsense's layout, written by rosbags, and their messages.
+    let bags = dir.path().join("bags");
+    let made = donkit_tests::run_python("make_ros1_bags.py", &[&bags, Path::new("3")]);
+    for (key, c) in [("bag1 lz4", "lz4"), ("bag1", "none")] {
+        files.insert(key, std::fs::read(made[c]["path"].as_str().unwrap()).unwrap());
+    }
+    let mut f = BagFile::open(Path::new(made["none"]["path"].as_str().unwrap())).unwrap();
+    f.for_each_message(|ch, m| {
+        let key = match ch.schema.as_str() {
+            "sensor_msgs/Image" => "ros1 image",
+            "sensor_msgs/CameraInfo" => "ros1 camera info",
+            "geometry_msgs/Transform" => "ros1 transform",
+            _ => return Ok(()),
+        };
+        files.entry(key).or_insert_with(|| m.data.to_vec());
+        Ok(())
+    })
+    .unwrap();
     Seeds { dir, files }
 }
 
@@ -228,7 +250,38 @@ fn decoders(scratch: &Path) -> Vec<(&'static str, &'static str, Decoder<'_>)> {
                 r.is_ok()
             }),
         ),
+        ("bag1", "bag1", Box::new(move |b: &[u8]| read_bag(scratch, b))),
+        ("bag1", "bag1 lz4", Box::new(move |b: &[u8]| read_bag(scratch, b))),
+        (
+            "ros1 image",
+            "ros1 image",
+            Box::new(move |b: &[u8]| {
+                donkit_schemas::ros1::decode_image(b).inspect(|m| bounded(m.data.len(), b)).is_ok()
+            }),
+        ),
+        (
+            "ros1 camera info",
+            "ros1 camera info",
+            Box::new(|b: &[u8]| donkit_schemas::ros1::decode_camera_info(b).is_ok()),
+        ),
+        ("ros1 transform", "ros1 transform", Box::new(|b: &[u8]| donkit_schemas::ros1::decode_transform(b).is_ok())),
     ]
+}
+
+/// A bag through `preprocess::bag1` (via a file, as the pipeline reads it):
+/// opened and every message visited.
+fn read_bag(scratch: &Path, b: &[u8]) -> bool {
+    let p = scratch.join("case.bag");
+    std::fs::write(&p, b).unwrap();
+    let Ok(mut f) = BagFile::open(&p) else { return false };
+    let mut total = 0usize;
+    let r = f.for_each_message(|_, m| {
+        total += m.data.len();
+        Ok(())
+    });
+    // Chunks may be compressed: bounded by the chunk size limit, not the file.
+    assert!(total <= 1000 * b.len() + (1 << 20), "decoded {total} bytes from {}", b.len());
+    r.is_ok()
 }
 
 /// Cases per decoder in CI (the MCAP decoder, which goes through a file, a tenth).
@@ -241,7 +294,9 @@ fn family(name: &str) -> &'static str {
         "npz" | "match table" | "geometric table" => "npz",
         n if n.starts_with("tar") => "tar",
         n if n.starts_with("cdr") => "cdr",
+        n if n.starts_with("ros1") => "ros1",
         "mcap" => "mcap",
+        "bag1" => "bag1",
         _ => "json",
     }
 }
@@ -269,7 +324,7 @@ fn every_decoder_survives_mutations_of_real_files() {
         assert!(decode(seed), "{name}: the unmutated {seed_name} must decode");
         // By hand: the family's seconds shared among its decoders.
         let budget = secs.map(|s| Duration::from_secs_f64(s as f64 / per_family(family(name)) as f64));
-        let cases = if name == "mcap" { CI_CASES / 10 } else { CI_CASES };
+        let cases = if name == "mcap" || name == "bag1" { CI_CASES / 10 } else { CI_CASES };
         let (mut n, mut accepted, mut panics, mut slowest) = (0u64, 0u64, 0u64, Duration::ZERO);
         let begin = Instant::now();
         while budget.map_or(n < cases, |b| begin.elapsed() < b) {

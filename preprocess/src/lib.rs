@@ -3,7 +3,7 @@
 //! index, the manifest, and (with `--folds`) geometric correspondences,
 //! ground-truth match tables and the k-fold splits: the batch pipeline.
 //!
-//! It owns streaming MCAP reading ([`mcapread`]), the two payload
+//! It owns streaming MCAP and ROS 1 bag reading ([`mcapread`], [`bag1`]), the two payload
 //! families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic roles of
 //! our conventions and the ROS 2 drivers ([`streams`]), scene grouping of
 //! recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`],
@@ -28,6 +28,7 @@
 //! assert!(make_folds(&scenes[..2], 8).is_err());
 //! ```
 
+pub mod bag1;
 pub mod dataset;
 pub mod error;
 pub mod folds;

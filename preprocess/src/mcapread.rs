@@ -66,7 +66,7 @@ const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
 /// Largest chunk this reader decompresses (a chunk header that claims more
 /// is corrupt: the recorder writes chunks of a few MiB).
-const MAX_CHUNK_BYTES: u64 = 1 << 30;
+pub(crate) const MAX_CHUNK_BYTES: u64 = 1 << 30;
 
 /// Largest summary section this reader trusts (a real one is a few MiB even
 /// for a day of recording); a bigger one is read linearly instead.
@@ -179,7 +179,13 @@ fn payload(src: Option<&Bytes>, data: &[u8]) -> Bytes {
 
 /// Read `len` bytes at `offset` of a file of `file_len` bytes: a range
 /// past the end is an error before anything is allocated.
-fn read_at(file: &mut File, path: &Path, file_len: u64, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
+pub(crate) fn read_at(
+    file: &mut File,
+    path: &Path,
+    file_len: u64,
+    offset: u64,
+    len: u64,
+) -> Result<Vec<u8>, InputError> {
     let mut buf = Vec::new();
     read_into(file, path, file_len, offset, len, &mut buf)?;
     Ok(buf)

@@ -10,7 +10,8 @@
 //!   name the field that is wrong ([`image`], [`calib`]);
 //! - rigid transforms and the `a_from_b` naming convention ([`geom`]);
 //! - the `scene` and `recorder` MCAP metadata records and scene ids ([`meta`]);
-//! - ROS 2 messages in CDR, decoded into the same Foxglove types ([`ros2`]).
+//! - ROS 2 messages in CDR and ROS 1 messages as ROS 1 bags hold them,
+//!   decoded into the same Foxglove types ([`ros2`], [`ros1`]).
 //!
 //! It must not do I/O, and must not depend on zenoh, rayon, or any
 //! runtime: every crate links it (checked by `cargo tree` in CI). The
@@ -47,6 +48,8 @@ pub mod image;
 pub mod meta;
 #[cfg(feature = "messages")]
 pub mod msg;
+#[cfg(feature = "messages")]
+pub mod ros1;
 #[cfg(feature = "messages")]
 pub mod ros2;
 pub mod topics;

@@ -122,12 +122,17 @@ pub enum CdrError {
     },
 }
 
-/// A cursor over one CDR payload.
-struct Reader<'a> {
+/// A cursor over one payload: CDR (alignment counted from the end of the
+/// encapsulation header), or ROS 1's serialization (little-endian, no
+/// alignment, strings without a NUL, a `seq` before each header's stamp),
+/// which [`crate::ros1`] decodes through the same message layouts.
+pub(crate) struct Reader<'a> {
     buf: &'a [u8],
     pos: usize,
+    origin: usize,
     big_endian: bool,
     max_align: usize,
+    ros1: bool,
     ty: &'static str,
 }
 
@@ -149,7 +154,12 @@ impl<'a> Reader<'a> {
             [0, 10 | 11] => return Err(CdrError::Encapsulation { header, what: "parameter-list XCDR2" }),
             _ => return Err(CdrError::Encapsulation { header, what: "unknown" }),
         };
-        Ok(Self { buf, pos: 4, big_endian, max_align, ty: ty.name() })
+        Ok(Self { buf, pos: 4, origin: 4, big_endian, max_align, ros1: false, ty: ty.name() })
+    }
+
+    /// A ROS 1 payload of type `ty` (its ROS 1 name).
+    pub(crate) fn ros1(buf: &'a [u8], ty: &'static str) -> Self {
+        Self { buf, pos: 0, origin: 0, big_endian: false, max_align: 1, ros1: true, ty }
     }
 
     fn truncated(&self, field: &'static str, need: usize) -> CdrError {
@@ -158,7 +168,7 @@ impl<'a> Reader<'a> {
 
     fn align(&mut self, n: usize, field: &'static str) -> Result<(), CdrError> {
         let a = n.min(self.max_align);
-        let pad = (a - (self.pos - 4) % a) % a;
+        let pad = (a - (self.pos - self.origin) % a) % a;
         if self.pos + pad > self.buf.len() {
             return Err(self.truncated(field, pad));
         }
@@ -185,6 +195,9 @@ impl<'a> Reader<'a> {
     fn u8(&mut self, field: &'static str) -> Result<u8, CdrError> {
         Ok(self.take(1, field)?[0])
     }
+    pub(crate) fn f32(&mut self, field: &'static str) -> Result<f32, CdrError> {
+        Ok(f32::from_le_bytes(self.fixed(field)?))
+    }
     fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
         Ok(u32::from_le_bytes(self.fixed(field)?))
     }
@@ -202,6 +215,9 @@ impl<'a> Reader<'a> {
             return Ok(String::new());
         }
         let b = self.take(len, field)?;
+        if self.ros1 {
+            return std::str::from_utf8(b).map(str::to_owned).map_err(|_| CdrError::BadString { field, offset: at });
+        }
         match b.split_last() {
             Some((0, s)) => {
                 std::str::from_utf8(s).map(str::to_owned).map_err(|_| CdrError::BadString { field, offset: at })
@@ -235,10 +251,17 @@ impl<'a> Reader<'a> {
     }
 
     fn stamp(&mut self) -> Result<crate::msg::Timestamp, CdrError> {
-        let sec = self.i32("header.stamp.sec")?;
+        // ROS 1's `time` is unsigned; ROS 2's `builtin_interfaces/Time` signed.
+        let sec = if self.ros1 {
+            self.u32("header.stamp.sec")?
+        } else {
+            let sec = self.i32("header.stamp.sec")?;
+            u32::try_from(sec).map_err(|_| CdrError::Invalid {
+                field: "header.stamp.sec",
+                reason: format!("negative time {sec} s"),
+            })?
+        };
         let nsec = self.u32("header.stamp.nanosec")?;
-        let sec = u32::try_from(sec)
-            .map_err(|_| CdrError::Invalid { field: "header.stamp.sec", reason: format!("negative time {sec} s") })?;
         if nsec >= 1_000_000_000 {
             return Err(CdrError::Invalid {
                 field: "header.stamp.nanosec",
@@ -249,15 +272,25 @@ impl<'a> Reader<'a> {
     }
 
     fn header(&mut self) -> Result<(crate::msg::Timestamp, String), CdrError> {
+        if self.ros1 {
+            let _seq = self.u32("header.seq")?;
+        }
         let t = self.stamp()?;
         let frame_id = self.string("header.frame_id")?;
         Ok((t, frame_id))
     }
 
-    /// The end: at most 3 bytes of padding may follow.
-    fn finish(&self) -> Result<(), CdrError> {
+    /// A `geometry_msgs/Transform`: translation, then rotation (x, y, z, w).
+    pub(crate) fn transform(&mut self) -> Result<(Vector3, Quaternion), CdrError> {
+        let t = self.f64s(3, "transform.translation")?;
+        let q = self.f64s(4, "transform.rotation")?;
+        Ok((Vector3 { x: t[0], y: t[1], z: t[2] }, Quaternion { x: q[0], y: q[1], z: q[2], w: q[3] }))
+    }
+
+    /// The end: at most 3 bytes of padding may follow (none in ROS 1).
+    pub(crate) fn finish(&self) -> Result<(), CdrError> {
         let extra = self.buf.len() - self.pos;
-        if extra > 3 {
+        if extra > if self.ros1 { 0 } else { 3 } {
             return Err(CdrError::Trailing { ty: self.ty, offset: self.pos, extra });
         }
         Ok(())
@@ -291,7 +324,11 @@ pub fn decode_image_shared(buf: &Bytes) -> Result<RawImage, CdrError> {
 }
 
 fn image_with(buf: &[u8], pixels: impl FnOnce(&[u8]) -> Bytes) -> Result<RawImage, CdrError> {
-    let mut r = Reader::new(buf, Ros2Type::Image)?;
+    image_from(Reader::new(buf, Ros2Type::Image)?, pixels)
+}
+
+/// The `sensor_msgs/Image` layout, from either serialization.
+pub(crate) fn image_from(mut r: Reader<'_>, pixels: impl FnOnce(&[u8]) -> Bytes) -> Result<RawImage, CdrError> {
     let (timestamp, frame_id) = r.header()?;
     let height = r.u32("height")?;
     let width = r.u32("width")?;
@@ -321,7 +358,14 @@ pub fn decode_compressed_image_shared(buf: &Bytes) -> Result<CompressedImage, Cd
 }
 
 fn compressed_with(buf: &[u8], bytes: impl FnOnce(&[u8]) -> Bytes) -> Result<CompressedImage, CdrError> {
-    let mut r = Reader::new(buf, Ros2Type::CompressedImage)?;
+    compressed_from(Reader::new(buf, Ros2Type::CompressedImage)?, bytes)
+}
+
+/// The `sensor_msgs/CompressedImage` layout, from either serialization.
+pub(crate) fn compressed_from(
+    mut r: Reader<'_>,
+    bytes: impl FnOnce(&[u8]) -> Bytes,
+) -> Result<CompressedImage, CdrError> {
     let (timestamp, frame_id) = r.header()?;
     let format = r.string("format")?;
     let data = bytes(r.bytes("data")?);
@@ -334,7 +378,11 @@ fn compressed_with(buf: &[u8], bytes: impl FnOnce(&[u8]) -> Bytes) -> Result<Com
 /// interest other than the full image is refused: `k` would not describe
 /// the image.
 pub fn decode_camera_info(buf: &[u8]) -> Result<CameraCalibration, CdrError> {
-    let mut r = Reader::new(buf, Ros2Type::CameraInfo)?;
+    camera_info_from(Reader::new(buf, Ros2Type::CameraInfo)?)
+}
+
+/// The `sensor_msgs/CameraInfo` layout, from either serialization.
+pub(crate) fn camera_info_from(mut r: Reader<'_>) -> Result<CameraCalibration, CdrError> {
     let (timestamp, frame_id) = r.header()?;
     let height = r.u32("height")?;
     let width = r.u32("width")?;
@@ -371,21 +419,24 @@ pub fn decode_camera_info(buf: &[u8]) -> Result<CameraCalibration, CdrError> {
 /// (`header.frame_id` is the parent, `child_frame_id` the child: the pose
 /// of the child in the parent, as in Foxglove).
 pub fn decode_tf(buf: &[u8]) -> Result<FrameTransforms, CdrError> {
-    let mut r = Reader::new(buf, Ros2Type::TfMessage)?;
+    tf_from(Reader::new(buf, Ros2Type::TfMessage)?)
+}
+
+/// The `tf2_msgs/TFMessage` layout, from either serialization.
+pub(crate) fn tf_from(mut r: Reader<'_>) -> Result<FrameTransforms, CdrError> {
     // Each TransformStamped is at least 4 + 4 + 4 + 4 + 56 bytes.
     let n = r.seq_len("transforms", 72, 1)?;
     let mut transforms = Vec::with_capacity(n);
     for _ in 0..n {
         let (timestamp, parent_frame_id) = r.header()?;
         let child_frame_id = r.string("transforms[].child_frame_id")?;
-        let t = r.f64s(3, "transforms[].transform.translation")?;
-        let q = r.f64s(4, "transforms[].transform.rotation")?;
+        let (translation, rotation) = r.transform()?;
         transforms.push(FrameTransform {
             timestamp: Some(timestamp),
             parent_frame_id,
             child_frame_id,
-            translation: Some(Vector3 { x: t[0], y: t[1], z: t[2] }),
-            rotation: Some(Quaternion { x: q[0], y: q[1], z: q[2], w: q[3] }),
+            translation: Some(translation),
+            rotation: Some(rotation),
         });
     }
     r.finish()?;
