@@ -198,3 +198,31 @@ fn damaged_bags_are_refused_with_file_and_offset() {
     let (_, why) = corrupt_reason(read(&p), &p);
     assert!(why.contains("announces 99 connections"), "{why}");
 }
+
+#[test]
+fn a_realsense_viewer_bag_is_a_stills_scene_from_its_colour() {
+    use donkit_preprocess::dataset::{run, RunOptions};
+    use donkit_preprocess::settings::ShardSettings;
+    let dir = tempfile::tempdir().unwrap();
+    let expected = bags(dir.path());
+    let rec = dir.path().join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    std::fs::copy(expected["lz4"]["path"].as_str().unwrap(), rec.join("d435.bag")).unwrap();
+    let settings: ShardSettings =
+        serde_json::from_str(r#"{"pairs": {"fixed": 2}, "correspondences": 16, "samples_per_shard": 4}"#).unwrap();
+    let out = dir.path().join("ds");
+    let m = run(&RunOptions { inputs: vec![rec], output: out.clone(), settings, progress: false }).unwrap();
+    assert_eq!(m.scenes.len(), 1);
+    let scene = &m.scenes[0];
+    assert_eq!(scene.id, "d435");
+    assert_eq!(scene.kind, donkit_schemas::meta::SceneKind::Stills, "no /tf: librealsense records stills");
+    assert_eq!(scene.frames, FRAMES as u64, "every colour frame, on the device clock");
+    assert_eq!(scene.pairs, 2 * FRAMES as u64);
+    assert!(
+        m.warnings.iter().any(|w| w.message.contains("Depth_0/image/data") && w.message.contains("not registered")),
+        "the unregistered depth is named: {:?}",
+        m.warnings
+    );
+    let report = donkit_dataset_tools::verify::verify(&out).unwrap();
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+}

@@ -104,7 +104,7 @@ pub enum PreprocessError {
         reason: String,
     },
     /// Nothing to do.
-    #[error("no finished recordings (*.mcap) under {inputs:?}")]
+    #[error("no finished recordings (*.mcap, rosbag2 bag directories, ROS 1 *.bag) under {inputs:?}")]
     NoInput {
         /// The input paths.
         inputs: Vec<PathBuf>,

@@ -3,7 +3,8 @@
 //! index, the manifest, and (with `--folds`) geometric correspondences,
 //! ground-truth match tables and the k-fold splits: the batch pipeline.
 //!
-//! It owns streaming MCAP and ROS 1 bag reading ([`mcapread`], [`bag1`]), the two payload
+//! It owns streaming MCAP and ROS 1 bag reading ([`mcapread`], [`bag1`],
+//! one type for both: [`recording`]), the two payload
 //! families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic roles of
 //! our conventions and the ROS 2 drivers ([`streams`]), scene grouping of
 //! recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`],
@@ -37,6 +38,7 @@ pub mod mcapread;
 pub mod msgs;
 pub mod plan;
 pub mod progress;
+pub mod recording;
 pub mod scan;
 pub mod scanned;
 pub mod scene;

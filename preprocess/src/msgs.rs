@@ -1,12 +1,13 @@
-//! The two payload families a recording may hold, behind one decoder:
-//! Foxglove well-known messages in protobuf (our conventions) and ROS 2
-//! messages in CDR (rosbag2 bags, rmw_zenoh and bridge recordings). Both
-//! decode into the Foxglove types, so validation and everything after it
-//! is shared.
+//! The three payload families a recording may hold, behind one decoder:
+//! Foxglove well-known messages in protobuf (our conventions), ROS 2
+//! messages in CDR (rosbag2 bags, rmw_zenoh and bridge recordings) and ROS 1
+//! messages (ROS 1 bags, librealsense's recordings). All decode into the
+//! Foxglove types, so validation and everything after it is shared.
 
 use crate::mcapread::ChannelInfo;
 use bytes::Bytes;
 use donkit_schemas::msg::{self, MessageKind};
+use donkit_schemas::ros1::{self, Ros1Type};
 use donkit_schemas::ros2::{self, Ros2Type};
 
 /// How a channel's payloads are encoded.
@@ -16,6 +17,8 @@ pub enum Codec {
     Foxglove(MessageKind),
     /// `cdr` with a ROS 2 schema (`sensor_msgs/msg/Image`, …).
     Ros2(Ros2Type),
+    /// `ros1` with a ROS 1 type (`sensor_msgs/Image`, …).
+    Ros1(Ros1Type),
 }
 
 impl Codec {
@@ -25,6 +28,7 @@ impl Codec {
         match ch.message_encoding.as_str() {
             msg::MCAP_PROTOBUF => MessageKind::from_schema_name(&ch.schema).map(Self::Foxglove),
             ros2::MCAP_CDR => Ros2Type::from_name(&ch.schema).map(Self::Ros2),
+            ros1::MCAP_ROS1 => Ros1Type::from_name(&ch.schema).map(Self::Ros1),
             _ => None,
         }
     }
@@ -43,7 +47,8 @@ pub enum MsgError {
     /// Protobuf that is not the channel's Foxglove message.
     #[error(transparent)]
     Protobuf(#[from] msg::DecodeError),
-    /// CDR that is not the channel's ROS 2 message.
+    /// CDR that is not the channel's ROS 2 message, or a ROS 1 payload
+    /// that is not the channel's ROS 1 message (one error type for both).
     #[error(transparent)]
     Cdr(#[from] ros2::CdrError),
     /// A channel of another message type than the role needs.
@@ -62,6 +67,7 @@ pub fn raw_image(codec: Codec, data: &Bytes) -> Result<msg::RawImage, MsgError> 
     match codec {
         Codec::Foxglove(MessageKind::RawImage) => Ok(msg::decode_shared(MessageKind::RawImage, data)?),
         Codec::Ros2(Ros2Type::Image) => Ok(ros2::decode_image_shared(data)?),
+        Codec::Ros1(Ros1Type::Image) => Ok(ros1::decode_image_shared(data)?),
         codec => Err(MsgError::Kind { codec, wanted: "a raw image" }),
     }
 }
@@ -71,6 +77,7 @@ pub fn compressed_image(codec: Codec, data: &Bytes) -> Result<msg::CompressedIma
     match codec {
         Codec::Foxglove(MessageKind::CompressedImage) => Ok(msg::decode_shared(MessageKind::CompressedImage, data)?),
         Codec::Ros2(Ros2Type::CompressedImage) => Ok(ros2::decode_compressed_image_shared(data)?),
+        Codec::Ros1(Ros1Type::CompressedImage) => Ok(ros1::decode_compressed_image_shared(data)?),
         codec => Err(MsgError::Kind { codec, wanted: "a compressed image" }),
     }
 }
@@ -78,13 +85,21 @@ pub fn compressed_image(codec: Codec, data: &Bytes) -> Result<msg::CompressedIma
 /// True for the codecs of raw images.
 #[must_use]
 pub fn is_raw_image(codec: Codec) -> bool {
-    matches!(codec, Codec::Foxglove(MessageKind::RawImage) | Codec::Ros2(Ros2Type::Image))
+    matches!(
+        codec,
+        Codec::Foxglove(MessageKind::RawImage) | Codec::Ros2(Ros2Type::Image) | Codec::Ros1(Ros1Type::Image)
+    )
 }
 
 /// True for the codecs of compressed images.
 #[must_use]
 pub fn is_compressed_image(codec: Codec) -> bool {
-    matches!(codec, Codec::Foxglove(MessageKind::CompressedImage) | Codec::Ros2(Ros2Type::CompressedImage))
+    matches!(
+        codec,
+        Codec::Foxglove(MessageKind::CompressedImage)
+            | Codec::Ros2(Ros2Type::CompressedImage)
+            | Codec::Ros1(Ros1Type::CompressedImage)
+    )
 }
 
 /// A calibration, if the codec is one.
@@ -95,6 +110,7 @@ pub fn calibration(codec: Codec, data: &[u8]) -> Option<Result<msg::CameraCalibr
             Some(msg::decode(MessageKind::CameraCalibration, data).map_err(MsgError::from))
         }
         Codec::Ros2(Ros2Type::CameraInfo) => Some(ros2::decode_camera_info(data).map_err(MsgError::from)),
+        Codec::Ros1(Ros1Type::CameraInfo) => Some(ros1::decode_camera_info(data).map_err(MsgError::from)),
         _ => None,
     }
 }
@@ -114,6 +130,7 @@ pub fn transforms(codec: Codec, data: &[u8]) -> Option<Result<Vec<msg::FrameTran
                 .map_err(MsgError::from),
         ),
         Codec::Ros2(Ros2Type::TfMessage) => Some(ros2::decode_tf(data).map(|t| t.transforms).map_err(MsgError::from)),
+        Codec::Ros1(Ros1Type::TfMessage) => Some(ros1::decode_tf(data).map(|t| t.transforms).map_err(MsgError::from)),
         _ => None,
     }
 }

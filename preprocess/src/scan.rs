@@ -3,8 +3,9 @@
 //! depth partner and calibration), without keeping pixels.
 
 use crate::error::InputError;
-use crate::mcapread::{ChannelInfo, McapFile, Msg};
+use crate::mcapread::{ChannelInfo, Msg};
 use crate::msgs::{self, Codec};
+use crate::recording::Recording;
 use crate::scene::Scene;
 use crate::tf::TransformBuffer;
 use donkit_schemas::calib::{Distortion, Intrinsics};
@@ -146,7 +147,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
     // Per depth topic: (file, messages, messages with any valid depth).
     let mut depth_seen: BTreeMap<String, (usize, u64, u64)> = BTreeMap::new();
     for (fi, input) in scene.files.iter().enumerate() {
-        let mut f = McapFile::open(&input.path)?;
+        let mut f = Recording::open(&input.path)?;
         let path = input.path.clone();
         f.for_each_message(|ch: &ChannelInfo, m: Msg| {
             let bad = |reason: String| InputError::BadMessage {

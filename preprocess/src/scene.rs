@@ -10,7 +10,8 @@
 //! zivid-ros one: a sequence; otherwise stills) and the role is `fold`; a scene map (`--scenes FILE`) overrides id, kind and role per input.
 
 use crate::error::{InputError, PreprocessError};
-use crate::mcapread::{hash_file, McapFile};
+use crate::mcapread::hash_file;
+use crate::recording::{Recording, BAG_EXTENSION};
 use crate::streams::{StreamMap, TopicSettings};
 use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole, MCAP_EXTENSION, PARTIAL_SUFFIX, SCENE_RECORD};
 use std::collections::{BTreeMap, BTreeSet};
@@ -202,7 +203,8 @@ fn walk(root: &Path, dir: &Path, out: &mut Vec<Found>, warnings: &mut Vec<Warnin
                 file: rel,
                 message: "unfinished recording skipped (run `recorder recover` on it)".into(),
             });
-        } else if p.extension().and_then(|e| e.to_str()) == Some(MCAP_EXTENSION) {
+        } else if matches!(p.extension().and_then(|e| e.to_str()), Some(e) if e == MCAP_EXTENSION || e == BAG_EXTENSION)
+        {
             out.push(Found { path: p, rel, bag: None });
         }
     }
@@ -247,10 +249,10 @@ pub fn discover(
     let mut bags: BTreeSet<SceneId> = BTreeSet::new();
     let mut overrides: BTreeMap<SceneId, &SceneMapEntry> = BTreeMap::new();
     for Found { path, rel, bag } in found {
-        let f = McapFile::open(&path)?;
+        let f = Recording::open(&path)?;
         let (size, blake3) = hash_file(&path)?;
         let topic_types: BTreeMap<String, String> =
-            f.channels.values().map(|c| (c.topic.clone(), crate::msgs::describe(c))).collect();
+            f.channels().values().map(|c| (c.topic.clone(), crate::msgs::describe(c))).collect();
         let names: Vec<String> = match &bag {
             Some((name, _)) => vec![name.clone(), rel.clone()],
             None => vec![rel.clone(), stem(&path)],
@@ -260,7 +262,7 @@ pub fn discover(
             used.insert(e.input.clone());
         }
         let scene_err = |reason: String| InputError::Scene { path: path.clone(), reason };
-        let (mut record, has_record) = if let Some(m) = f.metadata.get(SCENE_RECORD) {
+        let (mut record, has_record) = if let Some(m) = f.metadata(SCENE_RECORD) {
             (SceneRecord::from_map(m).map_err(|e| scene_err(e.to_string()))?, true)
         } else {
             let raw = bag.as_ref().map_or_else(|| stem(&path), |(name, _)| name.clone());

@@ -9,7 +9,12 @@
 //!    (`…/color/image_raw`, `…/aligned_depth_to_color/image_raw`,
 //!    `…/color/camera_info`) and zivid-ros (`…/color/image_color`,
 //!    `…/depth/image`, `…/color/camera_info`); the camera is the namespace
-//!    before the suffix (`camera/camera`), or `camera` at the root.
+//!    before the suffix (`camera/camera`), or `camera` at the root;
+//! 4. librealsense's own recordings (sensors.md: the RealSense Viewer,
+//!    `rs-record`): `/device_N/sensor_M/Color_0/image/data` and its
+//!    `…/info/camera_info`, the camera `device_N`. Their depth
+//!    (`…/Depth_0/image/data`) is in the depth sensor's own frame, not
+//!    registered to colour, and is not used as registered depth.
 //!
 //! A compressed colour topic (`…/image_raw/compressed`) is used only when
 //! its raw sibling is absent, so a frame is never taken twice.
@@ -53,7 +58,37 @@ fn camera_of(prefix: &str) -> String {
     }
 }
 
+/// librealsense's layout: `/device_N/sensor_M/<Stream>_<i>/<what>`, as
+/// (device, stream name, `<what>`).
+fn realsense_parts(topic: &str) -> Option<(&str, &str, &str)> {
+    let rest = topic.strip_prefix('/')?;
+    let mut parts = rest.splitn(4, '/');
+    let (device, sensor, stream, what) = (parts.next()?, parts.next()?, parts.next()?, parts.next()?);
+    let numbered = |s: &str, prefix: &str| {
+        s.strip_prefix(prefix).is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+    };
+    let (name, index) = stream.rsplit_once('_')?;
+    (numbered(device, "device_")
+        && numbered(sensor, "sensor_")
+        && !index.is_empty()
+        && index.bytes().all(|b| b.is_ascii_digit()))
+    .then_some((device, name, what))
+}
+
+fn realsense_role(topic: &str) -> Option<(Kind, String)> {
+    let (device, stream, what) = realsense_parts(topic)?;
+    let kind = match (stream, what) {
+        ("Color", "image/data") => Kind::Color,
+        ("Color", "info/camera_info") => Kind::ColorInfo,
+        _ => return None,
+    };
+    Some((kind, device.to_owned()))
+}
+
 fn driver_role(topic: &str) -> Option<(Kind, String)> {
+    if let Some(r) = realsense_role(topic) {
+        return Some(r);
+    }
     DRIVER_SUFFIXES.iter().find_map(|&(suffix, kind)| {
         let prefix = topic.strip_suffix(suffix)?;
         (prefix.is_empty() || prefix.starts_with('/')).then(|| (kind, camera_of(prefix)))
@@ -155,6 +190,12 @@ impl StreamMap {
         let has_depth = roles.values().any(|r| matches!(r, StreamRole::DepthImage { .. }));
         if !has_depth {
             for &t in &topics {
+                if matches!(realsense_parts(t), Some((_, "Depth", "image/data"))) {
+                    notes.push(format!(
+                        "`{t}` is librealsense's depth in the depth sensor's own frame, not registered to \
+                         colour; it is not used (the scene is read as stills from its colour)"
+                    ));
+                }
                 if UNREGISTERED_DEPTH.iter().any(|s| t.ends_with(s)) {
                     notes.push(format!(
                         "`{t}` is depth that is not registered to colour (realsense-ros: launch with \
@@ -263,6 +304,32 @@ mod tests {
         );
         assert!(m.has_color() && !m.has_depth());
         assert!(m.notes.iter().any(|n| n.contains("align_depth.enable")), "{:?}", m.notes);
+    }
+
+    #[test]
+    fn librealsense_layout() {
+        let topics = [
+            "/device_0/sensor_1/Color_0/image/data",
+            "/device_0/sensor_1/Color_0/info/camera_info",
+            "/device_0/sensor_1/Color_0/tf/0",
+            "/device_0/sensor_0/Depth_0/image/data",
+            "/device_0/sensor_0/Depth_0/info/camera_info",
+            "/device_0/sensor_0/option/Depth Units/value",
+            "/device_10/sensor_x/Color_0/image/data",
+        ];
+        let m = StreamMap::resolve(topics, &TopicSettings::default());
+        assert_eq!(m.role(topics[0]), StreamRole::ColorImage { camera: "device_0".into() });
+        assert_eq!(m.role(topics[1]), StreamRole::ColorInfo { camera: "device_0".into() });
+        for t in &topics[2..] {
+            assert_eq!(m.role(t), StreamRole::Other, "{t}");
+        }
+        assert!(!m.has_depth());
+        assert_eq!(m.implied_kind(), donkit_schemas::meta::SceneKind::Stills);
+        assert!(
+            m.notes.iter().any(|n| n.contains("Depth_0/image/data") && n.contains("not registered")),
+            "{:?}",
+            m.notes
+        );
     }
 
     #[test]

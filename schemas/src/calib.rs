@@ -36,12 +36,23 @@ pub enum CalibError {
         height: u32,
     },
     /// A lens model we do not implement, with non-zero coefficients.
-    #[error("field `distortion_model`: unknown model `{model}` with D = {d:?} (known: plumb_bob, rational_polynomial; all-zero D is accepted under any name)")]
+    #[error("field `distortion_model`: unknown model `{model}` with D = {d:?} (known: plumb_bob, which librealsense calls `Brown Conrady`, and rational_polynomial; all-zero D is accepted under any name)")]
     UnknownModel {
         /// The coefficients.
         d: Vec<f64>,
         /// The model name.
         model: String,
+    },
+    /// A model whose name we know and whose non-zero coefficients we do not
+    /// apply (librealsense's inverse and modified Brown–Conrady, fisheye).
+    #[error("field `distortion_model`: `{model}` with D = {d:?} is not supported: {why}")]
+    UnsupportedModel {
+        /// The coefficients.
+        d: Vec<f64>,
+        /// The model name.
+        model: String,
+        /// Why.
+        why: &'static str,
     },
     /// The number of coefficients does not fit the model.
     #[error("field `D`: {len} coefficients for model `{model}` (expected {expected})")]
@@ -110,7 +121,9 @@ impl Distortion {
         };
         match model {
             // OpenCV takes 4 or 5 plumb-bob coefficients (k3 = 0 when absent).
-            "plumb_bob" => match d.len() {
+            // librealsense's `Brown Conrady` (RS2_DISTORTION_BROWN_CONRADY)
+            // is the same model with the same coefficient order.
+            "plumb_bob" | "Brown Conrady" => match d.len() {
                 4 | 5 => {
                     let c = take(5);
                     Ok(Self::PlumbBob([c[0], c[1], c[2], c[3], c[4]]))
@@ -121,6 +134,23 @@ impl Distortion {
                 8 => Ok(Self::Rational(take(8))),
                 len => Err(CalibError::DLength { model: model.to_owned(), len, expected: "8" }),
             },
+            "Inverse Brown Conrady" => Err(CalibError::UnsupportedModel {
+                d: d.to_vec(),
+                model: model.to_owned(),
+                why: "librealsense's inverse model maps distorted pixels to undistorted ones, the other direction \
+                      from plumb_bob; its coefficients cannot be used as plumb_bob's",
+            }),
+            "Modified Brown Conrady" => Err(CalibError::UnsupportedModel {
+                d: d.to_vec(),
+                model: model.to_owned(),
+                why: "librealsense's modified model applies the tangential terms to radially distorted points, \
+                      which plumb_bob does not",
+            }),
+            "Kannala Brandt4" | "Ftheta" => Err(CalibError::UnsupportedModel {
+                d: d.to_vec(),
+                model: model.to_owned(),
+                why: "fisheye models are not implemented",
+            }),
             _ => Err(CalibError::UnknownModel { d: d.to_vec(), model: model.to_owned() }),
         }
     }
@@ -359,6 +389,18 @@ mod tests {
         let uv = i.project(p).unwrap();
         assert!((uv[0] - 100.0).abs() < 1e-12 && (uv[1] - 50.0).abs() < 1e-12);
         assert!(i.project([0.0, 0.0, -1.0]).is_none());
+    }
+
+    #[test]
+    fn librealsense_model_names() {
+        let d = [0.1, -0.05, 0.001, -0.002, 0.01];
+        assert_eq!(Distortion::parse("Brown Conrady", &d).unwrap(), Distortion::parse("plumb_bob", &d).unwrap());
+        let e = Distortion::parse("Inverse Brown Conrady", &d).unwrap_err().to_string();
+        assert!(e.contains("`Inverse Brown Conrady`") && e.contains("not supported"), "{e}");
+        // librealsense writes zero coefficients under these names too: no distortion.
+        assert_eq!(Distortion::parse("Inverse Brown Conrady", &[0.0; 5]).unwrap(), Distortion::None);
+        assert_eq!(Distortion::parse("None", &[0.0; 5]).unwrap(), Distortion::None);
+        assert!(Distortion::parse("Modified Brown Conrady", &d).is_err());
     }
 
     #[test]

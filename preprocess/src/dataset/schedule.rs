@@ -7,9 +7,9 @@ use super::reuse::verify_outputs;
 use super::shard::write_shard;
 use super::tables::write_tables;
 use crate::error::PreprocessError;
-use crate::mcapread::McapFile;
 use crate::plan::{Plan, UnitKind};
 use crate::progress::progress;
+use crate::recording::Recording;
 use crate::scanned::ScannedScene;
 use crate::settings::ShardSettings;
 use donkit_format::manifest::{Manifest, UnitRecord};
@@ -84,8 +84,8 @@ pub fn execute(
         let sp = &plan.scenes[si];
         let rec = match unit {
             UnitKind::Shard(n) => {
-                let mut files: Vec<McapFile> =
-                    sc.scene.files.iter().map(|f| McapFile::open(&f.path)).collect::<Result<_, _>>()?;
+                let mut files: Vec<Recording> =
+                    sc.scene.files.iter().map(|f| Recording::open(&f.path)).collect::<Result<_, _>>()?;
                 write_shard(out, sc, &sp.shards[n], n, &mut files, s, draft.pairs_per_frame, &pb)?
             }
             UnitKind::Frames => write_frames(out, sc, sp)?,

@@ -5,8 +5,8 @@
 use super::output::OutputWriter;
 use super::sample::{build_sample, BuiltSample, FrameInput, Member, SampleError};
 use crate::error::{InputError, PreprocessError};
-use crate::mcapread::McapFile;
 use crate::plan::UnitKind;
+use crate::recording::Recording;
 use crate::scanned::ScannedScene;
 use crate::settings::ShardSettings;
 use donkit_format::layout::shard_name;
@@ -42,7 +42,7 @@ impl ShardWriter {
     }
 }
 
-fn fetch_messages(files: &mut [McapFile], locs: &[crate::scan::Loc]) -> Result<Vec<bytes::Bytes>, PreprocessError> {
+fn fetch_messages(files: &mut [Recording], locs: &[crate::scan::Loc]) -> Result<Vec<bytes::Bytes>, PreprocessError> {
     let mut out: Vec<Option<bytes::Bytes>> = vec![None; locs.len()];
     for (fi, file) in files.iter_mut().enumerate() {
         let (wanted, slots): (Vec<(u64, u32)>, Vec<usize>) =
@@ -64,7 +64,7 @@ pub fn write_shard(
     sc: &ScannedScene,
     frames_of_shard: &[usize],
     n: usize,
-    files: &mut [McapFile],
+    files: &mut [Recording],
     s: &ShardSettings,
     p: u32,
     pb: &indicatif::ProgressBar,

@@ -6,8 +6,8 @@
 
 use crate::error::{InputError, PreprocessError};
 use crate::geometric::Depth;
-use crate::mcapread::McapFile;
 use crate::plan::ScenePlan;
+use crate::recording::Recording;
 use crate::scanned::ScannedScene;
 use donkit_format::layout::{member, member_name, sample_key, shard_name};
 use donkit_format::npy::{parse_npy_header, Dtype};
@@ -156,7 +156,7 @@ impl DepthSpill {
         let mut w = std::io::BufWriter::with_capacity(1 << 20, &file);
         let mut offset = 0u64;
         for (fi, input) in sc.scene.files.iter().enumerate() {
-            let mut f = McapFile::open(&input.path)?;
+            let mut f = Recording::open(&input.path)?;
             f.for_each_message_where(&|c, o| want.contains_key(&(fi, c, o)), |ch, m| {
                 let Some(&g) = want.get(&(fi, m.chunk_offset, m.ordinal)) else { return Ok(()) };
                 let bad = |reason: String| InputError::BadMessage {
