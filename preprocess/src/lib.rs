@@ -39,6 +39,7 @@ pub mod msgs;
 pub mod plan;
 pub mod progress;
 pub mod recording;
+pub mod register;
 pub mod scan;
 pub mod scanned;
 pub mod scene;
