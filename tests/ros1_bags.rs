@@ -4,8 +4,11 @@
 //! calibrations, a bare `tf/0` extrinsic, the depth unit as a Float32 option,
 //! device-clock stamps), uncompressed, lz4 and bz2, read back by
 //! `preprocess::bag1` and decoded by `schemas::ros1`: every message in order
-//! with its time and its fields; and damaged bags refused with errors that
-//! name the file and the byte offset.
+//! with its time and its fields; damaged bags refused with errors that name
+//! the file and the byte offset; a RealSense Viewer bag made into a stills
+//! dataset; and simulated recordings as ROS 1 bags (`make_ros_bags.py
+//! --ros1`) and as their `rosbags-convert` rosbag2 bags giving the same
+//! dataset but for the inputs' names.
 
 use donkit_preprocess::bag1::BagFile;
 use donkit_preprocess::error::InputError;
@@ -225,4 +228,117 @@ fn a_realsense_viewer_bag_is_a_stills_scene_from_its_colour() {
     );
     let report = donkit_dataset_tools::verify::verify(&out).unwrap();
     assert!(report.problems.is_empty(), "{:?}", report.problems);
+}
+
+/// A JSON document without its `source_file` fields (an input's name).
+fn without_source_file(b: &[u8], what: &str) -> Vec<u8> {
+    fn strip(v: &mut Value) -> usize {
+        match v {
+            Value::Object(m) => {
+                usize::from(m.remove("source_file").is_some()) + m.values_mut().map(strip).sum::<usize>()
+            }
+            Value::Array(a) => a.iter_mut().map(strip).sum(),
+            _ => 0,
+        }
+    }
+    let mut v: Value = serde_json::from_slice(b).unwrap();
+    assert!(strip(&mut v) > 0, "{what} names its source file");
+    serde_json::to_vec(&v).unwrap()
+}
+
+/// Every file of a dataset but the manifest (which lists the inputs by name
+/// and hash), shards member by member, and the frame tables' and samples'
+/// `source_file` (the input's name: `x.bag` or `x/x.mcap`) taken out: what
+/// must not depend on the container.
+fn dataset_bytes(root: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    for (p, b) in donkit_tests::all_bytes(root) {
+        let name = p.display().to_string();
+        if name == "manifest.json" {
+            continue;
+        }
+        if p.extension().is_some_and(|e| e == "tar") {
+            for m in donkit_format::tar::TarReader::new(&b[..]) {
+                let m = m.unwrap();
+                let data = if m.name.ends_with(".meta.json") { without_source_file(&m.data, &m.name) } else { m.data };
+                out.insert(format!("{name}:{}", m.name), data);
+            }
+        } else if name.starts_with("frames/") {
+            out.insert(name.clone(), without_source_file(&b, &name));
+        } else {
+            out.insert(name, b);
+        }
+    }
+    out
+}
+
+#[test]
+fn a_ros1_bag_and_its_rosbags_convert_rosbag2_bag_give_the_same_dataset() {
+    use donkit_preprocess::dataset::{run, RunOptions};
+    use donkit_preprocess::settings::{Pairs, ShardSettings};
+    use donkit_sim::cell::{SceneSpec, SimScene};
+    use donkit_sim::mcap_out::{write_scene, McapOptions};
+    use donkit_sim::motion::PathKind;
+    let dir = tempfile::tempdir().unwrap();
+    let (native, bags, converted) = (dir.path().join("native"), dir.path().join("bags"), dir.path().join("rosbag2"));
+    std::fs::create_dir_all(&native).unwrap();
+    std::fs::create_dir_all(&converted).unwrap();
+    let c = donkit_tests::cells::moving(donkit_tests::cells::small());
+    let mut specs: Vec<SceneSpec> =
+        (0..3u32).map(|i| SceneSpec::sequence(&format!("wrist-{i}"), PathKind::Orbit, 5, 60 + u64::from(i))).collect();
+    specs.push(SceneSpec::stills("bin-stills", 3, 7));
+    let mut args: Vec<PathBuf> = vec!["--ros1".into(), bags.clone()];
+    for spec in &specs {
+        let p = native.join(format!("{}.mcap", spec.id));
+        write_scene(&SimScene::new(&c, spec), &p, McapOptions::default()).unwrap();
+        args.push(p);
+    }
+    let arg_refs: Vec<&Path> = args.iter().map(PathBuf::as_path).collect();
+    let report = donkit_tests::run_python("make_ros_bags.py", &arg_refs);
+    assert_eq!(report["wrist-0"]["/camera/camera/color/image_raw"], 5, "{report}");
+    // rosbags-convert, the independent converter users run, into rosbag2.
+    let convert = donkit_tests::python().parent().unwrap().join("rosbags-convert");
+    for spec in &specs {
+        let st = std::process::Command::new(&convert)
+            .arg("--src")
+            .arg(bags.join(format!("{}.bag", spec.id)))
+            .arg("--dst")
+            .arg(converted.join(spec.id.as_str()))
+            .args(["--dst-storage", "mcap"])
+            .status()
+            .unwrap();
+        assert!(st.success(), "rosbags-convert {}", spec.id);
+    }
+    let settings = ShardSettings {
+        seed: 5,
+        pairs: Pairs::Fixed(2),
+        correspondences: 16,
+        samples_per_shard: 4,
+        folds: Some(3),
+        ..ShardSettings::default()
+    };
+    let go = |input: &Path, out: &Path| {
+        run(&RunOptions {
+            inputs: vec![input.to_owned()],
+            output: out.to_owned(),
+            settings: settings.clone(),
+            progress: false,
+        })
+        .unwrap()
+    };
+    let (out_1, out_2) = (dir.path().join("out-ros1"), dir.path().join("out-ros2"));
+    let m1 = go(&bags, &out_1);
+    let m2 = go(&converted, &out_2);
+    let kinds = |m: &donkit_preprocess::dataset::Manifest| -> Vec<(String, String, u64)> {
+        m.scenes.iter().map(|e| (e.id.clone(), e.kind.as_str().to_owned(), e.frames)).collect()
+    };
+    assert_eq!(kinds(&m1), kinds(&m2));
+    assert_eq!(m1.scenes.iter().filter(|e| e.kind == donkit_schemas::meta::SceneKind::Sequence).count(), 3);
+    assert!(m1.counts["geometric_pairs"] > 0 && m1.counts["match_pairs"] > 0, "{:?}", m1.counts);
+    let (b1, b2) = (dataset_bytes(&out_1), dataset_bytes(&out_2));
+    assert_eq!(b1.keys().collect::<Vec<_>>(), b2.keys().collect::<Vec<_>>());
+    for (p, b) in &b1 {
+        assert!(b == &b2[p], "{p} differs between the ROS 1 bag and its rosbag2 conversion");
+    }
+    assert!(b1.keys().any(|p| p.starts_with("shards/")) && b1.keys().any(|p| p.starts_with("matches/")));
 }

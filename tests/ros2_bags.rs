@@ -93,7 +93,7 @@ fn rosbags_bags_preprocess_like_our_recordings_and_pass_the_truth_checks() {
     }
     let mut args: Vec<&Path> = vec![&bags];
     args.extend(files.iter().map(PathBuf::as_path));
-    let report = donkit_tests::run_python("make_ros2_bags.py", &args);
+    let report = donkit_tests::run_python("make_ros_bags.py", &args);
     assert_eq!(report["wrist-00"]["/camera/camera/color/image_raw"], 10, "{report}");
     assert_eq!(report["bin-stills"]["/color/image_color"], 5, "4 configurations, one triggered twice");
     assert!(bags.join("wrist-00/metadata.yaml").is_file() && bags.join("wrist-00/wrist-00.mcap").is_file());

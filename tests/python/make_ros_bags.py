@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
-"""Turn recordings in our conventions into rosbag2 MCAP bags as the ROS 2
-drivers of a real cell would leave them, independently of the Rust code:
-the Python `mcap` reader with `mcap-protobuf-support` decodes our Foxglove
-messages, and `rosbags` serializes ROS 2 CDR and writes the bag
-(`metadata.yaml` + `<name>_0.mcap`, storage `mcap`).
+"""Turn recordings in our conventions into the bags the drivers of a real
+cell would leave, independently of the Rust code: the Python `mcap` reader
+with `mcap-protobuf-support` decodes our Foxglove messages, and `rosbags`
+serializes them and writes the bag: by default rosbag2 MCAP bags of ROS 2
+CDR (`metadata.yaml` + `<name>_0.mcap`, storage `mcap`); with `--ros1`,
+ROS 1 bags (`<name>.bag`, lz4 chunks, the ROS 1 Noetic message types: a
+`seq` in each header, CameraInfo's `D`, `K`, `R`, `P`), as `rosbag record`
+or the ROS 1 drivers leave them.
 
 Topic names and encodings follow the drivers (shared/design/ros2.md):
 - the wrist camera as realsense-ros: `/camera/camera/color/image_raw` (rgb8),
@@ -24,10 +27,15 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from rosbags import rosbag1
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-TS = get_typestore(Stores.ROS2_JAZZY)
+ROS1 = "--ros1" in sys.argv[1:]
+TS = get_typestore(Stores.ROS1_NOETIC if ROS1 else Stores.ROS2_JAZZY)
+if ROS1:
+    # rosbags' Noetic store has no tf2_msgs; its definition is one line.
+    TS.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
 T = TS.types
 IMAGE, INFO, TF = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "tf2_msgs/msg/TFMessage"
 
@@ -55,10 +63,16 @@ def ros_topic(topic):
     return None
 
 
+SEQ = {}
+
+
 def header(ts, frame_id):
-    return T["std_msgs/msg/Header"](
-        stamp=T["builtin_interfaces/msg/Time"](sec=ts.seconds, nanosec=ts.nanos), frame_id=frame_id
-    )
+    stamp = T["builtin_interfaces/msg/Time"](sec=ts.seconds, nanosec=ts.nanos)
+    if ROS1:
+        # ROS 1 headers count their messages per frame id.
+        SEQ[frame_id] = SEQ.get(frame_id, -1) + 1
+        return T["std_msgs/msg/Header"](seq=SEQ[frame_id], stamp=stamp, frame_id=frame_id)
+    return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
 
 
 def image(m, ros_name):
@@ -85,15 +99,19 @@ def image(m, ros_name):
 
 
 def info(m):
+    # ROS 1's CameraInfo names its arrays in upper case.
+    arrays = {
+        ("D" if ROS1 else "d"): np.array(m.D, dtype=np.float64),
+        ("K" if ROS1 else "k"): np.array(m.K, dtype=np.float64),
+        ("R" if ROS1 else "r"): np.array(m.R, dtype=np.float64),
+        ("P" if ROS1 else "p"): np.array(m.P, dtype=np.float64),
+    }
     return T[INFO](
         header=header(m.timestamp, m.frame_id),
         height=m.height,
         width=m.width,
         distortion_model=m.distortion_model,
-        d=np.array(m.D, dtype=np.float64),
-        k=np.array(m.K, dtype=np.float64),
-        r=np.array(m.R, dtype=np.float64),
-        p=np.array(m.P, dtype=np.float64),
+        **arrays,
         binning_x=0,
         binning_y=0,
         roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
@@ -118,9 +136,18 @@ def tf(m):
     return T[TF](transforms=out)
 
 
-def convert(src, bag_dir):
+def writer(out):
+    if ROS1:
+        w = rosbag1.Writer(out)
+        w.set_compression(rosbag1.Writer.CompressionFormat.LZ4)
+        return w
+    return Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+
+
+def convert(src, out):
     counts = {}
-    with open(src, "rb") as f, Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+    serialize = TS.serialize_ros1 if ROS1 else TS.serialize_cdr
+    with open(src, "rb") as f, writer(out) as w:
         conns = {}
         factory, decoders = DecoderFactory(), {}
         for schema, channel, message in make_reader(f).iter_messages():
@@ -141,18 +168,19 @@ def convert(src, bag_dir):
                 continue
             if name not in conns:
                 conns[name] = w.add_connection(name, rtype, typestore=TS)
-            w.write(conns[name], message.log_time, TS.serialize_cdr(ros, rtype))
+            w.write(conns[name], message.log_time, serialize(ros, rtype))
             counts[name] = counts.get(name, 0) + 1
     return counts
 
 
 def main():
-    out = Path(sys.argv[1])
+    args = [a for a in sys.argv[1:] if a != "--ros1"]
+    out = Path(args[0])
     out.mkdir(parents=True, exist_ok=True)
     report = {}
-    for src in sys.argv[2:]:
+    for src in args[1:]:
         name = Path(src).stem
-        report[name] = convert(src, out / name)
+        report[name] = convert(src, out / (f"{name}.bag" if ROS1 else name))
     print(json.dumps(report, sort_keys=True))
 
 
