@@ -79,11 +79,23 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
         let (u, v) = (u32::try_from(u).ok()?, u32::try_from(v).ok()?);
         (u < dw && v < dh).then(|| depth.at(u, v)).flatten()
     };
-    mesh_pass(depth, r, cw, ch, &mut best);
+    let whole = mesh_pass(depth, r, cw, ch, &mut best);
     let from_mesh: Vec<bool> = best.iter().map(|z| z.is_finite()).collect();
     let mut fill = vec![f64::INFINITY; cw * ch];
+    // A pixel whose four cells the mesh drew whole has its footprint inside
+    // them: only the others (at edges, holes and the image's border) fill.
+    let (mw, mh) = (i64::from(dw) - 1, i64::from(dh) - 1);
+    let interior = |u: i64, v: i64| {
+        u >= 1 && v >= 1 && u < mw && v < mh && {
+            let at = |cu: i64, cv: i64| whole[(cv * mw + cu) as usize];
+            at(u - 1, v - 1) && at(u, v - 1) && at(u - 1, v) && at(u, v)
+        }
+    };
     for v in 0..i64::from(dh) {
         for u in 0..i64::from(dw) {
+            if interior(u, v) {
+                continue;
+            }
             let Some(z) = z_at(u, v) else { continue };
             // The colour-frame depth of the pixel's own point: what is written.
             let centre = r.color_from_depth.transform_point(r.depth.back_project(u as f64, v as f64, z));
@@ -142,7 +154,10 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
 /// each other), rasterised into the colour image with their depth
 /// interpolated (perspective-correct: 1/z linear in the image), the nearest
 /// kept: depth within a surface is interpolated, never across an edge.
-fn mesh_pass(depth: &Depth, r: &Registration, w: usize, h: usize, best: &mut [f64]) {
+///
+/// Returns, per cell between four pixel centres (`(dw - 1) × (dh - 1)`),
+/// whether both its triangles were drawn.
+fn mesh_pass(depth: &Depth, r: &Registration, w: usize, h: usize, best: &mut [f64]) -> Vec<bool> {
     let (dw, dh) = (depth.width as usize, depth.height as usize);
     // Per depth pixel: (colour pixel position, colour-frame depth).
     let mut vert: Vec<Option<([f64; 2], f64)>> = Vec::with_capacity(dw * dh);
@@ -156,18 +171,24 @@ fn mesh_pass(depth: &Depth, r: &Registration, w: usize, h: usize, best: &mut [f6
         }
     }
     let same = |a: f64, b: f64| (a - b).abs() <= EDGE_TOLERANCE * a.min(b);
-    for v in 0..dh.saturating_sub(1) {
-        for u in 0..dw.saturating_sub(1) {
+    let (cw, ch) = (dw.saturating_sub(1), dh.saturating_sub(1));
+    let mut whole = vec![false; cw * ch];
+    for v in 0..ch {
+        for u in 0..cw {
             let (a, b, c, d) =
                 (vert[v * dw + u], vert[v * dw + u + 1], vert[(v + 1) * dw + u], vert[(v + 1) * dw + u + 1]);
+            let mut drawn = 0;
             for tri in [[a, b, d], [a, d, c]] {
                 let [Some(p0), Some(p1), Some(p2)] = tri else { continue };
                 if same(p0.1, p1.1) && same(p1.1, p2.1) && same(p0.1, p2.1) {
                     raster(&[p0, p1, p2], w, h, best);
+                    drawn += 1;
                 }
             }
+            whole[v * cw + u] = drawn == 2;
         }
     }
+    whole
 }
 
 /// Rasterise one triangle (colour pixel positions and depths) into `best`.
