@@ -192,6 +192,30 @@ fn damaged_bags_are_refused_with_file_and_offset() {
     let (_, why) = corrupt_reason(read(&p), &p);
     assert!(why.contains("compression `xz4`") && why.contains("none, lz4, bz2"), "{why}");
 
+    // A wanted topic (librealsense's colour) of a type that is no image:
+    // the pipeline's error names the file, the topic and the type.
+    {
+        use donkit_preprocess::dataset::{run, RunOptions};
+        let rec = dir.path().join("wrong");
+        std::fs::create_dir_all(&rec).unwrap();
+        std::fs::copy(expected["wrong_type"]["path"].as_str().unwrap(), rec.join("wrong.bag")).unwrap();
+        let e = run(&RunOptions {
+            inputs: vec![rec],
+            output: dir.path().join("wrong-ds"),
+            settings: donkit_preprocess::settings::ShardSettings::default(),
+            progress: false,
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("wrong.bag")
+                && e.contains("/device_0/sensor_1/Color_0/image/data")
+                && e.contains("unsupported image message: `ros1` `std_msgs/String`"),
+            "{e}"
+        );
+        assert!(!dir.path().join("wrong-ds/manifest.json").exists(), "nothing written as complete");
+    }
+
     // The bag header's counts against the index.
     let mut b = good.clone();
     let pat = b"conn_count=";

@@ -176,7 +176,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                         }
                         _ => {
                             return Err(bad(format!(
-                                "unsupported image message: {} (expected protobuf foxglove.RawImage or foxglove.CompressedImage, or cdr sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage)",
+                                "unsupported image message: {} (expected protobuf foxglove.RawImage or foxglove.CompressedImage, cdr sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage, or ros1 sensor_msgs/Image or sensor_msgs/CompressedImage)",
                                 msgs::describe(ch)
                             )))
                         }
@@ -204,7 +204,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                 StreamRole::DepthImage { .. } => {
                     let Some(c) = codec.filter(|&c| msgs::is_raw_image(c)) else {
                         return Err(bad(format!(
-                            "depth must be a raw image (protobuf foxglove.RawImage or cdr sensor_msgs/msg/Image), found {}",
+                            "depth must be a raw image (protobuf foxglove.RawImage, cdr sensor_msgs/msg/Image or ros1 sensor_msgs/Image), found {}",
                             msgs::describe(ch)
                         )));
                     };

@@ -14,7 +14,8 @@ Several chunks per bag (small chunk threshold).
 
 usage: make_ros1_bags.py OUT_DIR FRAMES
 Prints JSON: per bag (by compression) the messages in write order, each
-with topic, type, time_ns and what the Rust side must decode from it.
+with topic, type, time_ns and what the Rust side must decode from it; and
+`wrong_type`, a bag whose colour topic carries a std_msgs/String.
 """
 import json
 import sys
@@ -109,6 +110,16 @@ def main():
         if p.exists():
             p.unlink()
         result[c] = {"path": str(p), "messages": write(p, c, frames)}
+    # A bag whose colour topic carries a type that is no image.
+    p = out_dir / "wrong_type.bag"
+    if p.exists():
+        p.unlink()
+    w = Writer(p)
+    w.open()
+    conn = w.add_connection(COLOR + "/image/data", "std_msgs/msg/String", typestore=TS)
+    w.write(conn, 412_345_678_901, TS.serialize_ros1(T["std_msgs/msg/String"](data="not an image"), "std_msgs/msg/String"))
+    w.close()
+    result["wrong_type"] = {"path": str(p)}
     print(json.dumps(result))
 
 
