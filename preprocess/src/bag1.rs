@@ -472,8 +472,8 @@ impl BagFile {
         let chunks = self.chunks.clone();
         for c in &chunks {
             for m in self.chunk_messages_where(c, &|o| keep(c.offset, o))? {
-                let ch = self.channels.get(&m.channel_id).expect("checked in chunk_messages_where").clone();
-                each(&ch, m)?;
+                let ch = self.channels.get(&m.channel_id).expect("checked in chunk_messages_where");
+                each(ch, m)?;
             }
         }
         Ok(())
