@@ -6,7 +6,7 @@
 //! the bag's length. A bag without an index (a recording that was cut off)
 //! is walked record by record instead; one whose last record is cut off
 //! is an error, not a shorter recording. Messages come out as
-//! [`Msg`](crate::mcapread::Msg)s on [`ChannelInfo`]s (message encoding
+//! [`Msg`]s on [`ChannelInfo`]s (message encoding
 //! `ros1`, the connection's type as schema), with the same locations
 //! (chunk offset, ordinal) as an MCAP file's, so the passes of the pipeline
 //! treat both alike.
