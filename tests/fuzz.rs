@@ -29,6 +29,7 @@ use donkit_format::tables::{GeometricTable, MatchTable};
 use donkit_format::tar::{find_member, TarReader};
 use donkit_preprocess::bag1::BagFile;
 use donkit_preprocess::mcapread::McapFile;
+use donkit_preprocess::recording::Recording;
 use donkit_tests::damage::{guarded, quiet_panics_in_cases, Gen, Watchdog};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -233,25 +234,9 @@ fn decoders(scratch: &Path) -> Vec<(&'static str, &'static str, Decoder<'_>)> {
                 donkit_schemas::ros2::decode_tf(b).inspect(|m| bounded(m.transforms.len(), b)).is_ok()
             }),
         ),
-        (
-            "mcap",
-            "mcap",
-            Box::new(move |b: &[u8]| {
-                let p = scratch.join("case.mcap");
-                std::fs::write(&p, b).unwrap();
-                let Ok(mut f) = McapFile::open(&p) else { return false };
-                let mut total = 0usize;
-                let r = f.for_each_message(|_, m| {
-                    total += m.data.len();
-                    Ok(())
-                });
-                // Chunks are compressed: bounded by the chunk size limit, not the file.
-                assert!(total <= 1000 * b.len() + (1 << 20), "decoded {total} bytes from {}", b.len());
-                r.is_ok()
-            }),
-        ),
-        ("bag1", "bag1", Box::new(move |b: &[u8]| read_bag(scratch, b))),
-        ("bag1", "bag1 lz4", Box::new(move |b: &[u8]| read_bag(scratch, b))),
+        ("mcap", "mcap", Box::new(move |b: &[u8]| read_recording(scratch, b, "mcap"))),
+        ("bag1", "bag1", Box::new(move |b: &[u8]| read_recording(scratch, b, "bag"))),
+        ("bag1", "bag1 lz4", Box::new(move |b: &[u8]| read_recording(scratch, b, "bag"))),
         (
             "ros1 image",
             "ros1 image",
@@ -268,18 +253,19 @@ fn decoders(scratch: &Path) -> Vec<(&'static str, &'static str, Decoder<'_>)> {
     ]
 }
 
-/// A bag through `preprocess::bag1` (via a file, as the pipeline reads it):
-/// opened and every message visited.
-fn read_bag(scratch: &Path, b: &[u8]) -> bool {
-    let p = scratch.join("case.bag");
+/// A recording through `preprocess::recording` (MCAP or a ROS 1 bag, via a
+/// file named `case.<ext>`, as the pipeline reads it): opened and every
+/// message visited.
+fn read_recording(scratch: &Path, b: &[u8], ext: &str) -> bool {
+    let p = scratch.join(format!("case.{ext}"));
     std::fs::write(&p, b).unwrap();
-    let Ok(mut f) = BagFile::open(&p) else { return false };
+    let Ok(mut f) = Recording::open(&p) else { return false };
     let mut total = 0usize;
     let r = f.for_each_message(|_, m| {
         total += m.data.len();
         Ok(())
     });
-    // Chunks may be compressed: bounded by the chunk size limit, not the file.
+    // Chunks are compressed: bounded by the chunk size limit, not the file.
     assert!(total <= 1000 * b.len() + (1 << 20), "decoded {total} bytes from {}", b.len());
     r.is_ok()
 }
