@@ -238,7 +238,7 @@ impl BagFile {
     }
 
     /// The whole record at `at` (header and data) and its length.
-    fn read_record_at(&mut self, at: u64) -> Result<(Vec<u8>, u64), InputError> {
+    fn read_record_at(&mut self, at: u64) -> Result<(Bytes, u64), InputError> {
         let corrupt = |reason: String| InputError::Corrupt { path: self.path.clone(), offset: at, reason };
         let head = read_at(&mut self.file, &self.path, self.len, at, 4)?;
         let hlen = u64::from(u32::from_le_bytes(head[..4].try_into().expect("4 bytes")));
@@ -251,7 +251,7 @@ impl BagFile {
             return Err(corrupt(format!("record data of {dlen} bytes (this reader's limit is {MAX_CHUNK_BYTES})")));
         }
         let total = 8 + hlen + dlen;
-        Ok((read_at(&mut self.file, &self.path, self.len, at, total)?, total))
+        Ok((Bytes::from(read_at(&mut self.file, &self.path, self.len, at, total)?), total))
     }
 
     /// The index at `index_pos`: `conn_count` connection records, then
@@ -326,7 +326,7 @@ impl BagFile {
             match rec.op().map_err(|r| InputError::Corrupt { path: self.path.clone(), offset: at, reason: r })? {
                 OP_CHUNK => {
                     let chunk = BagChunk { offset: at, start_ns: 0, end_ns: 0 };
-                    let records = self.decompress(&rec, at)?;
+                    let records = self.decompress(&rec_bytes, &rec, at)?;
                     let mut i = 0usize;
                     while i < records.len() {
                         let r = record_at(&records, i).map_err(|r| self.inside(at, i, &r))?;
@@ -361,8 +361,9 @@ impl BagFile {
         }
     }
 
-    /// A chunk record's records, decompressed (checked against its `size`).
-    fn decompress(&self, rec: &RawRecord<'_>, at: u64) -> Result<Bytes, InputError> {
+    /// A chunk record's records, decompressed (checked against its `size`);
+    /// an uncompressed chunk's are a slice of `whole`, the record's bytes.
+    fn decompress(&self, whole: &Bytes, rec: &RawRecord<'_>, at: u64) -> Result<Bytes, InputError> {
         let corrupt = |reason: String| InputError::Corrupt { path: self.path.clone(), offset: at, reason };
         let compression = rec.string("compression").map_err(|r| corrupt(format!("chunk: {r}")))?;
         let size = u64::from(rec.u32("size").map_err(|r| corrupt(format!("chunk: {r}")))?);
@@ -371,6 +372,12 @@ impl BagFile {
         }
         let size = usize::try_from(size).map_err(|_| corrupt("chunk too large for this machine".into()))?;
         let data = rec.data;
+        if compression == "none" {
+            if data.len() != size {
+                return Err(corrupt(format!("uncompressed chunk of {} bytes says {size}", data.len())));
+            }
+            return Ok(whole.slice_ref(data));
+        }
         let mut out = vec![0u8; size];
         let read_exact = |r: &mut dyn Read, out: &mut [u8], what: &str| -> Result<(), InputError> {
             r.read_exact(out)
@@ -383,12 +390,6 @@ impl BagFile {
             }
         };
         match compression.as_str() {
-            "none" => {
-                if data.len() != size {
-                    return Err(corrupt(format!("uncompressed chunk of {} bytes says {size}", data.len())));
-                }
-                out.copy_from_slice(data);
-            }
             "lz4" => {
                 let mut d = lz4::Decoder::new(data).map_err(|e| corrupt(format!("lz4: {e}")))?;
                 read_exact(&mut d, &mut out, "lz4")?;
@@ -426,7 +427,7 @@ impl BagFile {
                 reason: "not a chunk record".into(),
             });
         }
-        let records = self.decompress(&rec, at)?;
+        let records = self.decompress(&rec_bytes, &rec, at)?;
         let mut out = Vec::new();
         let (mut i, mut ordinal) = (0usize, 0u32);
         while i < records.len() {

@@ -80,7 +80,6 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
         (u < dw && v < dh).then(|| depth.at(u, v)).flatten()
     };
     let whole = mesh_pass(depth, r, cw, ch, &mut best);
-    let from_mesh: Vec<bool> = best.iter().map(|z| z.is_finite()).collect();
     let mut fill = vec![f64::INFINITY; cw * ch];
     // A pixel whose four cells the mesh drew whole has its footprint inside
     // them: only the others (at edges, holes and the image's border) fill.
@@ -131,9 +130,9 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
     }
     // The footprints fill what the surfaces' mesh leaves: the borders of
     // surfaces (half a depth pixel beyond their last centres) and the image's.
-    for (k, b) in best.iter_mut().enumerate() {
-        if !from_mesh[k] {
-            *b = fill[k];
+    for (b, f) in best.iter_mut().zip(&fill) {
+        if !b.is_finite() {
+            *b = *f;
         }
     }
     let values = match &depth.values {

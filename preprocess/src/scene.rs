@@ -296,7 +296,8 @@ pub fn discover(
         if !unused.is_empty() {
             return Err(PreprocessError::Settings {
                 reason: format!(
-                    "scene map {}: {} match no input (inputs are named by bag directory, by path as the manifest                      lists it, or by file name without .mcap)",
+                    "scene map {}: {} match no input (inputs are named by bag directory, by path as the manifest \
+                     lists it, or by file name without .mcap or .bag)",
                     m.path.display(),
                     unused.iter().map(|u| format!("`{u}`")).collect::<Vec<_>>().join(", ")
                 ),
