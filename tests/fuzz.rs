@@ -120,6 +120,13 @@ fn seeds() -> Seeds {
     .unwrap();
     files.insert("depth.npy", member("depth.npy"));
     files.insert("corr.npy", member("corr.npy"));
+    // Bare extrinsics and option values, as librealsense writes them (and
+    // rosbags-convert re-serializes them): translation, then x, y, z, w.
+    let transform: Vec<u8> =
+        [0.0147_f64, 0.0001, 0.0003, 0.0, 0.0, 0.0087, 0.99996].iter().flat_map(|v| v.to_le_bytes()).collect();
+    files.insert("cdr transform", [&[0u8, 1, 0, 0][..], &transform].concat());
+    files.insert("cdr float32", [&[0u8, 1, 0, 0][..], &0.001_f32.to_le_bytes()].concat());
+    files.insert("ros1 float32", 0.001_f32.to_le_bytes().to_vec());
     files.insert("vfo.npy", member("vfo.npy"));
     files.insert("meta.json", member("meta.json"));
     files.insert("aug.json", member("aug.json"));
@@ -250,6 +257,9 @@ fn decoders(scratch: &Path) -> Vec<(&'static str, &'static str, Decoder<'_>)> {
             Box::new(|b: &[u8]| donkit_schemas::ros1::decode_camera_info(b).is_ok()),
         ),
         ("ros1 transform", "ros1 transform", Box::new(|b: &[u8]| donkit_schemas::ros1::decode_transform(b).is_ok())),
+        ("ros1 float32", "ros1 float32", Box::new(|b: &[u8]| donkit_schemas::ros1::decode_float32(b).is_ok())),
+        ("cdr transform", "cdr transform", Box::new(|b: &[u8]| donkit_schemas::ros2::decode_transform(b).is_ok())),
+        ("cdr float32", "cdr float32", Box::new(|b: &[u8]| donkit_schemas::ros2::decode_float32(b).is_ok())),
     ]
 }
 

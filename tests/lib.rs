@@ -571,3 +571,51 @@ pub mod cells {
         s
     }
 }
+
+/// A JSON document without its `source_file` fields (an input's name).
+/// # Panics
+/// If `b` is not JSON or names no source file.
+#[must_use]
+pub fn without_source_file(b: &[u8], what: &str) -> Vec<u8> {
+    fn strip(v: &mut serde_json::Value) -> usize {
+        match v {
+            serde_json::Value::Object(m) => {
+                usize::from(m.remove("source_file").is_some()) + m.values_mut().map(strip).sum::<usize>()
+            }
+            serde_json::Value::Array(a) => a.iter_mut().map(strip).sum(),
+            _ => 0,
+        }
+    }
+    let mut v: serde_json::Value = serde_json::from_slice(b).unwrap();
+    assert!(strip(&mut v) > 0, "{what} names its source file");
+    serde_json::to_vec(&v).unwrap()
+}
+
+/// Every file of a dataset but the manifest (which lists the inputs by name
+/// and hash), shards member by member, and the frame tables' and samples'
+/// `source_file` (the input's name: `x.bag` or `x/x.mcap`) taken out: what
+/// must not depend on the container.
+/// # Panics
+/// If a shard does not read back.
+#[must_use]
+pub fn dataset_bytes(root: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut out = std::collections::BTreeMap::new();
+    for (p, b) in all_bytes(root) {
+        let name = p.display().to_string();
+        if name == "manifest.json" {
+            continue;
+        }
+        if p.extension().is_some_and(|e| e == "tar") {
+            for m in donkit_format::tar::TarReader::new(&b[..]) {
+                let m = m.unwrap();
+                let data = if m.name.ends_with(".meta.json") { without_source_file(&m.data, &m.name) } else { m.data };
+                out.insert(format!("{name}:{}", m.name), data);
+            }
+        } else if name.starts_with("frames/") {
+            out.insert(name.clone(), without_source_file(&b, &name));
+        } else {
+            out.insert(name, b);
+        }
+    }
+    out
+}

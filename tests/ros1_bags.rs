@@ -245,55 +245,13 @@ fn a_realsense_viewer_bag_is_a_stills_scene_from_its_colour() {
     assert_eq!(scene.kind, donkit_schemas::meta::SceneKind::Stills, "no /tf: librealsense records stills");
     assert_eq!(scene.frames, FRAMES as u64, "every colour frame, on the device clock");
     assert_eq!(scene.pairs, 2 * FRAMES as u64);
-    assert!(
-        m.warnings.iter().any(|w| w.message.contains("Depth_0/image/data") && w.message.contains("not registered")),
-        "the unregistered depth is named: {:?}",
-        m.warnings
-    );
+    let said = |a: &str, b: &str| m.warnings.iter().any(|w| w.message.contains(a) && w.message.contains(b));
+    assert!(said("Depth_0/image/data", "registered into camera `device_0`"), "{:?}", m.warnings);
+    // Colour 100 ms after its depth, 66.7 ms before the next (6 fps): not
+    // paired at the default tolerance, and the note says by how much.
+    assert!(said("colour frames of camera `device_0`", "is 66.7 ms"), "{:?}", m.warnings);
     let report = donkit_dataset_tools::verify::verify(&out).unwrap();
     assert!(report.problems.is_empty(), "{:?}", report.problems);
-}
-
-/// A JSON document without its `source_file` fields (an input's name).
-fn without_source_file(b: &[u8], what: &str) -> Vec<u8> {
-    fn strip(v: &mut Value) -> usize {
-        match v {
-            Value::Object(m) => {
-                usize::from(m.remove("source_file").is_some()) + m.values_mut().map(strip).sum::<usize>()
-            }
-            Value::Array(a) => a.iter_mut().map(strip).sum(),
-            _ => 0,
-        }
-    }
-    let mut v: Value = serde_json::from_slice(b).unwrap();
-    assert!(strip(&mut v) > 0, "{what} names its source file");
-    serde_json::to_vec(&v).unwrap()
-}
-
-/// Every file of a dataset but the manifest (which lists the inputs by name
-/// and hash), shards member by member, and the frame tables' and samples'
-/// `source_file` (the input's name: `x.bag` or `x/x.mcap`) taken out: what
-/// must not depend on the container.
-fn dataset_bytes(root: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
-    let mut out = std::collections::BTreeMap::new();
-    for (p, b) in donkit_tests::all_bytes(root) {
-        let name = p.display().to_string();
-        if name == "manifest.json" {
-            continue;
-        }
-        if p.extension().is_some_and(|e| e == "tar") {
-            for m in donkit_format::tar::TarReader::new(&b[..]) {
-                let m = m.unwrap();
-                let data = if m.name.ends_with(".meta.json") { without_source_file(&m.data, &m.name) } else { m.data };
-                out.insert(format!("{name}:{}", m.name), data);
-            }
-        } else if name.starts_with("frames/") {
-            out.insert(name.clone(), without_source_file(&b, &name));
-        } else {
-            out.insert(name, b);
-        }
-    }
-    out
 }
 
 #[test]
@@ -359,7 +317,7 @@ fn a_ros1_bag_and_its_rosbags_convert_rosbag2_bag_give_the_same_dataset() {
     assert_eq!(kinds(&m1), kinds(&m2));
     assert_eq!(m1.scenes.iter().filter(|e| e.kind == donkit_schemas::meta::SceneKind::Sequence).count(), 3);
     assert!(m1.counts["geometric_pairs"] > 0 && m1.counts["match_pairs"] > 0, "{:?}", m1.counts);
-    let (b1, b2) = (dataset_bytes(&out_1), dataset_bytes(&out_2));
+    let (b1, b2) = (donkit_tests::dataset_bytes(&out_1), donkit_tests::dataset_bytes(&out_2));
     assert_eq!(b1.keys().collect::<Vec<_>>(), b2.keys().collect::<Vec<_>>());
     for (p, b) in &b1 {
         assert!(b == &b2[p], "{p} differs between the ROS 1 bag and its rosbag2 conversion");

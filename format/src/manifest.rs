@@ -197,6 +197,12 @@ pub struct SceneEntry {
     pub no_pose: BTreeMap<String, u64>,
     /// Colour frames without registered depth.
     pub no_depth: u64,
+    /// The depth streams the scene's depth was read from, where their unit
+    /// came from the recording or a setting, or they were registered into
+    /// the colour camera (omitted for depth in its encoding's unit and
+    /// already registered).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub depth_streams: Vec<DepthStreamRecord>,
     /// Frames usable by the geometric tables (depth, pose, calibration).
     #[serde(default)]
     pub table_frames: u64,
@@ -240,6 +246,52 @@ pub struct UnitRecord {
     /// The support model found for the match table.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub support: Option<Support>,
+}
+
+/// How one depth stream of a scene was read (sensors.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthStreamRecord {
+    /// The depth topic.
+    pub topic: String,
+    /// Its camera (the colour camera it was paired with).
+    pub camera: String,
+    /// Its encoding (`16UC1`, `mono16`, `32FC1`).
+    pub encoding: String,
+    /// Metres per stored unit of the recording's samples (1 for `32FC1`).
+    pub unit_m: f64,
+    /// Where the unit came from: `encoding`, `setting`, or the topic it
+    /// was read from (librealsense's `…/option/Depth Units/value`).
+    pub unit_from: String,
+    /// The depth was registered into the colour camera.
+    pub registered: bool,
+    /// Why it was (or was not) registered.
+    pub registration: String,
+    /// The depth camera's calibration: width, height, K (row-major), D and model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_camera: Option<DepthCameraRecord>,
+    /// `color_from_depth`: translation (m) then rotation quaternion (x, y, z, w).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub color_from_depth: Option<[f64; 7]>,
+    /// Where the extrinsic came from (a topic, or the transform tree's two frames).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extrinsic_from: Option<String>,
+}
+
+/// A depth camera's calibration, as the manifest records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthCameraRecord {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// K, row-major.
+    pub k: [f64; 9],
+    /// Distortion coefficients.
+    pub d: Vec<f64>,
+    /// Lens model as recorded.
+    pub model: String,
 }
 
 /// The manifest (`manifest.json`).

@@ -68,6 +68,10 @@ pub struct ShardSettings {
     /// Topics named by the user (omitted from the manifest when none are).
     #[serde(skip_serializing_if = "TopicSettings::is_empty")]
     pub topics: TopicSettings,
+    /// How depth is read: its unit and its registration into the colour
+    /// camera (omitted from the manifest when at the defaults).
+    #[serde(skip_serializing_if = "DepthSettings::is_default")]
+    pub depth: DepthSettings,
     /// Scene ids, kinds and roles per input (`--scenes FILE`; omitted from
     /// the manifest when not given).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -93,6 +97,7 @@ impl Default for ShardSettings {
             folds: None,
             tables: TableSettings::default(),
             topics: TopicSettings::default(),
+            depth: DepthSettings::default(),
             scene_map: None,
         }
     }
@@ -154,6 +159,11 @@ impl ShardSettings {
         }
         if self.tables.augment.p.iter().any(|p| !(0.0..=1.0).contains(p)) {
             return Err(bad("tables.augment.p", "probabilities must lie in [0, 1]"));
+        }
+        if let Some(u) = self.depth.unit_m {
+            if !(u.is_finite() && u > 0.0) {
+                return Err(bad("depth.unit_m", format!("--depth-unit-m {u}: metres per depth unit must be > 0")));
+            }
         }
         if let Some([h, w]) = a.size {
             if h == 0 || w == 0 {
@@ -377,6 +387,47 @@ impl Default for SupportSettings {
             wall_max_gap_m: 0.03,
             max_walls: 8,
         }
+    }
+}
+
+/// Whether depth is registered into the colour camera (sensors.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RegisterDepth {
+    /// When the recording shows the depth is not in the colour camera's
+    /// frame: a topic that says so (librealsense's `Depth_0`, realsense-ros'
+    /// `depth/image_rect_raw`), a depth calibration of another size or
+    /// intrinsics, or a depth→colour extrinsic that is not the identity
+    /// (librealsense's `Color_0/tf/0`, or the transform tree between the
+    /// two optical frames).
+    #[default]
+    Auto,
+    /// Always, from the depth stream's own calibration and the extrinsic;
+    /// a depth topic without its own calibration is an error.
+    Always,
+    /// Never: the depth is taken as registered (a size other than the
+    /// colour's is an error).
+    Never,
+}
+
+/// How depth is read.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DepthSettings {
+    /// Registration into the colour camera.
+    pub register: RegisterDepth,
+    /// Metres per unit of `16UC1` and `mono16` depth, over what the
+    /// recording says (librealsense's `Depth Units` option) and the
+    /// default of 1 mm (`--depth-unit-m`).
+    pub unit_m: Option<f64>,
+}
+
+impl DepthSettings {
+    /// True at the defaults (left out of the manifest, so older manifests
+    /// and their fingerprints stay as they were).
+    #[must_use]
+    pub fn is_default(&self) -> bool {
+        self == &Self::default()
     }
 }
 

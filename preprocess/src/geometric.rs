@@ -32,6 +32,11 @@ pub struct Depth {
     pub height: u32,
     /// The samples.
     pub values: DepthValues,
+    /// How far (colour pixels) its edges may lie from where the surfaces'
+    /// silhouettes are: 0 for depth a sensor registered, about half a
+    /// depth pixel for depth registered here (`crate::register`). The
+    /// occlusion test looks this much further for a nearer surface.
+    pub edge_margin_px: u32,
 }
 
 /// The samples of a [`Depth`].
@@ -47,13 +52,13 @@ impl Depth {
     /// A depth image of metres.
     #[must_use]
     pub fn metres(width: u32, height: u32, z_m: Vec<f32>) -> Self {
-        Self { width, height, values: DepthValues::Metres(z_m) }
+        Self { width, height, values: DepthValues::Metres(z_m), edge_margin_px: 0 }
     }
 
     /// A depth image of millimetres.
     #[must_use]
     pub fn millimetres(width: u32, height: u32, depth_mm: Vec<u16>) -> Self {
-        Self { width, height, values: DepthValues::Millimetres(depth_mm) }
+        Self { width, height, values: DepthValues::Millimetres(depth_mm), edge_margin_px: 0 }
     }
 
     /// Depth in metres at integer pixel (u, v), if it is a return.
@@ -253,6 +258,20 @@ fn b_taps(b: &View<'_>, ub: f64, vb: f64, z_b_m: f64, tol: &Tolerance) -> Taps {
             valid += 1;
             if (zt - z_b_m).abs() > t {
                 return Taps::Occluded;
+            }
+        }
+    }
+    // Registered depth's silhouettes are uncertain by its margin: a nearer
+    // surface that close may cover the point.
+    let m = b.depth.edge_margin_px;
+    if m > 0 {
+        let (xa, ya) = (x0.saturating_sub(m), y0.saturating_sub(m));
+        let (xb, yb) = ((x1 + m).min(b.k.width - 1), (y1 + m).min(b.k.height - 1));
+        for y in ya..=yb {
+            for x in xa..=xb {
+                if b.depth.at(x, y).is_some_and(|zt| zt < z_b_m - t) {
+                    return Taps::Occluded;
+                }
             }
         }
     }

@@ -7,8 +7,10 @@
 //! one type for both: [`recording`]), the two payload
 //! families, Foxglove protobuf and ROS 2 CDR ([`msgs`]), the topic roles of
 //! our conventions and the ROS 2 drivers ([`streams`]), scene grouping of
-//! recordings and rosbag2 bags ([`scene`]), the frame scan ([`scan`],
-//! [`scanned`]), the transform tree ([`tf`]), the plan ([`plan`]), the
+//! recordings and rosbag2 bags ([`scene`]), the calibrations it records
+//! ([`calib`]), the frame scan ([`scan`],
+//! [`scanned`]), depth units and registration into the colour camera
+//! ([`depthstream`], [`register`]), the transform tree ([`tf`]), the plan ([`plan`]), the
 //! tables ([`tables`], [`geometric`], [`support`]) and the pipeline
 //! ([`dataset`]). The format it writes is `donkit-format`'s; the views it
 //! renders and the pairs it samples are `donkit-views`'. It must never link
@@ -30,7 +32,9 @@
 //! ```
 
 pub mod bag1;
+pub mod calib;
 pub mod dataset;
+pub mod depthstream;
 pub mod error;
 pub mod folds;
 pub mod geometric;

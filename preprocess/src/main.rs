@@ -113,9 +113,16 @@ struct ShardArgs {
     /// The colour image topic, for drivers whose topic names are not known.
     #[arg(long, value_name = "TOPIC")]
     color_topic: Option<String>,
-    /// The depth topic registered to the colour image.
+    /// The depth topic (registered to the colour image, or registered into it as `--register-depth` decides).
     #[arg(long, value_name = "TOPIC")]
     depth_topic: Option<String>,
+    /// Register depth into the colour camera: `auto` when the recording shows it is in the depth
+    /// sensor's own frame, `always`, or `never`.
+    #[arg(long, value_name = "auto|always|never")]
+    register_depth: Option<String>,
+    /// Metres per unit of 16UC1 and mono16 depth (default: the recording's `Depth Units`, else 0.001).
+    #[arg(long, value_name = "METRES")]
+    depth_unit_m: Option<f64>,
     /// The colour calibration topic (CameraInfo or CameraCalibration).
     #[arg(long, value_name = "TOPIC")]
     camera_info_topic: Option<String>,
@@ -205,6 +212,17 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
         if flag.is_some() {
             field.clone_from(flag);
         }
+    }
+    if let Some(r) = &a.register_depth {
+        s.depth.register = match r.as_str() {
+            "auto" => donkit_preprocess::settings::RegisterDepth::Auto,
+            "always" => donkit_preprocess::settings::RegisterDepth::Always,
+            "never" => donkit_preprocess::settings::RegisterDepth::Never,
+            other => anyhow::bail!("--register-depth `{other}`: expected auto, always or never"),
+        };
+    }
+    if a.depth_unit_m.is_some() {
+        s.depth.unit_m = a.depth_unit_m;
     }
     if let Some(ms) = a.depth_tolerance_ms {
         anyhow::ensure!(ms >= 0.0 && ms.is_finite(), "--depth-tolerance-ms {ms}: must be ≥ 0");

@@ -134,3 +134,23 @@ pub fn transforms(codec: Codec, data: &[u8]) -> Option<Result<Vec<msg::FrameTran
         _ => None,
     }
 }
+
+/// A bare rigid transform (librealsense's `…/tf/0` extrinsic), if the codec is one.
+#[must_use]
+pub fn extrinsic(codec: Codec, data: &[u8]) -> Option<Result<donkit_schemas::geom::Pose, MsgError>> {
+    match codec {
+        Codec::Ros2(Ros2Type::Transform) => Some(ros2::decode_transform(data).map_err(MsgError::from)),
+        Codec::Ros1(Ros1Type::Transform) => Some(ros1::decode_transform(data).map_err(MsgError::from)),
+        _ => None,
+    }
+}
+
+/// A `std_msgs/Float32` value (librealsense's options), if the codec is one.
+#[must_use]
+pub fn float32(codec: Codec, data: &[u8]) -> Option<Result<f32, MsgError>> {
+    match codec {
+        Codec::Ros2(Ros2Type::Float32) => Some(ros2::decode_float32(data).map_err(MsgError::from)),
+        Codec::Ros1(Ros1Type::Float32) => Some(ros1::decode_float32(data).map_err(MsgError::from)),
+        _ => None,
+    }
+}

@@ -120,7 +120,9 @@ fn usable_frames(sc: &ScannedScene) -> Result<(Vec<GeoFrame>, BTreeMap<String, u
             )));
         }
         let d = f.depth.expect("checked");
-        if d.width != f.width || d.height != f.height {
+        // Depth the scan registers comes out in the colour camera's size.
+        let registered = sc.scan.depth_streams[usize::from(d.stream)].register;
+        if !registered && (d.width != f.width || d.height != f.height) {
             return Err(bad(format!(
                 "registered depth is {}x{} but the colour image is {}x{}",
                 d.width, d.height, f.width, f.height

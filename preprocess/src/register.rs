@@ -65,6 +65,15 @@ impl Registration {
     }
 }
 
+/// How far (colour pixels) a registered image's edges may lie from the
+/// true silhouettes: half a depth pixel seen in the colour camera, rounded
+/// up (1 for a D435's 390 px depth lens against 613 px colour).
+#[must_use]
+pub fn edge_margin_px(r: &Registration) -> u32 {
+    let ratio = (r.color.fx / r.depth.fx).max(r.color.fy / r.depth.fy);
+    (0.5 * ratio).ceil().max(1.0) as u32
+}
+
 /// `depth` (of the depth camera's size) registered into the colour camera.
 ///
 /// # Panics
@@ -145,7 +154,7 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
             DepthValues::Metres(best.iter().map(|&z| if z.is_finite() { z as f32 } else { f32::NAN }).collect())
         }
     };
-    Depth { width: r.color.width, height: r.color.height, values }
+    Depth { width: r.color.width, height: r.color.height, values, edge_margin_px: edge_margin_px(r) }
 }
 
 /// The surfaces of the depth image as a mesh of triangles between

@@ -2,13 +2,17 @@
 //! hash the frames, and build the frame table (where each frame is, its
 //! depth partner and calibration), without keeping pixels.
 
+pub use crate::calib::Calib;
+use crate::depthstream::{DepthFacts, DepthStream};
 use crate::error::InputError;
 use crate::mcapread::{ChannelInfo, Msg};
 use crate::msgs::{self, Codec};
 use crate::recording::Recording;
 use crate::scene::Scene;
+use crate::settings::ShardSettings;
+use crate::streams::SensorTopic;
 use crate::tf::TransformBuffer;
-use donkit_schemas::calib::{Distortion, Intrinsics};
+use donkit_schemas::calib::Distortion;
 use donkit_schemas::image::{compressed_format, frame_hash_compressed, frame_hash_raw, CompressedFormat, RawImageView};
 use donkit_schemas::msg;
 use donkit_schemas::topics::StreamRole;
@@ -34,9 +38,12 @@ pub enum ColorStore {
     Compressed(CompressedFormat),
 }
 
-/// A registered depth image.
+/// A depth image (registered, or to be registered into the colour camera
+/// by its stream, `crate::depthstream`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DepthRef {
+    /// Its stream (index into [`ScanResult::depth_streams`]).
+    pub stream: u16,
     /// Where.
     pub loc: Loc,
     /// How the message is encoded.
@@ -47,37 +54,6 @@ pub struct DepthRef {
     pub width: u32,
     /// Size.
     pub height: u32,
-}
-
-/// A calibration of a camera.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Calib {
-    /// Stamp of the calibration message.
-    pub stamp_ns: u64,
-    /// K (row-major) and size.
-    pub k: [f64; 9],
-    /// Distortion coefficients.
-    pub d: Vec<f64>,
-    /// Lens model name (`plumb_bob`, `rational_polynomial`).
-    pub model: String,
-    /// Image size.
-    pub width: u32,
-    /// Image size.
-    pub height: u32,
-}
-
-impl Calib {
-    /// Pinhole intrinsics with the lens model, or why not.
-    pub fn intrinsics(&self) -> Result<Intrinsics, donkit_schemas::calib::CalibError> {
-        Intrinsics::from_calibration(&msg::CameraCalibration {
-            width: self.width,
-            height: self.height,
-            k: self.k.to_vec(),
-            d: self.d.clone(),
-            distortion_model: self.model.clone(),
-            ..Default::default()
-        })
-    }
 }
 
 /// One colour frame.
@@ -128,6 +104,54 @@ pub struct ScanResult {
     pub calibs: HashMap<String, Vec<Calib>>,
     /// Colour frames without a depth partner (sequences).
     pub unpaired: u64,
+    /// The depth streams, in topic order.
+    pub depth_streams: Vec<DepthStream>,
+    /// Notes for the user (depth too far from its colour, streams registered).
+    pub notes: Vec<String>,
+}
+
+/// What the scan saw of one depth topic.
+struct DepthTopic {
+    file: usize,
+    camera: String,
+    frame_id: String,
+    encoding: donkit_schemas::image::PixelEncoding,
+    size: (u32, u32),
+    first_stamp_ns: u64,
+    messages: u64,
+    valid: u64,
+}
+
+/// A calibration message, checked, appended unless it repeats the last.
+fn push_calib(list: &mut Vec<Calib>, c: &msg::CameraCalibration, stamp_ns: u64) -> Result<(), String> {
+    if c.k.len() != 9 {
+        return Err(format!("field `K`: {} values, expected 9", c.k.len()));
+    }
+    Distortion::parse(&c.distortion_model, &c.d).map_err(|e| e.to_string())?;
+    let k: [f64; 9] = c.k[..9].try_into().expect("9 values");
+    let same = list.last().is_some_and(|l| {
+        l.k == k && l.d == c.d && l.model == c.distortion_model && l.width == c.width && l.height == c.height
+    });
+    if !same {
+        list.push(Calib {
+            stamp_ns,
+            k,
+            d: c.d.clone(),
+            model: c.distortion_model.clone(),
+            width: c.width,
+            height: c.height,
+        });
+    }
+    Ok(())
+}
+
+/// How a depth image is found for a colour frame: by the colour image's
+/// `frame_id` (registered depth shares it), or by camera (depth in the
+/// depth sensor's own frame).
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+enum PairKey {
+    Frame(String),
+    Camera(String),
 }
 
 fn image_dims(data: &[u8], fmt: CompressedFormat) -> Result<(u32, u32), image::ImageError> {
@@ -138,14 +162,19 @@ fn image_dims(data: &[u8], fmt: CompressedFormat) -> Result<(u32, u32), image::I
     image::ImageReader::with_format(std::io::Cursor::new(data), f).into_dimensions()
 }
 
-/// Scan a scene. `tf` receives every transform (for pose resolution).
-pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) -> Result<ScanResult, InputError> {
+/// Scan a scene. `tf` receives every transform (for pose resolution and
+/// the depth→colour extrinsic).
+pub fn scan(scene: &Scene, s: &ShardSettings, tf: &mut TransformBuffer) -> Result<ScanResult, InputError> {
     let mut frames: Vec<FrameRec> = Vec::new();
-    let mut depths: HashMap<(String, u64), DepthRef> = HashMap::new();
+    // (depth topic, frame_id, stamp, where): paired once the streams are decided.
+    let mut depth_msgs: Vec<(u16, String, u64, DepthRef)> = Vec::new();
     let mut calibs: HashMap<String, Vec<Calib>> = HashMap::new();
+    let mut depth_calibs: HashMap<String, Vec<Calib>> = HashMap::new();
+    let mut extrinsics: BTreeMap<String, (String, donkit_schemas::geom::Pose)> = BTreeMap::new();
+    let mut units: BTreeMap<String, (String, f64)> = BTreeMap::new();
     let mut triggers: HashMap<String, Vec<(u64, String)>> = HashMap::new();
-    // Per depth topic: (file, messages, messages with any valid depth).
-    let mut depth_seen: BTreeMap<String, (usize, u64, u64)> = BTreeMap::new();
+    let mut depth_topics: BTreeMap<String, DepthTopic> = BTreeMap::new();
+    let mut topic_index: Vec<String> = Vec::new();
     for (fi, input) in scene.files.iter().enumerate() {
         let mut f = Recording::open(&input.path)?;
         let path = input.path.clone();
@@ -201,7 +230,7 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                         pose_error: None,
                     });
                 }
-                StreamRole::DepthImage { .. } => {
+                StreamRole::DepthImage { camera } => {
                     let Some(c) = codec.filter(|&c| msgs::is_raw_image(c)) else {
                         return Err(bad(format!(
                             "depth must be a raw image (protobuf foxglove.RawImage, cdr sensor_msgs/msg/Image or ros1 sensor_msgs/Image), found {}",
@@ -212,32 +241,50 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                     let v = RawImageView::new(&img).map_err(|e| bad(e.to_string()))?;
                     let d = v.require_depth().map_err(|e| bad(e.to_string()))?;
                     let stamp = img.timestamp.as_ref().map_or(m.publish_time, msg::Timestamp::total_nanos);
-                    let seen = depth_seen.entry(ch.topic.clone()).or_insert((fi, 0, 0));
-                    seen.1 += 1;
-                    if has_valid_depth(&d) {
-                        seen.2 += 1;
+                    let encoding = d.raw().encoding;
+                    let seen = depth_topics.entry(ch.topic.clone()).or_insert_with(|| DepthTopic {
+                        file: fi,
+                        camera: camera.clone(),
+                        frame_id: img.frame_id.clone(),
+                        encoding,
+                        size: (d.width(), d.height()),
+                        first_stamp_ns: stamp,
+                        messages: 0,
+                        valid: 0,
+                    });
+                    if seen.encoding != encoding || seen.size != (d.width(), d.height()) {
+                        return Err(bad(format!(
+                            "depth image {}×{} {} after {}×{} {} on the same topic",
+                            d.width(),
+                            d.height(),
+                            encoding.as_str(),
+                            seen.size.0,
+                            seen.size.1,
+                            seen.encoding.as_str()
+                        )));
                     }
-                    depths.insert(
-                        (img.frame_id.clone(), stamp),
-                        DepthRef { loc, codec: c, unit: d.unit, width: d.width(), height: d.height() },
-                    );
+                    seen.messages += 1;
+                    if has_valid_depth(&d) {
+                        seen.valid += 1;
+                    }
+                    let id = topic_index.iter().position(|t| *t == ch.topic).unwrap_or_else(|| {
+                        topic_index.push(ch.topic.clone());
+                        topic_index.len() - 1
+                    });
+                    let stream = u16::try_from(id).map_err(|_| bad("more than 65535 depth topics".into()))?;
+                    depth_msgs.push((
+                        stream,
+                        img.frame_id.clone(),
+                        stamp,
+                        DepthRef { stream, loc, codec: c, unit: d.unit, width: d.width(), height: d.height() },
+                    ));
                 }
-                StreamRole::ColorInfo { camera } => {
+                StreamRole::ColorInfo { camera } | StreamRole::DepthInfo { camera } => {
                     if let Some(c) = codec.and_then(|c| msgs::calibration(c, &m.data)) {
                         let c = c.map_err(|e| bad(e.to_string()))?;
-                        if c.k.len() != 9 {
-                            return Err(bad(format!("field `K`: {} values, expected 9", c.k.len())));
-                        }
-                        Distortion::parse(&c.distortion_model, &c.d).map_err(|e| bad(e.to_string()))?;
                         let stamp_ns = c.timestamp.as_ref().map_or(m.publish_time, msg::Timestamp::total_nanos);
-                        let k: [f64; 9] = c.k[..9].try_into().expect("9 values");
-                        let list = calibs.entry(camera.clone()).or_default();
-                        let same = list.last().is_some_and(|l| {
-                            l.k == k && l.d == c.d && l.model == c.distortion_model && l.width == c.width && l.height == c.height
-                        });
-                        if !same {
-                            list.push(Calib { stamp_ns, k, d: c.d.clone(), model: c.distortion_model.clone(), width: c.width, height: c.height });
-                        }
+                        let list = if matches!(role, StreamRole::ColorInfo { .. }) { &mut calibs } else { &mut depth_calibs };
+                        push_calib(list.entry(camera.clone()).or_default(), &c, stamp_ns).map_err(bad)?;
                     }
                 }
                 StreamRole::Trigger { camera } => {
@@ -256,19 +303,51 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
                         }
                     }
                 }
-                StreamRole::DepthInfo { .. } | StreamRole::Other => {}
+                StreamRole::Other => match scene.streams.sensor_topic(&ch.topic) {
+                    Some(SensorTopic::DepthExtrinsic { camera }) => {
+                        let Some(p) = codec.and_then(|c| msgs::extrinsic(c, &m.data)) else {
+                            return Err(bad(format!(
+                                "the depth→colour extrinsic must be geometry_msgs/Transform, found {}",
+                                msgs::describe(ch)
+                            )));
+                        };
+                        let p = p.map_err(|e| bad(e.to_string()))?;
+                        extrinsics.entry(camera.clone()).or_insert((ch.topic.clone(), p));
+                    }
+                    Some(SensorTopic::DepthUnits { camera }) => {
+                        let Some(v) = codec.and_then(|c| msgs::float32(c, &m.data)) else {
+                            return Err(bad(format!(
+                                "the depth unit must be std_msgs/Float32, found {}",
+                                msgs::describe(ch)
+                            )));
+                        };
+                        let v = v.map_err(|e| bad(e.to_string()))?;
+                        if !(v.is_finite() && v > 0.0) {
+                            return Err(bad(format!(
+                                "depth unit {v} m per unit: the depth images cannot be read in metres (set the unit with --depth-unit-m)"
+                            )));
+                        }
+                        let u = crate::depthstream::f32_decimal(v);
+                        let first = units.entry(camera.clone()).or_insert((ch.topic.clone(), u));
+                        if first.1 != u {
+                            return Err(bad(format!("depth unit {u} m after {} m: it changes within the recording", first.1)));
+                        }
+                    }
+                    None => {}
+                },
             }
             Ok(())
         })?;
     }
-    for (topic, (fi, n, valid)) in &depth_seen {
-        if *valid == 0 {
+    for (topic, t) in &depth_topics {
+        if t.valid == 0 {
             return Err(InputError::BadMessage {
-                path: scene.files[*fi].path.clone(),
+                path: scene.files[t.file].path.clone(),
                 topic: topic.clone(),
                 log_time_ns: 0,
                 reason: format!(
-                    "all {n} depth images have no valid depth (every pixel 0, NaN or non-finite): is this the registered depth topic, in the unit its encoding says?"
+                    "all {} depth images have no valid depth (every pixel 0, NaN or non-finite): is this the registered depth topic, in the unit its encoding says?",
+                    t.messages
                 ),
             });
         }
@@ -279,44 +358,119 @@ pub fn scan(scene: &Scene, depth_tolerance_ns: u64, tf: &mut TransformBuffer) ->
     let before = frames.len();
     frames.retain(|f| seen.insert(f.hash));
     let duplicates = (before - frames.len()) as u64;
-    for list in calibs.values_mut() {
+    for list in calibs.values_mut().chain(depth_calibs.values_mut()) {
         list.sort_by_key(|c| c.stamp_ns);
     }
     for t in triggers.values_mut() {
         t.sort();
     }
+    // The depth streams, decided once each.
+    let mut depth_streams = Vec::with_capacity(topic_index.len());
+    let mut notes = Vec::new();
+    for topic in &topic_index {
+        let t = &depth_topics[topic];
+        let first_color = frames.iter().find(|f| f.camera == t.camera);
+        let color_frame_id = first_color.map(|f| f.frame_id.as_str());
+        let extrinsic_tf = color_frame_id.filter(|c| *c != t.frame_id).map(|c| {
+            if tf.is_empty() {
+                Err("the scene has no transforms".to_owned())
+            } else {
+                tf.between(c, &t.frame_id, t.first_stamp_ns, s.max_tf_gap_ns).map_err(|e| e.to_string())
+            }
+        });
+        let facts = DepthFacts {
+            topic,
+            camera: &t.camera,
+            frame_id: &t.frame_id,
+            encoding: t.encoding,
+            size: t.size,
+            unregistered_by_name: scene.streams.unregistered_by_name(topic),
+            depth_calib: depth_calibs.get(&t.camera).and_then(|l| l.first()),
+            color_calib: calibs.get(&t.camera).and_then(|l| l.first()),
+            color_frame_id,
+            color_size: first_color.map(|f| (f.width, f.height)),
+            extrinsic_topic: extrinsics.get(&t.camera).map(|(t, p)| (t.as_str(), *p)),
+            extrinsic_tf,
+            unit_topic: units.get(&t.camera).map(|(t, u)| (t.as_str(), *u)),
+        };
+        let d = DepthStream::decide(&facts, &s.depth).map_err(|reason| InputError::BadMessage {
+            path: scene.files[t.file].path.clone(),
+            topic: topic.clone(),
+            log_time_ns: 0,
+            reason,
+        })?;
+        if d.register {
+            notes.push(format!("`{topic}` is registered into camera `{}`: {}", d.camera, d.reason));
+        }
+        depth_streams.push(d);
+    }
+    let mut depths: BTreeMap<PairKey, BTreeMap<u64, DepthRef>> = BTreeMap::new();
+    for (stream, frame_id, stamp, r) in depth_msgs {
+        let d = &depth_streams[usize::from(stream)];
+        let key = if d.register { PairKey::Camera(d.camera.clone()) } else { PairKey::Frame(frame_id) };
+        depths.entry(key).or_default().entry(stamp).or_insert(r);
+    }
     let mut unpaired = 0;
+    let mut nearest_missed: BTreeMap<String, Vec<u64>> = BTreeMap::new();
     for f in &mut frames {
-        f.depth = lookup_depth(&depths, &f.frame_id, f.stamp_ns, depth_tolerance_ns);
+        let keys = [PairKey::Frame(f.frame_id.clone()), PairKey::Camera(f.camera.clone())];
+        let found = keys.iter().filter_map(|k| depths.get(k)).map(|m| nearest(m, f.stamp_ns)).find_map(|x| x);
+        f.depth = found.filter(|(gap, _)| *gap <= s.depth_tolerance_ns).map(|(_, d)| d);
         if f.depth.is_none() {
             unpaired += 1;
+            if let Some((gap, _)) = found {
+                nearest_missed.entry(f.camera.clone()).or_default().push(gap);
+            }
         }
         f.calib = calibs.get(&f.camera).and_then(|l| l.iter().rposition(|c| c.stamp_ns <= f.stamp_ns));
         f.config = triggers.get(&f.camera).and_then(|l| {
             let i = l.partition_point(|(s, _)| *s <= f.stamp_ns);
             i.checked_sub(1).map(|i| l[i].1.clone())
         });
+        if f.depth.is_some_and(|d| depth_streams[usize::from(d.stream)].register) && f.calib.is_none() {
+            return Err(InputError::BadMessage {
+                path: scene.files[f.loc.file].path.clone(),
+                topic: f.topic.clone(),
+                log_time_ns: f.log_time_ns,
+                reason: format!(
+                    "its depth must be registered into camera `{}`, which has no calibration at {} ns",
+                    f.camera, f.stamp_ns
+                ),
+            });
+        }
     }
-    Ok(ScanResult { frames, duplicates, calibs, unpaired })
+    for (camera, mut gaps) in nearest_missed {
+        gaps.sort_unstable();
+        notes.push(format!(
+            "{} colour frames of camera `{camera}` have depth only farther than the depth tolerance ({} ms): the \
+             median gap to the nearest depth image is {:.1} ms (--depth-tolerance-ms pairs them)",
+            gaps.len(),
+            ms(s.depth_tolerance_ns),
+            ms(gaps[gaps.len() / 2])
+        ));
+    }
+    Ok(ScanResult { frames, duplicates, calibs, unpaired, depth_streams, notes })
+}
+
+/// Nanoseconds as milliseconds, for notes.
+#[allow(clippy::cast_precision_loss, reason = "a figure for the user, not a stamp")]
+fn ms(ns: u64) -> f64 {
+    ns as f64 / 1e6
+}
+
+/// The depth image nearest to `stamp_ns` (the earlier on a tie), with its gap.
+fn nearest(m: &BTreeMap<u64, DepthRef>, stamp_ns: u64) -> Option<(u64, DepthRef)> {
+    let after = m.range(stamp_ns..).next().map(|(s, d)| (s - stamp_ns, *d));
+    let before = m.range(..stamp_ns).next_back().map(|(s, d)| (stamp_ns - s, *d));
+    match (before, after) {
+        (Some(b), Some(a)) => Some(if b.0 <= a.0 { b } else { a }),
+        (b, a) => b.or(a),
+    }
 }
 
 /// True if any pixel has a return (stops at the first).
 fn has_valid_depth(d: &donkit_schemas::image::DepthView<'_>) -> bool {
     (0..d.height()).any(|v| (0..d.width()).any(|u| d.depth_m(u, v).is_some()))
-}
-
-fn lookup_depth(depths: &HashMap<(String, u64), DepthRef>, frame_id: &str, stamp: u64, tol: u64) -> Option<DepthRef> {
-    if let Some(d) = depths.get(&(frame_id.to_owned(), stamp)) {
-        return Some(*d);
-    }
-    if tol == 0 {
-        return None;
-    }
-    depths
-        .iter()
-        .filter(|((fid, s), _)| fid == frame_id && s.abs_diff(stamp) <= tol)
-        .min_by_key(|((_, s), _)| s.abs_diff(stamp))
-        .map(|(_, d)| *d)
 }
 
 /// Frames grouped by hash across scenes: hashes present in more than one scene.

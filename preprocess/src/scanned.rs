@@ -83,7 +83,7 @@ pub fn scan_all(
         .into_par_iter()
         .map(|scene| {
             let mut tf = TransformBuffer::default();
-            let mut sc = scan(&scene, s.depth_tolerance_ns, &mut tf)?;
+            let mut sc = scan(&scene, s, &mut tf)?;
             let no_pose = if scene.kind == SceneKind::Sequence {
                 resolve_poses(&scene, &mut sc, &mut tf, s)?
             } else {
@@ -95,5 +95,11 @@ pub fn scan_all(
         .collect();
     pb.finish_and_clear();
     let scanned = scanned.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let mut warnings = warnings;
+    for sc in &scanned {
+        for note in &sc.scan.notes {
+            warnings.push(Warning { file: sc.scene.files[0].rel.clone(), message: note.clone() });
+        }
+    }
     Ok((scanned, warnings))
 }

@@ -12,9 +12,16 @@
 //!    before the suffix (`camera/camera`), or `camera` at the root;
 //! 4. librealsense's own recordings (sensors.md: the RealSense Viewer,
 //!    `rs-record`): `/device_N/sensor_M/Color_0/image/data` and its
-//!    `…/info/camera_info`, the camera `device_N`. Their depth
-//!    (`…/Depth_0/image/data`) is in the depth sensor's own frame, not
-//!    registered to colour, and is not used as registered depth.
+//!    `…/info/camera_info`, the camera `device_N`; its depth
+//!    `…/Depth_0/image/data` with `…/Depth_0/info/camera_info`, the
+//!    depth→colour extrinsic `…/Color_0/tf/0` and the depth unit
+//!    `/device_N/sensor_M/option/Depth Units/value`.
+//!
+//! Depth whose topic says it is in the depth sensor's own frame
+//! (librealsense's `Depth_0`, realsense-ros' `…/depth/image_rect_raw` and
+//! `…/depth/image_raw`) is marked unregistered; it is used only when its
+//! camera has no registered depth topic, and the scan registers it into
+//! the colour camera (`crate::register`).
 //!
 //! A compressed colour topic (`…/image_raw/compressed`) is used only when
 //! its raw sibling is absent, so a frame is never taken twice.
@@ -25,7 +32,7 @@ use std::collections::{BTreeMap, BTreeSet};
 pub use donkit_format::settings::TopicSettings;
 
 /// ROS 2 driver suffixes: (suffix, role kind).
-const DRIVER_SUFFIXES: [(&str, Kind); 9] = [
+const DRIVER_SUFFIXES: [(&str, Kind); 11] = [
     ("/color/image_raw", Kind::Color),
     ("/color/image_raw/compressed", Kind::ColorCompressed),
     ("/color/image_color", Kind::Color),
@@ -35,18 +42,41 @@ const DRIVER_SUFFIXES: [(&str, Kind); 9] = [
     ("/color/camera_info", Kind::ColorInfo),
     ("/aligned_depth_to_color/camera_info", Kind::DepthInfo),
     ("/depth/camera_info", Kind::DepthInfo),
+    // realsense-ros without alignment: depth in the depth sensor's frame.
+    ("/depth/image_rect_raw", Kind::RawDepth),
+    ("/depth/image_raw", Kind::RawDepth),
 ];
-
-/// Depth topics of the drivers that are *not* registered to colour.
-const UNREGISTERED_DEPTH: [&str; 2] = ["/depth/image_rect_raw", "/depth/image_raw"];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
     Color,
     ColorCompressed,
     Depth,
+    /// Depth in the depth sensor's own frame.
+    RawDepth,
     ColorInfo,
     DepthInfo,
+    /// librealsense's depth→colour extrinsic (`Color_0/tf/0`).
+    Extrinsic,
+    /// librealsense's depth unit option.
+    DepthUnits,
+}
+
+/// A topic that describes a camera's depth sensor rather than carrying
+/// images: how its samples scale and where it sits.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SensorTopic {
+    /// `geometry_msgs/Transform` from the depth stream to the colour
+    /// stream (librealsense's `…/Color_0/tf/0`: p_c = R p_d + t).
+    DepthExtrinsic {
+        /// The camera.
+        camera: String,
+    },
+    /// `std_msgs/Float32` metres per depth unit (`…/option/Depth Units/value`).
+    DepthUnits {
+        /// The camera.
+        camera: String,
+    },
 }
 
 fn camera_of(prefix: &str) -> String {
@@ -76,13 +106,32 @@ fn realsense_parts(topic: &str) -> Option<(&str, &str, &str)> {
 }
 
 fn realsense_role(topic: &str) -> Option<(Kind, String)> {
+    if let Some(device) = realsense_option(topic, "Depth Units") {
+        return Some((Kind::DepthUnits, device.to_owned()));
+    }
     let (device, stream, what) = realsense_parts(topic)?;
     let kind = match (stream, what) {
         ("Color", "image/data") => Kind::Color,
         ("Color", "info/camera_info") => Kind::ColorInfo,
+        ("Color", "tf/0") => Kind::Extrinsic,
+        ("Depth", "image/data") => Kind::RawDepth,
+        ("Depth", "info/camera_info") => Kind::DepthInfo,
         _ => return None,
     };
     Some((kind, device.to_owned()))
+}
+
+/// librealsense's option topic `/device_N/sensor_M/option/<name>/value`: the device.
+fn realsense_option<'a>(topic: &'a str, name: &str) -> Option<&'a str> {
+    let rest = topic.strip_prefix('/')?;
+    let (device, rest) = rest.split_once('/')?;
+    let (sensor, rest) = rest.split_once('/')?;
+    let numbered =
+        |s: &str, p: &str| s.strip_prefix(p).is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    (numbered(device, "device_")
+        && numbered(sensor, "sensor_")
+        && rest.strip_prefix("option/")? == format!("{name}/value"))
+    .then_some(device)
 }
 
 fn driver_role(topic: &str) -> Option<(Kind, String)> {
@@ -99,6 +148,10 @@ fn driver_role(topic: &str) -> Option<(Kind, String)> {
 #[derive(Debug, Clone, Default)]
 pub struct StreamMap {
     roles: BTreeMap<String, StreamRole>,
+    /// Depth topics whose names say they are in the depth sensor's own frame.
+    unregistered: BTreeSet<String>,
+    /// Topics describing a depth sensor.
+    sensor: BTreeMap<String, SensorTopic>,
     /// Notes for the user (topics passed over and why).
     pub notes: Vec<String>,
     /// The colour comes from zivid-ros (`…/color/image_color`): the fixed camera.
@@ -112,6 +165,8 @@ impl StreamMap {
         let topics: BTreeSet<&str> = topics.into_iter().collect();
         let mut roles = BTreeMap::new();
         let mut notes = Vec::new();
+        let mut unregistered = BTreeSet::new();
+        let mut sensor = BTreeMap::new();
         for &t in &topics {
             let role = (|| {
                 let ours = StreamRole::of_topic(t);
@@ -130,8 +185,20 @@ impl StreamMap {
                         }
                     }
                     Some((Kind::Depth, camera)) => StreamRole::DepthImage { camera },
+                    Some((Kind::RawDepth, camera)) => {
+                        unregistered.insert(t.to_owned());
+                        StreamRole::DepthImage { camera }
+                    }
                     Some((Kind::ColorInfo, camera)) => StreamRole::ColorInfo { camera },
                     Some((Kind::DepthInfo, camera)) => StreamRole::DepthInfo { camera },
+                    Some((Kind::Extrinsic, camera)) => {
+                        sensor.insert(t.to_owned(), SensorTopic::DepthExtrinsic { camera });
+                        StreamRole::Other
+                    }
+                    Some((Kind::DepthUnits, camera)) => {
+                        sensor.insert(t.to_owned(), SensorTopic::DepthUnits { camera });
+                        StreamRole::Other
+                    }
                     None => StreamRole::Other,
                 }
             })();
@@ -187,29 +254,45 @@ impl StreamMap {
                 }
             }
         }
-        let has_depth = roles.values().any(|r| matches!(r, StreamRole::DepthImage { .. }));
-        if !has_depth {
-            for &t in &topics {
-                if matches!(realsense_parts(t), Some((_, "Depth", "image/data"))) {
+        // A camera with registered depth does not use its unregistered depth.
+        let registered_cameras: BTreeSet<String> = roles
+            .iter()
+            .filter(|(t, _)| !unregistered.contains(*t))
+            .filter_map(|(_, r)| match r {
+                StreamRole::DepthImage { camera } => Some(camera.clone()),
+                _ => None,
+            })
+            .collect();
+        for t in &unregistered {
+            if let Some(StreamRole::DepthImage { camera }) = roles.get(t) {
+                if registered_cameras.contains(camera) {
                     notes.push(format!(
-                        "`{t}` is librealsense's depth in the depth sensor's own frame, not registered to \
-                         colour; it is not used (the scene is read as stills from its colour)"
+                        "`{t}` passed over: it is depth in the depth sensor's own frame, and camera `{camera}` has \
+                         registered depth"
                     ));
-                }
-                if UNREGISTERED_DEPTH.iter().any(|s| t.ends_with(s)) {
-                    notes.push(format!(
-                        "`{t}` is depth that is not registered to colour (realsense-ros: launch with \
-                         align_depth.enable:=true for …/aligned_depth_to_color/image_raw, or name a registered \
-                         depth topic with --depth-topic); the scene is read as stills"
-                    ));
+                    roles.insert(t.clone(), StreamRole::Other);
                 }
             }
         }
+        unregistered.retain(|t| matches!(roles.get(t), Some(StreamRole::DepthImage { .. })));
         let fixed_camera = roles.iter().any(|(t, r)| {
             matches!(r, StreamRole::ColorImage { .. })
                 && (t.ends_with("/color/image_color") || t.ends_with("/color/image_color/compressed"))
         });
-        Self { roles, notes, fixed_camera }
+        Self { roles, unregistered, sensor, notes, fixed_camera }
+    }
+
+    /// True when the topic's name says its depth is in the depth sensor's
+    /// own frame (librealsense's `Depth_0`, realsense-ros' `depth/image_rect_raw`).
+    #[must_use]
+    pub fn unregistered_by_name(&self, topic: &str) -> bool {
+        self.unregistered.contains(topic)
+    }
+
+    /// What a topic says of a depth sensor, if anything.
+    #[must_use]
+    pub fn sensor_topic(&self, topic: &str) -> Option<&SensorTopic> {
+        self.sensor.get(topic)
     }
 
     /// The kind a scene without a `scene` record has: a sequence when it
@@ -297,13 +380,30 @@ mod tests {
     }
 
     #[test]
-    fn compressed_alone_is_used_and_unregistered_depth_is_explained() {
+    fn compressed_alone_is_used_and_unregistered_depth_is_marked() {
         let m = StreamMap::resolve(
             ["/camera/camera/color/image_raw/compressed", "/camera/camera/depth/image_rect_raw"],
             &TopicSettings::default(),
         );
-        assert!(m.has_color() && !m.has_depth());
-        assert!(m.notes.iter().any(|n| n.contains("align_depth.enable")), "{:?}", m.notes);
+        assert!(m.has_color() && m.has_depth());
+        assert_eq!(
+            m.role("/camera/camera/depth/image_rect_raw"),
+            StreamRole::DepthImage { camera: cam("camera/camera") }
+        );
+        assert!(m.unregistered_by_name("/camera/camera/depth/image_rect_raw"));
+        // With aligned depth beside it, the unregistered stream is passed over.
+        let m = StreamMap::resolve(
+            [
+                "/camera/camera/color/image_raw",
+                "/camera/camera/depth/image_rect_raw",
+                "/camera/camera/aligned_depth_to_color/image_raw",
+            ],
+            &TopicSettings::default(),
+        );
+        assert_eq!(m.role("/camera/camera/depth/image_rect_raw"), StreamRole::Other);
+        assert!(!m.unregistered_by_name("/camera/camera/depth/image_rect_raw"));
+        assert!(!m.unregistered_by_name("/camera/camera/aligned_depth_to_color/image_raw"));
+        assert!(m.notes.iter().any(|n| n.contains("registered depth")), "{:?}", m.notes);
     }
 
     #[test]
@@ -311,25 +411,30 @@ mod tests {
         let topics = [
             "/device_0/sensor_1/Color_0/image/data",
             "/device_0/sensor_1/Color_0/info/camera_info",
-            "/device_0/sensor_1/Color_0/tf/0",
             "/device_0/sensor_0/Depth_0/image/data",
             "/device_0/sensor_0/Depth_0/info/camera_info",
+            "/device_0/sensor_1/Color_0/tf/0",
             "/device_0/sensor_0/option/Depth Units/value",
+            "/device_0/sensor_0/Depth_0/tf/0",
+            "/device_0/sensor_0/option/Exposure/value",
             "/device_10/sensor_x/Color_0/image/data",
         ];
         let m = StreamMap::resolve(topics, &TopicSettings::default());
-        assert_eq!(m.role(topics[0]), StreamRole::ColorImage { camera: "device_0".into() });
-        assert_eq!(m.role(topics[1]), StreamRole::ColorInfo { camera: "device_0".into() });
-        for t in &topics[2..] {
+        let dev = || "device_0".to_owned();
+        assert_eq!(m.role(topics[0]), StreamRole::ColorImage { camera: dev() });
+        assert_eq!(m.role(topics[1]), StreamRole::ColorInfo { camera: dev() });
+        assert_eq!(m.role(topics[2]), StreamRole::DepthImage { camera: dev() });
+        assert_eq!(m.role(topics[3]), StreamRole::DepthInfo { camera: dev() });
+        assert!(m.unregistered_by_name(topics[2]));
+        assert_eq!(m.sensor_topic(topics[4]), Some(&SensorTopic::DepthExtrinsic { camera: dev() }));
+        assert_eq!(m.sensor_topic(topics[5]), Some(&SensorTopic::DepthUnits { camera: dev() }));
+        for t in &topics[4..] {
             assert_eq!(m.role(t), StreamRole::Other, "{t}");
         }
-        assert!(!m.has_depth());
-        assert_eq!(m.implied_kind(), donkit_schemas::meta::SceneKind::Stills);
-        assert!(
-            m.notes.iter().any(|n| n.contains("Depth_0/image/data") && n.contains("not registered")),
-            "{:?}",
-            m.notes
-        );
+        for t in &topics[6..] {
+            assert_eq!(m.sensor_topic(t), None, "{t}");
+        }
+        assert_eq!(m.implied_kind(), donkit_schemas::meta::SceneKind::Stills, "no /tf");
     }
 
     #[test]

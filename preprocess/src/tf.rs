@@ -174,6 +174,26 @@ impl TransformBuffer {
         }
     }
 
+    /// `target_from_source` at `stamp_ns`, through the root the two frames
+    /// share (a depth optical frame and a colour optical frame are
+    /// siblings under the camera's link, not one above the other).
+    pub fn between(&mut self, target: &str, source: &str, stamp_ns: u64, max_gap_ns: u64) -> Result<Pose, PoseError> {
+        let root_of = |buf: &Self, f: &str| {
+            let mut cur = f.to_owned();
+            for _ in 0..64 {
+                match buf.edges.get(&cur) {
+                    Some(e) => cur.clone_from(&e.parent),
+                    None => break,
+                }
+            }
+            cur
+        };
+        let root = root_of(self, target);
+        let root_from_target = self.lookup(&root, target, stamp_ns, max_gap_ns)?;
+        let root_from_source = self.lookup(&root, source, stamp_ns, max_gap_ns)?;
+        Ok(root_from_target.inverse() * root_from_source)
+    }
+
     /// `world_from_frame` at `stamp_ns`.
     pub fn lookup(&mut self, world: &str, frame: &str, stamp_ns: u64, max_gap_ns: u64) -> Result<Pose, PoseError> {
         self.prepare();

@@ -371,6 +371,15 @@ pub fn ingest_ros2(
             }
             newest
         }
+        Some(Ros2Type::Transform) => {
+            // A bare extrinsic (no header, no stamp): checked as a rigid transform.
+            ros2::decode_transform(&payload).map_err(|e| undecodable(&e))?;
+            0
+        }
+        Some(Ros2Type::Float32) => {
+            ros2::decode_float32(&payload).map_err(|e| undecodable(&e))?;
+            0
+        }
         None => {
             // A type we carry no decoder for (its definition is known): the
             // encapsulation header at least must be CDR.

@@ -21,6 +21,10 @@ pub enum PixelEncoding {
     Mono8,
     /// Depth, little-endian u16 millimetres; 0 = no return (REP 118).
     Depth16UC1,
+    /// Depth as librealsense records its Z16 stream: little-endian u16 in
+    /// the device's depth units (millimetres unless the recording's `Depth
+    /// Units` option or a setting says otherwise); 0 = no return.
+    Mono16,
     /// Depth, little-endian f32 metres; NaN and non-finite = no return.
     Depth32FC1,
 }
@@ -36,6 +40,7 @@ impl PixelEncoding {
             "bgra8" => Self::Bgra8,
             "mono8" => Self::Mono8,
             "16UC1" => Self::Depth16UC1,
+            "mono16" => Self::Mono16,
             "32FC1" => Self::Depth32FC1,
             _ => return None,
         })
@@ -50,6 +55,7 @@ impl PixelEncoding {
             Self::Bgra8 => "bgra8",
             Self::Mono8 => "mono8",
             Self::Depth16UC1 => "16UC1",
+            Self::Mono16 => "mono16",
             Self::Depth32FC1 => "32FC1",
         }
     }
@@ -58,7 +64,7 @@ impl PixelEncoding {
     pub fn bytes_per_pixel(self) -> usize {
         match self {
             Self::Mono8 => 1,
-            Self::Depth16UC1 => 2,
+            Self::Depth16UC1 | Self::Mono16 => 2,
             Self::Rgb8 | Self::Bgr8 => 3,
             Self::Rgba8 | Self::Bgra8 | Self::Depth32FC1 => 4,
         }
@@ -67,7 +73,7 @@ impl PixelEncoding {
     #[must_use]
     pub fn depth_unit(self) -> Option<DepthUnit> {
         match self {
-            Self::Depth16UC1 => Some(DepthUnit::Millimetres),
+            Self::Depth16UC1 | Self::Mono16 => Some(DepthUnit::Millimetres),
             Self::Depth32FC1 => Some(DepthUnit::Metres),
             _ => None,
         }
@@ -106,7 +112,7 @@ impl DepthUnit {
 pub enum ImageError {
     /// `encoding` is not one we know.
     #[error(
-        "field `encoding`: unknown encoding `{encoding}` (expected rgb8, bgr8, rgba8, bgra8, mono8, 16UC1 or 32FC1)"
+        "field `encoding`: unknown encoding `{encoding}` (expected rgb8, bgr8, rgba8, bgra8, mono8, 16UC1, mono16 or 32FC1)"
     )]
     UnknownEncoding {
         /// The encoding string.
@@ -248,7 +254,7 @@ impl<'a> RawImageView<'a> {
             PixelEncoding::Rgba8 => row.chunks_exact(4).for_each(|p| out.extend_from_slice(&p[..3])),
             PixelEncoding::Bgra8 => row.chunks_exact(4).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
             PixelEncoding::Mono8 => row.iter().for_each(|&g| out.extend_from_slice(&[g, g, g])),
-            PixelEncoding::Depth16UC1 | PixelEncoding::Depth32FC1 => {
+            PixelEncoding::Depth16UC1 | PixelEncoding::Mono16 | PixelEncoding::Depth32FC1 => {
                 panic!("to_rgb8 called on a {} image", self.encoding.as_str())
             }
         }

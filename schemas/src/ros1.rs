@@ -13,7 +13,7 @@
 //! depth unit as `std_msgs/Float32` ([`decode_transform`],
 //! [`decode_float32`]).
 
-use crate::geom::{Pose, Quat};
+use crate::geom::Pose;
 use crate::msg::{CameraCalibration, CompressedImage, FrameTransforms, RawImage};
 use crate::ros2::{camera_info_from, compressed_from, image_from, tf_from, Reader};
 use prost::bytes::Bytes;
@@ -106,28 +106,12 @@ pub fn decode_tf(buf: &[u8]) -> Result<FrameTransforms, Ros1Error> {
 /// Decode a bare `geometry_msgs/Transform` as the pose it states (the
 /// rotation normalised; a zero quaternion is an error).
 pub fn decode_transform(buf: &[u8]) -> Result<Pose, Ros1Error> {
-    let mut r = Reader::ros1(buf, Ros1Type::Transform.name());
-    let (t, q) = r.transform()?;
-    r.finish()?;
-    let n = (q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z).sqrt();
-    if !(n.is_finite() && n > 1e-9 && [t.x, t.y, t.z].iter().all(|v| v.is_finite())) {
-        return Err(Ros1Error::Invalid {
-            field: "rotation",
-            reason: format!(
-                "({}, {}, {}, {}) with translation ({}, {}, {}) is not a rigid transform",
-                q.x, q.y, q.z, q.w, t.x, t.y, t.z
-            ),
-        });
-    }
-    Ok(Pose { rotation: Quat { w: q.w / n, x: q.x / n, y: q.y / n, z: q.z / n }, translation: [t.x, t.y, t.z] })
+    crate::ros2::transform_from(Reader::ros1(buf, Ros1Type::Transform.name()))
 }
 
 /// Decode a `std_msgs/Float32`.
 pub fn decode_float32(buf: &[u8]) -> Result<f32, Ros1Error> {
-    let mut r = Reader::ros1(buf, Ros1Type::Float32.name());
-    let v = r.f32("data")?;
-    r.finish()?;
-    Ok(v)
+    crate::ros2::float32_from(Reader::ros1(buf, Ros1Type::Float32.name()))
 }
 
 /// A ROS 1 serializer (little-endian, no alignment), for test fixtures and

@@ -25,7 +25,10 @@ pub enum SampleError {
         reason: String,
     },
     /// Registered depth of another size than the colour image.
-    #[error("registered depth is {depth_w}x{depth_h} but the colour image is {width}x{height}")]
+    #[error(
+        "registered depth is {depth_w}x{depth_h} but the colour image is {width}x{height} (depth.register = never, \
+         or a colour calibration of another size than its images)"
+    )]
     DepthSize {
         /// Depth width.
         depth_w: u32,
@@ -87,8 +90,10 @@ pub struct FrameInput<'a> {
     pub rec: &'a FrameRec,
     /// Its colour message (a slice of its chunk).
     pub color: Bytes,
-    /// Its registered depth message.
+    /// Its depth message.
     pub depth: Option<Bytes>,
+    /// The depth's stream (its unit and registration).
+    pub depth_stream: Option<&'a crate::depthstream::DepthStream>,
     /// The calibration in force.
     pub calib: Option<&'a Calib>,
     /// Its input file, relative.
@@ -130,26 +135,33 @@ pub fn build_sample(fi: &FrameInput<'_>, s: &ShardSettings, p: u32) -> Result<Bu
         let img = crate::msgs::raw_image(codec, d).map_err(|e| bad("depth")(e.to_string()))?;
         let dv =
             RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad("depth")(e.to_string()))?;
-        if dv.width() != rec.width || dv.height() != rec.height {
-            return Err(SampleError::DepthSize {
-                depth_w: dv.width(),
-                depth_h: dv.height(),
-                width: rec.width,
-                height: rec.height,
-            });
+        let stream = fi.depth_stream.ok_or_else(|| bad("depth")("no depth stream (internal)".into()))?;
+        let colour = stream.colour_depth(&dv, fi.calib).map_err(bad("depth"))?;
+        let (w, h) = colour.as_ref().map_or((dv.width(), dv.height()), |c| (c.width, c.height));
+        if (w, h) != (rec.width, rec.height) {
+            return Err(SampleError::DepthSize { depth_w: w, depth_h: h, width: rec.width, height: rec.height });
         }
-        let dtype = match dv.unit {
+        let (unit, head_body) = match colour {
+            // Unpadded samples are the message's own bytes: a slice, not a copy.
+            None => (
+                dv.unit,
+                match dv.packed() {
+                    std::borrow::Cow::Borrowed(_) => img.data.clone(),
+                    std::borrow::Cow::Owned(v) => v.into(),
+                },
+            ),
+            Some(colour) => {
+                let (unit, bytes) = crate::depthstream::packed_samples(&colour);
+                (unit, bytes.into())
+            }
+        };
+        let dtype = match unit {
             DepthUnit::Millimetres => Dtype::U16,
             DepthUnit::Metres => Dtype::F32,
         };
-        depth_unit = Some(dv.unit.as_str());
+        depth_unit = Some(unit.as_str());
         let head = npy_header(dtype, &[rec.height as usize, rec.width as usize]);
-        // Unpadded samples are the message's own bytes: a slice, not a copy.
-        let body = match dv.packed() {
-            std::borrow::Cow::Borrowed(_) => img.data.clone(),
-            std::borrow::Cow::Owned(v) => v.into(),
-        };
-        members.push(Member { name: member_name(&key, member::DEPTH), head: head.into(), body });
+        members.push(Member { name: member_name(&key, member::DEPTH), head: head.into(), body: head_body });
     }
     let meta = SampleMeta {
         scene: fi.scene.to_owned(),

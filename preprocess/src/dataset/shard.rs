@@ -95,6 +95,7 @@ pub fn write_shard(
                     rec,
                     color: msgs.next().expect("colour"),
                     depth: rec.depth.map(|_| msgs.next().expect("depth")),
+                    depth_stream: rec.depth.map(|d| &sc.scan.depth_streams[usize::from(d.stream)]),
                     calib: rec.calib.and_then(|c| sc.scan.calibs.get(&rec.camera).map(|l| &l[c])),
                     source_file: &scene.files[rec.loc.file].rel,
                 }

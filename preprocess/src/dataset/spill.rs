@@ -48,6 +48,8 @@ struct SpillSlot {
     unit: DepthUnit,
     width: u32,
     height: u32,
+    /// The depth's edge margin (registered here: `Depth::edge_margin_px`).
+    edge_margin_px: u32,
 }
 
 impl Drop for DepthSpill {
@@ -96,6 +98,8 @@ impl DepthSpill {
                 if h.shape != [hh, w] || (h.data_start + h.data_len) as u64 != m.size {
                     return Err(bad(format!("{}: shape {:?}, want ({hh}, {w}) of the frame", m.name, h.shape)));
                 }
+                let d = f.depth.expect("usable frames have depth");
+                let calib = f.calib.and_then(|c| sc.scan.calibs.get(&f.camera).map(|l| &l[c]));
                 placed[g] = Some(SpillSlot {
                     file: files.len(),
                     offset: m.data_offset + h.data_start as u64,
@@ -103,6 +107,7 @@ impl DepthSpill {
                     unit,
                     width: f.width,
                     height: f.height,
+                    edge_margin_px: sc.scan.depth_streams[usize::from(d.stream)].edge_margin_px(calib),
                 });
             }
             files.push((path, file));
@@ -165,20 +170,23 @@ impl DepthSpill {
                     log_time_ns: m.log_time,
                     reason: format!("depth of frame {}: {reason}", plan.geo[g].frame_index),
                 };
-                let codec = sc.scan.frames[plan.geo[g].frame_index].depth.expect("usable frames have depth").codec;
-                let img = crate::msgs::raw_image(codec, &m.data).map_err(|e| bad(e.to_string()))?;
+                let frame = &sc.scan.frames[plan.geo[g].frame_index];
+                let d = frame.depth.expect("usable frames have depth");
+                let img = crate::msgs::raw_image(d.codec, &m.data).map_err(|e| bad(e.to_string()))?;
                 let v =
                     RawImageView::new(&img).and_then(RawImageView::require_depth).map_err(|e| bad(e.to_string()))?;
-                let bytes = v.packed_native();
+                // The colour camera's depth, as the shards hold it.
+                let calib = frame.calib.and_then(|c| sc.scan.calibs.get(&frame.camera).map(|l| &l[c]));
+                let stream = &sc.scan.depth_streams[usize::from(d.stream)];
+                let (unit, bytes, width, height, edge_margin_px) = match stream.colour_depth(&v, calib).map_err(bad)? {
+                    None => (v.unit, v.packed_native(), v.width(), v.height(), 0),
+                    Some(c) => {
+                        let (unit, bytes) = crate::depthstream::packed_samples(&c);
+                        (unit, bytes, c.width, c.height, c.edge_margin_px)
+                    }
+                };
                 w.write_all(&bytes).map_err(|e| bad(format!("writing the depth scratch file: {e}")))?;
-                placed[g] = Some(SpillSlot {
-                    file: 0,
-                    offset,
-                    len: bytes.len(),
-                    unit: v.unit,
-                    width: v.width(),
-                    height: v.height(),
-                });
+                placed[g] = Some(SpillSlot { file: 0, offset, len: bytes.len(), unit, width, height, edge_margin_px });
                 offset += bytes.len() as u64;
                 Ok(())
             })?;
@@ -213,14 +221,14 @@ impl DepthSpill {
         geo_pos
             .par_iter()
             .map(|&g| {
-                let SpillSlot { file, offset: off, len, unit, width: w, height: h } = self.slots[g];
+                let SpillSlot { file, offset: off, len, unit, width: w, height: h, edge_margin_px } = self.slots[g];
                 let (path, f) = &self.files[file];
                 RAW.with_borrow_mut(|b| {
                     b.resize(len, 0);
                     f.read_exact_at(b, off).map_err(|source| PreprocessError::Output { path: path.clone(), source })?;
                     // Collected, not written into a zeroed vector (no memset);
                     // millimetres stay u16, as `Depth` keeps them.
-                    Ok(match unit {
+                    let mut d = match unit {
                         DepthUnit::Millimetres => Depth::millimetres(
                             w,
                             h,
@@ -231,7 +239,9 @@ impl DepthSpill {
                             h,
                             b.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
                         ),
-                    })
+                    };
+                    d.edge_margin_px = edge_margin_px;
+                    Ok(d)
                 })
             })
             .collect()

@@ -35,11 +35,17 @@ pub enum Ros2Type {
     CameraInfo,
     /// `tf2_msgs/msg/TFMessage`.
     TfMessage,
+    /// `geometry_msgs/msg/Transform` (librealsense's `…/tf/0` extrinsics,
+    /// once `rosbags-convert` has made a rosbag2 bag of its recording).
+    Transform,
+    /// `std_msgs/msg/Float32` (librealsense's option values, converted likewise).
+    Float32,
 }
 
 impl Ros2Type {
     /// Every type, in a fixed order.
-    pub const ALL: [Self; 4] = [Self::Image, Self::CompressedImage, Self::CameraInfo, Self::TfMessage];
+    pub const ALL: [Self; 6] =
+        [Self::Image, Self::CompressedImage, Self::CameraInfo, Self::TfMessage, Self::Transform, Self::Float32];
 
     /// The type name as rosbag2 writes it in the schema (`sensor_msgs/msg/Image`).
     #[must_use]
@@ -49,6 +55,8 @@ impl Ros2Type {
             Self::CompressedImage => "sensor_msgs/msg/CompressedImage",
             Self::CameraInfo => "sensor_msgs/msg/CameraInfo",
             Self::TfMessage => "tf2_msgs/msg/TFMessage",
+            Self::Transform => "geometry_msgs/msg/Transform",
+            Self::Float32 => "std_msgs/msg/Float32",
         }
     }
 
@@ -441,6 +449,44 @@ pub(crate) fn tf_from(mut r: Reader<'_>) -> Result<FrameTransforms, CdrError> {
     }
     r.finish()?;
     Ok(FrameTransforms { transforms })
+}
+
+/// Decode a bare `geometry_msgs/msg/Transform` as the pose it states (the
+/// rotation normalised; a zero quaternion is an error).
+pub fn decode_transform(buf: &[u8]) -> Result<crate::geom::Pose, CdrError> {
+    transform_from(Reader::new(buf, Ros2Type::Transform)?)
+}
+
+/// The `geometry_msgs/Transform` layout as a pose, from either serialization.
+pub(crate) fn transform_from(mut r: Reader<'_>) -> Result<crate::geom::Pose, CdrError> {
+    let (t, q) = r.transform()?;
+    r.finish()?;
+    let n = (q.w * q.w + q.x * q.x + q.y * q.y + q.z * q.z).sqrt();
+    if !(n.is_finite() && n > 1e-9 && [t.x, t.y, t.z].iter().all(|v| v.is_finite())) {
+        return Err(CdrError::Invalid {
+            field: "rotation",
+            reason: format!(
+                "({}, {}, {}, {}) with translation ({}, {}, {}) is not a rigid transform",
+                q.x, q.y, q.z, q.w, t.x, t.y, t.z
+            ),
+        });
+    }
+    Ok(crate::geom::Pose {
+        rotation: crate::geom::Quat { w: q.w / n, x: q.x / n, y: q.y / n, z: q.z / n },
+        translation: [t.x, t.y, t.z],
+    })
+}
+
+/// Decode a `std_msgs/msg/Float32`.
+pub fn decode_float32(buf: &[u8]) -> Result<f32, CdrError> {
+    float32_from(Reader::new(buf, Ros2Type::Float32)?)
+}
+
+/// The `std_msgs/Float32` layout, from either serialization.
+pub(crate) fn float32_from(mut r: Reader<'_>) -> Result<f32, CdrError> {
+    let v = r.f32("data")?;
+    r.finish()?;
+    Ok(v)
 }
 
 /// A little-endian XCDR1 writer (header `00 01 00 00`), for publishers and

@@ -24,6 +24,40 @@ pub struct CameraSpec {
     pub intrinsics: Intrinsics,
     /// Frame rate (sequences) or still rate (stills), Hz.
     pub rate_hz: f64,
+    /// A depth sensor of its own (a RealSense's stereo module): its depth
+    /// is published unregistered, in its own frame, as realsense-ros
+    /// without alignment does. `None`: depth registered to colour.
+    pub depth_sensor: Option<DepthSensor>,
+}
+
+/// A depth sensor beside the colour camera (sensors.md).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthSensor {
+    /// Its optical frame id (`…_depth_optical_frame`).
+    pub frame_id: String,
+    /// Its own intrinsics and size.
+    pub intrinsics: Intrinsics,
+    /// A point p in the depth frame is `color_from_depth · p` in the colour frame.
+    pub color_from_depth: Pose,
+}
+
+impl DepthSensor {
+    /// A D435-like stereo module for a colour camera of `width`: a 90°
+    /// lens at 848×480 scaled to the colour image's width ratio of 640
+    /// (424×240 for 320×240 colour), 14.7 mm along x and 0.6° off.
+    #[must_use]
+    pub fn d435_like(color_width: u32, camera: &str) -> Self {
+        let f = f64::from(color_width) / 640.0;
+        let (w, h) = ((848.0 * f).round() as u32, (480.0 * f).round() as u32);
+        Self {
+            frame_id: format!("{camera}_depth_optical_frame"),
+            intrinsics: Intrinsics::new(w, h, 424.5 * f, 424.5 * f, 423.6 * f, 239.2 * f),
+            color_from_depth: Pose {
+                rotation: donkit_schemas::geom::Quat::from_axis_angle([0.3, 1.0, -0.2], 0.0105),
+                translation: [0.0147, 0.0001, 0.0003],
+            },
+        }
+    }
 }
 
 impl CameraSpec {
@@ -35,6 +69,7 @@ impl CameraSpec {
             frame_id: frames::WRIST_OPTICAL.into(),
             intrinsics: Intrinsics::new(640, 480, 615.3, 615.9, 322.4, 238.1),
             rate_hz: 30.0,
+            depth_sensor: None,
         }
     }
     /// A Zivid-2-like bin camera: 1944×1200 scaled by `1/downscale`.
@@ -48,6 +83,7 @@ impl CameraSpec {
             frame_id: frames::BIN_OPTICAL.into(),
             intrinsics: full.scaled(f, w, h),
             rate_hz: 2.0,
+            depth_sensor: None,
         }
     }
 }
@@ -323,10 +359,17 @@ impl SimScene {
     pub fn static_transforms(&self) -> FrameTransforms {
         let t0 = self.base_ns();
         let transforms = match self.spec.kind {
-            SceneKind::Sequence => vec![
-                self.robot.world_from_base.to_frame_transform(frames::WORLD, frames::BASE, t0),
-                self.robot.flange_from_camera.to_frame_transform(frames::FLANGE, &self.camera().frame_id, t0),
-            ],
+            SceneKind::Sequence => {
+                let cam = self.camera();
+                let mut v = vec![
+                    self.robot.world_from_base.to_frame_transform(frames::WORLD, frames::BASE, t0),
+                    self.robot.flange_from_camera.to_frame_transform(frames::FLANGE, &cam.frame_id, t0),
+                ];
+                if let Some(d) = &cam.depth_sensor {
+                    v.push(d.color_from_depth.to_frame_transform(&cam.frame_id, &d.frame_id, t0));
+                }
+                v
+            }
             SceneKind::Stills => vec![bin_camera_pose().to_frame_transform(frames::WORLD, &self.camera().frame_id, t0)],
         };
         FrameTransforms { transforms }
@@ -364,6 +407,32 @@ impl SimScene {
         }
     }
 
+    /// The exact ground truth of what the depth sensor of frame `i` sees
+    /// (its own intrinsics and pose), if the camera has a depth sensor of
+    /// its own; the colour camera's otherwise.
+    #[must_use]
+    pub fn depth_truth(&self, i: u32) -> FrameTruth {
+        let t = self.truth(i);
+        self.sensor_truth(&t).unwrap_or(t)
+    }
+
+    /// What the camera's own depth sensor sees at the colour frame `truth`.
+    fn sensor_truth(&self, truth: &FrameTruth) -> Option<FrameTruth> {
+        let d = self.camera().depth_sensor.as_ref()?;
+        let world_from_depth = truth.world_from_camera * d.color_from_depth;
+        let frame = match self.spec.kind {
+            SceneKind::Sequence => render(&self.scene, &d.intrinsics, &world_from_depth),
+            SceneKind::Stills => render(&self.still_scene(truth.config.unwrap_or(0)), &d.intrinsics, &world_from_depth),
+        };
+        Some(FrameTruth {
+            stamp_ns: truth.stamp_ns,
+            world_from_camera: world_from_depth,
+            intrinsics: d.intrinsics.clone(),
+            config: truth.config,
+            frame,
+        })
+    }
+
     /// The depth the camera publishes for `truth`, metres (NaN = no return):
     /// the exact depth plus the cell's depth noise, the same for the same
     /// frame every time (seeded by the scene and the frame's own stamp).
@@ -398,6 +467,10 @@ impl SimScene {
         let ts = Some(donkit_schemas::timestamp_from_ns(stamp_ns));
         let f = &truth.frame;
         let calib = msg::encode(&self.calibration(stamp_ns));
+        let depth_calib = cam
+            .depth_sensor
+            .as_ref()
+            .map_or_else(|| calib.clone(), |d| msg::encode(&d.intrinsics.to_calibration(&d.frame_id, stamp_ns)));
         let mut out = Vec::new();
         let mk = |topic: String, kind, data| SimMessage { topic, payload: Payload::Protobuf(kind), stamp_ns, data };
         if let Some(c) = truth.config {
@@ -410,7 +483,7 @@ impl SimScene {
             });
         }
         out.push(mk(t.color_info(), MessageKind::CameraCalibration, calib.clone()));
-        out.push(mk(t.depth_info(), MessageKind::CameraCalibration, calib));
+        out.push(mk(t.depth_info(), MessageKind::CameraCalibration, depth_calib));
         if self.spec.kind == SceneKind::Stills && self.settings.compress_stills {
             let png = encode_png_rgb8(f.width, f.height, &f.rgb);
             let m = CompressedImage {
@@ -432,7 +505,11 @@ impl SimScene {
             };
             out.push(mk(t.color_image(), MessageKind::RawImage, msg::encode(&m)));
         }
-        let noisy = (self.settings.depth_noise_per_m > 0.0).then(|| self.measured_depth_m(truth));
+        // A depth sensor of its own sees the scene from its own pose.
+        let own = self.sensor_truth(truth);
+        let depth_truth = own.as_ref().unwrap_or(truth);
+        let f = &depth_truth.frame;
+        let noisy = (self.settings.depth_noise_per_m > 0.0).then(|| self.measured_depth_m(depth_truth));
         let depth_m = noisy.as_deref().unwrap_or(&f.depth_m);
         let (encoding, step, data): (&str, u32, Vec<u8>) = match self.spec.kind {
             SceneKind::Sequence => {
@@ -442,16 +519,21 @@ impl SimScene {
                 ("32FC1", f.width * 4, depth_m.iter().flat_map(|&d| (d as f32).to_le_bytes()).collect())
             }
         };
+        let (frame_id, topic) = match &cam.depth_sensor {
+            // realsense-ros without alignment: `…/depth/image_rect_raw`.
+            Some(d) => (d.frame_id.clone(), format!("/{}/depth/image_rect_raw", cam.name)),
+            None => (cam.frame_id.clone(), t.depth_image()),
+        };
         let m = RawImage {
             timestamp: ts,
-            frame_id: cam.frame_id.clone(),
+            frame_id,
             width: f.width,
             height: f.height,
             encoding: encoding.into(),
             step,
             data: data.into(),
         };
-        out.push(mk(t.depth_image(), MessageKind::RawImage, msg::encode(&m)));
+        out.push(mk(topic, MessageKind::RawImage, msg::encode(&m)));
         out
     }
 }
