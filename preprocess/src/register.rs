@@ -67,9 +67,13 @@ impl Registration {
 
 /// How far (colour pixels) a registered image's edges may lie from the
 /// true silhouettes: half a depth pixel seen in the colour camera, rounded
-/// up (1 for a D435's 390 px depth lens against 613 px colour).
+/// up (1 for a D435's 390 px depth lens against 613 px colour); 0 for the
+/// identity, which changes nothing.
 #[must_use]
 pub fn edge_margin_px(r: &Registration) -> u32 {
+    if r.is_identity() {
+        return 0;
+    }
     let ratio = (r.color.fx / r.depth.fx).max(r.color.fy / r.depth.fy);
     (0.5 * ratio).ceil().max(1.0) as u32
 }
