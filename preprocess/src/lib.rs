@@ -35,6 +35,7 @@ pub mod bag1;
 pub mod calib;
 pub mod dataset;
 pub mod depthstream;
+pub mod doctor;
 pub mod error;
 pub mod folds;
 pub mod geometric;

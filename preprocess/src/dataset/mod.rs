@@ -25,7 +25,7 @@ mod run;
 mod sample;
 mod schedule;
 mod shard;
-mod spill;
+pub(crate) mod spill;
 mod tables;
 
 pub use crate::scanned::{scan_all, ScannedScene};

@@ -111,6 +111,14 @@ pub struct CellSettings {
     /// (about 0.004 for a RealSense D435-class camera); seeded per frame.
     /// 0 = exact depth (the ground truth is always exact).
     pub depth_noise_per_m: f64,
+    /// A camera clock that is not the robot's: every image (and its
+    /// calibration) is stamped this much after the instant it shows
+    /// (ns; negative = before). `/tf` keeps the true time. 0 = one clock.
+    pub clock_offset_ns: i64,
+    /// A hand-eye calibration that is wrong: the `/tf_static`
+    /// `flange → camera` the cell publishes is the true one times this
+    /// (`flange_from_camera · error`). `None` = the true calibration.
+    pub hand_eye_error: Option<Pose>,
 }
 
 impl Default for CellSettings {
@@ -124,6 +132,8 @@ impl Default for CellSettings {
             bin: CameraSpec::bin_default(3),
             compress_stills: false,
             depth_noise_per_m: 0.0,
+            clock_offset_ns: 0,
+            hand_eye_error: None,
         }
     }
 }
@@ -363,7 +373,7 @@ impl SimScene {
                 let cam = self.camera();
                 let mut v = vec![
                     self.robot.world_from_base.to_frame_transform(frames::WORLD, frames::BASE, t0),
-                    self.robot.flange_from_camera.to_frame_transform(frames::FLANGE, &cam.frame_id, t0),
+                    self.published_flange_from_camera().to_frame_transform(frames::FLANGE, &cam.frame_id, t0),
                 ];
                 if let Some(d) = &cam.depth_sensor {
                     v.push(d.color_from_depth.to_frame_transform(&cam.frame_id, &d.frame_id, t0));
@@ -373,6 +383,20 @@ impl SimScene {
             SceneKind::Stills => vec![bin_camera_pose().to_frame_transform(frames::WORLD, &self.camera().frame_id, t0)],
         };
         FrameTransforms { transforms }
+    }
+
+    /// The hand-eye transform the cell publishes: the true one, times the
+    /// injected error if any.
+    #[must_use]
+    pub fn published_flange_from_camera(&self) -> Pose {
+        let t = self.robot.flange_from_camera;
+        self.settings.hand_eye_error.map_or(t, |e| t * e)
+    }
+
+    /// The stamp an image of true instant `stamp_ns` carries (the camera's clock).
+    #[must_use]
+    pub fn camera_stamp_ns(&self, stamp_ns: u64) -> u64 {
+        stamp_ns.saturating_add_signed(self.settings.clock_offset_ns)
     }
 
     /// The calibration message of the scene's camera at `stamp_ns`.
@@ -461,7 +485,8 @@ impl SimScene {
             .collect()
     }
 
-    fn image_messages(&self, truth: &FrameTruth, stamp_ns: u64) -> Vec<SimMessage> {
+    fn image_messages(&self, truth: &FrameTruth, true_stamp_ns: u64) -> Vec<SimMessage> {
+        let stamp_ns = self.camera_stamp_ns(true_stamp_ns);
         let cam = self.camera();
         let t = CameraTopics::new(&cam.name);
         let ts = Some(donkit_schemas::timestamp_from_ns(stamp_ns));
