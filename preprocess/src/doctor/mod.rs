@@ -1,10 +1,13 @@
 //! `preprocess doctor`: what a recording's geometry can be trusted with,
 //! measured from the data alone before any table is built (issue 34). Per
 //! sequence scene, from its depth, intrinsics and transforms: the time
-//! offset between the camera's stamps and the robot's ([`offset`]).
+//! offset between the camera's stamps and the robot's ([`offset`]), and
+//! the hand-eye error ([`handeye`]), both from the frame pairs' motions
+//! measured from their depth ([`motion`]).
 //! Scenes where a quantity cannot be observed (stills, a camera that does
 //! not move, one frame) say so and why, never a number.
 
+pub mod handeye;
 pub mod motion;
 pub mod offset;
 
@@ -12,9 +15,22 @@ use crate::dataset::spill::DepthSpill;
 use crate::error::PreprocessError;
 use crate::scanned::scan_all;
 use crate::settings::ShardSettings;
+use donkit_schemas::geom::Pose;
 use donkit_schemas::meta::SceneKind;
-use offset::{estimate_offset, OffsetEstimate, OffsetFrame, OffsetSearch};
+use handeye::{estimate_hand_eye, HandEyeEstimate};
+use offset::{estimate_offset, measure_pairs, OffsetEstimate, OffsetFrame, OffsetSearch};
 use std::path::{Path, PathBuf};
+
+/// The robot time of an image stamped `stamp_ns` under an offset.
+#[allow(
+    clippy::cast_precision_loss,
+    clippy::cast_possible_truncation,
+    clippy::cast_sign_loss,
+    reason = "stamps in ns within f64's exact range for offsets of ms"
+)]
+fn corrected_ns(stamp_ns: u64, offset_ms: f64) -> u64 {
+    (stamp_ns as f64 - offset_ms * 1e6).max(0.0).round() as u64
+}
 
 /// Frames of a scene the check uses at most (evenly spread; bounded memory).
 pub const MAX_FRAMES: usize = 64;
@@ -26,6 +42,14 @@ pub struct SceneCheck {
     pub scene: String,
     /// The camera–robot time offset, or why it cannot be measured.
     pub time_offset: Result<OffsetEstimate, String>,
+    /// The hand-eye error (at the measured offset), or why it cannot be measured.
+    pub hand_eye: Result<HandEyeEstimate, String>,
+}
+
+impl SceneCheck {
+    fn not_measurable(scene: String, why: &str) -> Self {
+        Self { scene, time_offset: Err(why.to_owned()), hand_eye: Err(why.to_owned()) }
+    }
 }
 
 /// Check every scene of `inputs`; scratch files go to `work` (removed).
@@ -43,12 +67,12 @@ pub fn check(
     for (sc, sp) in scanned.iter_mut().zip(&plan.scenes) {
         let scene = sc.scene.id.to_string();
         if sc.scene.kind != SceneKind::Sequence {
-            out.push(SceneCheck { scene, time_offset: Err("a stills scene: no camera motion to measure".into()) });
+            out.push(SceneCheck::not_measurable(scene, "a stills scene: no camera motion to measure"));
             continue;
         }
         if sp.geo.len() < 2 {
             let why = format!("{} frame(s) with depth, pose and calibration: two are needed", sp.geo.len());
-            out.push(SceneCheck { scene, time_offset: Err(why) });
+            out.push(SceneCheck::not_measurable(scene, &why));
             continue;
         }
         let mut spill = DepthSpill::build(work, sc, sp)?;
@@ -71,8 +95,42 @@ pub fn check(
         let gap = s.max_tf_gap_ns;
         let tf = &mut sc.tf;
         let mut pose_at = |i: usize, t: u64| tf.lookup(&world, &frame_ids[i], t, gap).ok();
-        let time_offset = estimate_offset(&frames, &mut pose_at, search);
-        out.push(SceneCheck { scene, time_offset });
+        let pairs = match measure_pairs(&frames, &mut pose_at, search) {
+            Ok(p) => p,
+            Err(why) => {
+                out.push(SceneCheck::not_measurable(scene, &why));
+                continue;
+            }
+        };
+        // The offset and the hand-eye error pull on each other: rounds, each
+        // offset measured on the poses corrected by the last hand-eye fit,
+        // until the correction moves by less than 10 µm and 0.001° (at most 8).
+        let mut correction = Pose::IDENTITY;
+        let mut time_offset = Err(String::new());
+        let mut hand_eye = Err(String::new());
+        for _ in 0..8 {
+            let mut corrected = |i: usize, t: u64| pose_at(i, t).map(|p| p * correction);
+            time_offset = estimate_offset(&frames, &pairs, &mut corrected, search);
+            let applied_ms = time_offset.as_ref().map_or(0.0, |e| e.offset_ms);
+            let tf_pairs: Vec<_> = pairs
+                .pairs
+                .iter()
+                .filter_map(|p| {
+                    let wa = pose_at(p.a, corrected_ns(frames[p.a].stamp_ns, applied_ms))?;
+                    let wb = pose_at(p.b, corrected_ns(frames[p.b].stamp_ns, applied_ms))?;
+                    Some((wb.inverse() * wa, p))
+                })
+                .collect();
+            hand_eye = estimate_hand_eye(&tf_pairs);
+            let Ok(h) = &hand_eye else { break };
+            let step = correction.inverse() * h.correction;
+            correction = h.correction;
+            let moved_m = step.translation.iter().map(|t| t * t).sum::<f64>().sqrt();
+            if moved_m < 1e-5 && step.rotation.angle_rad() < 2e-5 {
+                break;
+            }
+        }
+        out.push(SceneCheck { scene, time_offset, hand_eye });
     }
     Ok(out)
 }

@@ -89,7 +89,7 @@ fn surface(k: &Intrinsics, d: &Depth, x: u32, y: u32) -> Option<([f64; 3], [f64;
 }
 
 /// Solve the 6×6 system `a x = b` (Gaussian elimination, partial pivoting).
-fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+pub(super) fn solve6(mut a: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
     for c in 0..6 {
         let p = (c..6).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs()))?;
         if a[p][c].abs() < 1e-12 {

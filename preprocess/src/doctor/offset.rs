@@ -73,13 +73,29 @@ impl Default for OffsetSearch {
     }
 }
 
-/// One pair: A's points (A's camera frame) and where the measured motion
-/// puts them in B (px).
-struct PairPoints {
-    a: usize,
-    b: usize,
-    points: Vec<[f64; 3]>,
-    seen: Vec<[f64; 2]>,
+/// One pair: A's points (A's camera frame), the measured motion, and
+/// where it puts the points in B (px).
+#[derive(Debug, Clone)]
+pub struct PairPoints {
+    /// Frame A (index into the frames).
+    pub a: usize,
+    /// Frame B.
+    pub b: usize,
+    /// A's points, in A's camera frame.
+    pub points: Vec<[f64; 3]>,
+    /// Where the measured motion puts them in B, px.
+    pub seen: Vec<[f64; 2]>,
+    /// The measured motion, `b_from_a`.
+    pub b_from_a: Pose,
+}
+
+/// The pairs of a scene with their measured motions.
+#[derive(Debug, Clone)]
+pub struct MeasuredPairs {
+    /// The pairs, most sensitive to the offset first.
+    pub pairs: Vec<PairPoints>,
+    /// The median sensitivity of the pairs, px per ms.
+    pub sensitivity_px_per_ms: f64,
 }
 
 fn ns_at(stamp_ns: u64, offset_ms: f64) -> u64 {
@@ -141,14 +157,13 @@ fn minimise(f: &mut dyn FnMut(f64) -> f64, lo: f64, hi: f64, step: f64) -> (f64,
     (x, curve)
 }
 
-/// Measure the offset, or say why it cannot be measured. `pose_at(i, t)`
-/// is `world_from_camera` of frame i's camera at robot time t (None where
-/// the transforms do not reach).
-pub fn estimate_offset(
+/// The frame pairs the checks use, each with its motion measured from the
+/// depth (ICP from the transforms' motion), or why there are none.
+pub fn measure_pairs(
     frames: &[OffsetFrame],
     pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>,
     search: &OffsetSearch,
-) -> Result<OffsetEstimate, String> {
+) -> Result<MeasuredPairs, String> {
     if frames.len() < 2 {
         return Err(format!("{} frame(s) with depth and a pose: two are needed", frames.len()));
     }
@@ -257,14 +272,28 @@ pub fn estimate_offset(
             }
         }
         if !points.is_empty() {
-            pairs.push(PairPoints { a, b, points, seen });
+            pairs.push(PairPoints { a, b, points, seen, b_from_a: m.b_from_a });
         }
     }
     if pairs.is_empty() {
         return Err("no frame pair's depth aligns (ICP) from the transforms' motion".into());
     }
+    Ok(MeasuredPairs { pairs, sensitivity_px_per_ms })
+}
+
+/// Measure the offset from the measured pairs, or say why it cannot be
+/// measured. `pose_at(i, t)` is `world_from_camera` of frame i's camera at
+/// robot time t (None where the transforms do not reach).
+pub fn estimate_offset(
+    frames: &[OffsetFrame],
+    measured: &MeasuredPairs,
+    pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>,
+    search: &OffsetSearch,
+) -> Result<OffsetEstimate, String> {
+    let (pairs, sensitivity_px_per_ms) = (&measured.pairs, measured.sensitivity_px_per_ms);
+    let r = search.range_ms;
     let all = |_: usize| true;
-    let (coarse, curve) = minimise(&mut |o| cost(frames, &pairs, &all, pose_at, o), -r, r, search.step_ms);
+    let (coarse, curve) = minimise(&mut |o| cost(frames, pairs, &all, pose_at, o), -r, r, search.step_ms);
     let (lo_c, hi_c) =
         curve.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, c)| (lo.min(c), hi.max(c)));
     if (hi_c - lo_c).is_nan() || hi_c - lo_c <= 1e-6 {
@@ -276,7 +305,7 @@ pub fn estimate_offset(
     let refine = |use_pair: &dyn Fn(usize) -> bool, pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>| {
         let lo = (coarse - 2.0 * search.step_ms).max(-r);
         let hi = (coarse + 2.0 * search.step_ms).min(r);
-        minimise(&mut |o| cost(frames, &pairs, use_pair, pose_at, o), lo, hi, fine_step).0
+        minimise(&mut |o| cost(frames, pairs, use_pair, pose_at, o), lo, hi, fine_step).0
     };
     let offset_ms = refine(&all, pose_at);
     // Jackknife over five groups of pairs.
