@@ -11,12 +11,24 @@ use donkit_sim::motion::PathKind;
 
 /// The offset measured on an orbit recorded with `offset_ms` (ms).
 fn measured(offset_ms: i64, path: PathKind, frames: u32, rate_hz: f64) -> Result<(f64, f64, f64), String> {
+    measured_with(offset_ms, path, frames, rate_hz, 0.0)
+}
+
+/// The same with depth noise σ = `noise_per_m` · Z².
+fn measured_with(
+    offset_ms: i64,
+    path: PathKind,
+    frames: u32,
+    rate_hz: f64,
+    noise_per_m: f64,
+) -> Result<(f64, f64, f64), String> {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     std::fs::create_dir_all(&rec).unwrap();
     let mut c = donkit_tests::cells::qvga();
     c.clock_offset_ns = offset_ms * 1_000_000;
     c.wrist.rate_hz = rate_hz;
+    c.depth_noise_per_m = noise_per_m;
     let sim = SimScene::new(&c, &SceneSpec::sequence("wrist", path, frames, 11));
     write_scene(&sim, &rec.join("wrist.mcap"), McapOptions::default()).unwrap();
     let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
@@ -52,13 +64,17 @@ fn a_camera_that_does_not_move_or_a_stills_scene_is_not_measurable() {
 }
 
 /// The hand-eye error measured on an orbit recorded with `error` on its calibration.
-fn hand_eye(error: Option<donkit_schemas::geom::Pose>) -> donkit_preprocess::doctor::handeye::HandEyeEstimate {
+fn hand_eye(
+    error: Option<donkit_schemas::geom::Pose>,
+    noise_per_m: f64,
+) -> donkit_preprocess::doctor::handeye::HandEyeEstimate {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     std::fs::create_dir_all(&rec).unwrap();
     let mut c = donkit_tests::cells::qvga();
     c.wrist.rate_hz = 10.0;
     c.hand_eye_error = error;
+    c.depth_noise_per_m = noise_per_m;
     let sim = SimScene::new(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 90, 11));
     write_scene(&sim, &rec.join("wrist.mcap"), McapOptions::default()).unwrap();
     let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
@@ -67,9 +83,8 @@ fn hand_eye(error: Option<donkit_schemas::geom::Pose>) -> donkit_preprocess::doc
 
 #[test]
 fn a_hand_eye_error_is_measured_and_a_clean_calibration_is_clean() {
-    use donkit_schemas::geom::{Pose, Quat};
-    let truth = Pose::new(Quat::from_axis_angle([0.2, 1.0, 0.3], 0.5f64.to_radians()), [0.0012, -0.0014, 0.0008]);
-    let e = hand_eye(Some(truth));
+    let truth = donkit_sim::cell::hand_eye_error(2.0, 0.5);
+    let e = hand_eye(Some(truth), 0.0);
     let t_mm = truth.translation.map(|t| t * 1e3);
     let size = t_mm.iter().map(|x| x * x).sum::<f64>().sqrt();
     let cos = (0..3).map(|k| e.translation_mm[k] * t_mm[k]).sum::<f64>() / (size * e.size_mm);
@@ -86,10 +101,60 @@ fn a_hand_eye_error_is_measured_and_a_clean_calibration_is_clean() {
     assert!((e.size_mm - size).abs() <= 0.3 * size, "size {} mm, truth {size} mm", e.size_mm);
     assert!(cos.acos().to_degrees() <= 20.0, "direction {}° off", cos.acos().to_degrees());
     assert!((e.angle_deg - 0.5).abs() <= 0.15, "angle {}°", e.angle_deg);
-    let clean = hand_eye(None);
+    let clean = hand_eye(None, 0.0);
     println!(
         "clean: {:.2} ± {:.2} mm, {:.3} ± {:.3}°",
         clean.size_mm, clean.sigma_mm, clean.angle_deg, clean.sigma_deg
     );
     assert!(clean.size_mm < 0.5 && clean.angle_deg < 0.1, "clean: {clean:?}");
+}
+
+#[test]
+fn with_depth_noise_sigma_0_004_z2_the_same_figures_hold() {
+    for offset in [-40i32, 0, 30] {
+        let (est, sigma, _) = measured_with(i64::from(offset), PathKind::Orbit, 90, 10.0, 0.004).unwrap();
+        println!("noisy depth: injected {offset:+} ms: measured {est:+.2} ± {sigma:.2} ms");
+        assert!((est - f64::from(offset)).abs() <= if offset == 0 { 1.0 } else { 2.0 }, "{offset}: {est}");
+    }
+    let truth = donkit_sim::cell::hand_eye_error(2.0, 0.5);
+    let e = hand_eye(Some(truth), 0.004);
+    println!(
+        "noisy depth: hand-eye 2.0 mm / 0.5°: {:.2} ± {:.2} mm, {:.3} ± {:.3}°",
+        e.size_mm, e.sigma_mm, e.angle_deg, e.sigma_deg
+    );
+    assert!((e.size_mm - 2.01).abs() <= 0.6 && (e.angle_deg - 0.5).abs() <= 0.15, "{e:?}");
+    let c = hand_eye(None, 0.004);
+    println!("noisy depth: clean {:.2} ± {:.2} mm, {:.3} ± {:.3}°", c.size_mm, c.sigma_mm, c.angle_deg, c.sigma_deg);
+    assert!(c.size_mm < 0.5 && c.angle_deg < 0.1, "{c:?}");
+}
+
+#[test]
+fn the_report_says_what_was_measured_and_draws_the_cost_curve() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    let mut c = donkit_tests::cells::qvga();
+    c.wrist.rate_hz = 10.0;
+    c.clock_offset_ns = 20_000_000;
+    let sim = SimScene::new(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 60, 4));
+    write_scene(&sim, &rec.join("wrist.mcap"), McapOptions::default()).unwrap();
+    let still = SimScene::new(&donkit_tests::cells::small(), &SceneSpec::stills("bin", 2, 2));
+    write_scene(&still, &rec.join("bin.mcap"), McapOptions::default()).unwrap();
+    let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
+    let doc = donkit_preprocess::doctor::report::to_json(&checks);
+    let by_id = |id: &str| doc["scenes"].as_array().unwrap().iter().find(|s| s["scene"] == id).unwrap().clone();
+    let (wrist, bin) = (by_id("wrist"), by_id("bin"));
+    assert!(bin["time_offset"]["not_measurable"].as_str().unwrap().contains("stills"), "{bin}");
+    let est = wrist["time_offset"]["offset_ms"].as_f64().unwrap();
+    assert!((est - 20.0).abs() <= 2.0, "{wrist}");
+    assert_eq!(wrist["time_offset"]["curve"].as_array().unwrap().len(), 151, "±150 ms in 2 ms steps");
+    let text = donkit_preprocess::doctor::report::summary(&checks);
+    assert!(text.contains("wrist: time offset +") && text.contains("bin: time offset not measurable"), "{text}");
+    let e = checks.iter().find(|c| c.scene == "wrist").unwrap().time_offset.as_ref().unwrap();
+    let png = donkit_preprocess::doctor::report::curve_png(&e.curve, e.offset_ms);
+    let img = image::load_from_memory(&png).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), (640, 240));
+    // The estimate's red line, at its place on the 600 px wide axis.
+    let u = (20.0 + (e.offset_ms + 150.0) / 300.0 * 600.0).round() as u32;
+    assert_eq!(img.get_pixel(u, 5).0, [220, 30, 30]);
 }

@@ -19,6 +19,28 @@ struct Cli {
 enum Cmd {
     /// Write shards with synthetic pairs, frame tables, the index and the manifest.
     Shard(Box<ShardArgs>),
+    /// Check a recording's geometry before building tables: the camera–robot time offset and the
+    /// hand-eye error, measured from depth, intrinsics and transforms alone.
+    Doctor {
+        /// Recordings: files or directories (repeatable).
+        #[arg(long = "input", required = true)]
+        inputs: Vec<PathBuf>,
+        /// Write the report here: `report.json`, `summary.txt` and `<scene>-offset.png`.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Half the searched offset range, ms.
+        #[arg(long, default_value_t = 150.0)]
+        range_ms: f64,
+        /// Colour and depth pair when their stamps differ by at most this (ms).
+        #[arg(long)]
+        depth_tolerance_ms: Option<f64>,
+        /// The world frame of the transform tree (default: its single root).
+        #[arg(long)]
+        world_frame: Option<String>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Merge the partitions of a `shard --partition I/N` run: writes the index, folds and manifest.
     Merge {
         /// The output directory the partitions wrote to.
@@ -234,9 +256,61 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
     Ok(s)
 }
 
+/// A fresh scratch directory for the check's depth spill.
+fn tempfile_dir() -> anyhow::Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("donkit-doctor-{}", std::process::id()));
+    std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+    Ok(d)
+}
+
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.cmd {
+        Cmd::Doctor { inputs, report, range_ms, depth_tolerance_ms, world_frame, json } => {
+            anyhow::ensure!(range_ms.is_finite() && range_ms > 0.0, "--range-ms {range_ms}: must be > 0");
+            let mut s = ShardSettings { world_frame, ..ShardSettings::default() };
+            if let Some(ms) = depth_tolerance_ms {
+                anyhow::ensure!(ms >= 0.0 && ms.is_finite(), "--depth-tolerance-ms {ms}: must be ≥ 0");
+                #[allow(
+                    clippy::cast_possible_truncation,
+                    clippy::cast_sign_loss,
+                    reason = "checked finite and ≥ 0 above"
+                )]
+                {
+                    s.depth_tolerance_ns = (ms * 1e6).round() as u64;
+                }
+            }
+            let work = tempfile_dir()?;
+            let search = donkit_preprocess::doctor::offset::OffsetSearch { range_ms, ..Default::default() };
+            let checks = donkit_preprocess::doctor::check(&inputs, &s, &work, &search);
+            let _ = std::fs::remove_dir_all(&work);
+            let checks = checks?;
+            let doc = donkit_preprocess::doctor::report::to_json(&checks);
+            let text = donkit_preprocess::doctor::report::summary(&checks);
+            if let Some(dir) = &report {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                let write = |name: &str, bytes: &[u8]| {
+                    let p = dir.join(name);
+                    std::fs::write(&p, bytes).with_context(|| format!("writing {}", p.display()))
+                };
+                write("report.json", serde_json::to_string_pretty(&doc)?.as_bytes())?;
+                write("summary.txt", text.as_bytes())?;
+                for c in &checks {
+                    if let Ok(e) = &c.time_offset {
+                        write(
+                            &format!("{}-offset.png", c.scene),
+                            &donkit_preprocess::doctor::report::curve_png(&e.curve, e.offset_ms),
+                        )?;
+                    }
+                }
+            }
+            if json {
+                println!("{}", serde_json::to_string_pretty(&doc)?);
+            } else {
+                print!("{text}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::AugSample { width, height, n, seed, size, geometric } => {
             let mut aug = donkit_views::aug::AugSettings::default();
             if let Some(sz) = size {

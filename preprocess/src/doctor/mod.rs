@@ -10,6 +10,7 @@
 pub mod handeye;
 pub mod motion;
 pub mod offset;
+pub mod report;
 
 use crate::dataset::spill::DepthSpill;
 use crate::error::PreprocessError;
@@ -44,11 +45,13 @@ pub struct SceneCheck {
     pub time_offset: Result<OffsetEstimate, String>,
     /// The hand-eye error (at the measured offset), or why it cannot be measured.
     pub hand_eye: Result<HandEyeEstimate, String>,
+    /// What the figures rest on, where the motion leaves something unchecked.
+    pub caveat: Option<String>,
 }
 
 impl SceneCheck {
     fn not_measurable(scene: String, why: &str) -> Self {
-        Self { scene, time_offset: Err(why.to_owned()), hand_eye: Err(why.to_owned()) }
+        Self { scene, time_offset: Err(why.to_owned()), hand_eye: Err(why.to_owned()), caveat: None }
     }
 }
 
@@ -130,7 +133,15 @@ pub fn check(
                 break;
             }
         }
-        out.push(SceneCheck { scene, time_offset, hand_eye });
+        // Where the motion cannot check the hand-eye calibration, the offset
+        // is measured on it taken as exact, and a hand-eye error would show
+        // as an offset: said with the figure.
+        let caveat = (time_offset.is_ok() && hand_eye.is_err()).then(|| {
+            "measured taking the recorded hand-eye calibration as exact, which this motion cannot check: a \
+             hand-eye error would show here as an offset"
+                .to_owned()
+        });
+        out.push(SceneCheck { scene, time_offset, hand_eye, caveat });
     }
     Ok(out)
 }

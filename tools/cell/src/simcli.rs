@@ -133,3 +133,22 @@ impl From<Ros2Arg> for donkit_recorder::ros2::Ros2Style {
         }
     }
 }
+
+/// `--clock-offset-ms` as nanoseconds.
+pub fn clock_offset_ns(ms: f64) -> anyhow::Result<i64> {
+    anyhow::ensure!(ms.is_finite() && ms.abs() <= 10_000.0, "--clock-offset-ms {ms}: a finite offset of at most 10 s");
+    #[allow(clippy::cast_possible_truncation, reason = "bounded above")]
+    Ok((ms * 1e6).round() as i64)
+}
+
+/// `--hand-eye-error MM,DEG` as the fault's pose.
+pub fn hand_eye_error(s: &str) -> anyhow::Result<donkit_schemas::geom::Pose> {
+    let (mm, deg) = s.split_once(',').with_context(|| format!("--hand-eye-error `{s}`: expected MM,DEG"))?;
+    let mm: f64 = mm.trim().parse().with_context(|| format!("--hand-eye-error `{s}`: millimetres"))?;
+    let deg: f64 = deg.trim().parse().with_context(|| format!("--hand-eye-error `{s}`: degrees"))?;
+    anyhow::ensure!(
+        mm.is_finite() && deg.is_finite() && mm.abs() < 100.0 && deg.abs() < 30.0,
+        "--hand-eye-error `{s}`: out of range"
+    );
+    Ok(donkit_sim::cell::hand_eye_error(mm, deg))
+}

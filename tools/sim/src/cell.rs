@@ -30,6 +30,21 @@ pub struct CameraSpec {
     pub depth_sensor: Option<DepthSensor>,
 }
 
+/// A hand-eye error of `mm` millimetres and `deg` degrees, for the
+/// `hand_eye_error` fault (`--hand-eye-error MM,DEG`): the translation
+/// along (0.60, −0.69, 0.40) and the rotation about (0.18, 0.92, 0.28),
+/// both in the camera frame (fixed directions, so a report can be held to
+/// them).
+#[must_use]
+pub fn hand_eye_error(mm: f64, deg: f64) -> Pose {
+    let t: [f64; 3] = [0.0012, -0.0014, 0.0008];
+    let n = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    Pose::new(
+        donkit_schemas::geom::Quat::from_axis_angle([0.2, 1.0, 0.3], deg.to_radians()),
+        t.map(|x| x / n * mm * 1e-3),
+    )
+}
+
 /// A depth sensor beside the colour camera (sensors.md).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthSensor {

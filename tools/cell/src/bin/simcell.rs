@@ -38,6 +38,12 @@ struct SceneArgs {
     /// Depth noise: Gaussian σ = K·Z² metres (0.004 is a D435-class sensor; 0 = exact depth).
     #[arg(long, value_name = "K", default_value_t = 0.0)]
     depth_noise: f64,
+    /// A camera clock off the robot's: images stamped this much after the instant they show (ms).
+    #[arg(long, value_name = "MS", default_value_t = 0.0, allow_hyphen_values = true)]
+    clock_offset_ms: f64,
+    /// A wrong hand-eye calibration on /tf_static: MM,DEG (fixed directions: donkit_sim::cell::hand_eye_error).
+    #[arg(long, value_name = "MM,DEG")]
+    hand_eye_error: Option<String>,
 }
 
 #[derive(Subcommand)]
@@ -98,14 +104,16 @@ enum Cmd {
     },
 }
 
-fn settings(a: &SceneArgs) -> CellSettings {
-    CellSettings {
+fn settings(a: &SceneArgs) -> anyhow::Result<CellSettings> {
+    Ok(CellSettings {
         seed: a.seed,
         bin: donkit_sim::cell::CameraSpec::bin_default(a.downscale),
         compress_stills: a.compress_stills,
         depth_noise_per_m: a.depth_noise,
+        clock_offset_ns: simcli::clock_offset_ns(a.clock_offset_ms)?,
+        hand_eye_error: a.hand_eye_error.as_deref().map(simcli::hand_eye_error).transpose()?,
         ..CellSettings::default()
-    }
+    })
 }
 
 fn run() -> anyhow::Result<ExitCode> {
@@ -114,7 +122,7 @@ fn run() -> anyhow::Result<ExitCode> {
         Cmd::Write { out, compression, scenes } => {
             let opts = McapOptions { compression: simcli::parse_compression(&compression)?, ..McapOptions::default() };
             let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
-            for (id, n, bytes) in simcli::write_all(&settings(&scenes), &specs, &out, opts)? {
+            for (id, n, bytes) in simcli::write_all(&settings(&scenes)?, &specs, &out, opts)? {
                 println!("{id}: {n} messages, {bytes} bytes");
             }
         }
@@ -133,7 +141,7 @@ fn run() -> anyhow::Result<ExitCode> {
             };
             let opts = donkit_cell_tools::cell::PublishOptions { speed, live_clock, ..Default::default() };
             let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
-            let settings = settings(&scenes);
+            let settings = settings(&scenes)?;
             for spec in &specs {
                 if let Some(name) = &recorder {
                     simcli::control(
@@ -160,7 +168,7 @@ fn run() -> anyhow::Result<ExitCode> {
         }
         Cmd::Sheet { out, per_scene, scenes } => {
             let specs = simcli::scenes_from_counts(scenes.sequences, scenes.frames, scenes.stills);
-            let img = simcli::sheet(&settings(&scenes), &specs, per_scene);
+            let img = simcli::sheet(&settings(&scenes)?, &specs, per_scene);
             simcli::save_png(&img, &out).context("saving the contact sheet")?;
             println!("{}: {}x{}", out.display(), img.width, img.height);
         }
