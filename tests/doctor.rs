@@ -158,3 +158,43 @@ fn the_report_says_what_was_measured_and_draws_the_cost_curve() {
     let u = (20.0 + (e.offset_ms + 150.0) / 300.0 * 600.0).round() as u32;
     assert_eq!(img.get_pixel(u, 5).0, [220, 30, 30]);
 }
+
+#[test]
+fn a_known_offset_applied_gives_the_clean_tables_back() {
+    use donkit_preprocess::dataset::{run, RunOptions};
+    use donkit_preprocess::settings::Pairs;
+    use donkit_tests::truth::{score_row, tables, Score};
+    let score = |sim: &SimScene, out: &std::path::Path| {
+        let t = tables(&out.join("matches/orbit.npz"));
+        let (fa, fb, uva, uvb) = (t["frame_a"].to_f64(), t["frame_b"].to_f64(), t["uv_a"].to_f64(), t["uv_b"].to_f64());
+        let mut sc = Score { errs: Vec::new(), leaks: 0, off_object: 0, n: 0 };
+        for p in 0..fa.len() {
+            let r = p * 400..p * 400 + 400;
+            score_row(sim, fa[p] as u32, fb[p] as u32, &uva[r.clone()], &uvb[r], &mut sc, true);
+        }
+        (sc.q(0.5), sc.q(0.99))
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    let mut c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
+    c.clock_offset_ns = 40_000_000;
+    let sim = SimScene::new(&c, &SceneSpec::sequence("orbit", PathKind::Orbit, 12, 21));
+    write_scene(&sim, &rec.join("orbit.mcap"), McapOptions::default()).unwrap();
+    let mut s = ShardSettings { seed: 3, pairs: Pairs::Fixed(1), correspondences: 32, ..ShardSettings::default() };
+    s.tables.match_pairs = 40;
+    let go = |s: &ShardSettings, out: &std::path::Path| {
+        run(&RunOptions { inputs: vec![rec.clone()], output: out.to_owned(), settings: s.clone(), progress: false })
+            .unwrap();
+    };
+    let raw = dir.path().join("raw");
+    go(&s, &raw);
+    let (m0, p0) = score(&sim, &raw);
+    s.time_offset_ms.insert("wrist_camera".into(), 40.0);
+    let fixed = dir.path().join("fixed");
+    go(&s, &fixed);
+    let (m1, p1) = score(&sim, &fixed);
+    println!("40 ms offset: tables median {m0:.3} px, p99 {p0:.3} px; with time_offset_ms 40: median {m1:.3} px, p99 {p1:.3} px");
+    assert!(p0 > 1.0, "the offset shows in the tables: p99 {p0}");
+    assert!(m1 <= 0.25 && p1 <= 1.0, "applied: median {m1}, p99 {p1}");
+}

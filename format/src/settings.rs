@@ -68,6 +68,11 @@ pub struct ShardSettings {
     /// Topics named by the user (omitted from the manifest when none are).
     #[serde(skip_serializing_if = "TopicSettings::is_empty")]
     pub topics: TopicSettings,
+    /// A known camera–robot time offset per camera, ms: an image stamped t
+    /// shows the robot's instant t − offset (`preprocess doctor` measures
+    /// it). Omitted from the manifest when none is set.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub time_offset_ms: std::collections::BTreeMap<String, f64>,
     /// How depth is read: its unit and its registration into the colour
     /// camera (omitted from the manifest when at the defaults).
     #[serde(skip_serializing_if = "DepthSettings::is_default")]
@@ -97,6 +102,7 @@ impl Default for ShardSettings {
             folds: None,
             tables: TableSettings::default(),
             topics: TopicSettings::default(),
+            time_offset_ms: std::collections::BTreeMap::new(),
             depth: DepthSettings::default(),
             scene_map: None,
         }
@@ -159,6 +165,14 @@ impl ShardSettings {
         }
         if self.tables.augment.p.iter().any(|p| !(0.0..=1.0).contains(p)) {
             return Err(bad("tables.augment.p", "probabilities must lie in [0, 1]"));
+        }
+        for (camera, ms) in &self.time_offset_ms {
+            if !(ms.is_finite() && ms.abs() <= 10_000.0) {
+                return Err(bad(
+                    "time_offset_ms",
+                    format!("camera `{camera}`: {ms} ms is not a finite offset of at most 10 s"),
+                ));
+            }
         }
         if let Some(u) = self.depth.unit_m {
             if !(u.is_finite() && u > 0.0) {

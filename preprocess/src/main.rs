@@ -151,6 +151,10 @@ struct ShardArgs {
     /// The camera's name in the dataset (default: the namespace of the colour topic).
     #[arg(long)]
     camera_name: Option<String>,
+    /// A known camera–robot time offset, CAMERA=MS (repeatable): an image stamped t shows the
+    /// robot's instant t − MS (`preprocess doctor` measures it).
+    #[arg(long, value_name = "CAMERA=MS", allow_hyphen_values = true)]
+    time_offset_ms: Vec<String>,
     /// Colour and depth pair when their stamps differ by at most this (ms; default 0: equal stamps).
     #[arg(long)]
     depth_tolerance_ms: Option<f64>,
@@ -234,6 +238,11 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
         if flag.is_some() {
             field.clone_from(flag);
         }
+    }
+    for t in &a.time_offset_ms {
+        let (camera, ms) = t.split_once('=').with_context(|| format!("--time-offset-ms `{t}`: expected CAMERA=MS"))?;
+        let ms: f64 = ms.trim().parse().with_context(|| format!("--time-offset-ms `{t}`: milliseconds"))?;
+        s.time_offset_ms.insert(camera.trim().to_owned(), ms);
     }
     if let Some(r) = &a.register_depth {
         s.depth.register = match r.as_str() {

@@ -41,7 +41,13 @@ fn resolve_poses(
         }
     };
     for f in &mut scan.frames {
-        match tf.lookup(&world, &f.frame_id, f.stamp_ns, s.max_tf_gap_ns) {
+        // A known camera clock offset: the image shows the robot's instant stamp − offset.
+        let at_ns = match s.time_offset_ms.get(&f.camera) {
+            #[allow(clippy::cast_possible_truncation, reason = "validated to at most 10 s")]
+            Some(ms) => f.stamp_ns.saturating_add_signed(-((ms * 1e6).round() as i64)),
+            None => f.stamp_ns,
+        };
+        match tf.lookup(&world, &f.frame_id, at_ns, s.max_tf_gap_ns) {
             Ok(p) => f.world_from_camera = Some(p.to_matrix()),
             Err(e) => {
                 let label = match &e {
