@@ -619,3 +619,21 @@ pub fn dataset_bytes(root: &Path) -> std::collections::BTreeMap<String, Vec<u8>>
     }
     out
 }
+
+/// `rosbags-convert` (the venv's, the independent converter users run) of
+/// the ROS 1 bag `src` into the rosbag2 MCAP bag `dst`.
+///
+/// # Panics
+/// If the converter fails.
+pub fn rosbags_convert(src: &Path, dst: &Path) {
+    let convert = python().parent().unwrap().join("rosbags-convert");
+    let st = std::process::Command::new(&convert)
+        .arg("--src")
+        .arg(src)
+        .arg("--dst")
+        .arg(dst)
+        .args(["--dst-storage", "mcap"])
+        .status()
+        .unwrap();
+    assert!(st.success(), "rosbags-convert {}", src.display());
+}

@@ -193,16 +193,7 @@ fn librealsense_bags(dir: &Path, sim: &SimScene, flags: &[&str]) -> (PathBuf, Pa
     let report = donkit_tests::run_python("make_ros_bags.py", &args);
     let id = sim.spec.id.as_str();
     assert_eq!(report[id]["/device_0/sensor_0/Depth_0/image/data"], sim.frame_count(), "{report}");
-    let convert = donkit_tests::python().parent().unwrap().join("rosbags-convert");
-    let st = std::process::Command::new(&convert)
-        .arg("--src")
-        .arg(bags.join(format!("{id}.bag")))
-        .arg("--dst")
-        .arg(converted.join(id))
-        .args(["--dst-storage", "mcap"])
-        .status()
-        .unwrap();
-    assert!(st.success(), "rosbags-convert {id}");
+    donkit_tests::rosbags_convert(&bags.join(format!("{id}.bag")), &converted.join(id));
     (bags, converted)
 }
 

@@ -279,17 +279,8 @@ fn a_ros1_bag_and_its_rosbags_convert_rosbag2_bag_give_the_same_dataset() {
     let report = donkit_tests::run_python("make_ros_bags.py", &arg_refs);
     assert_eq!(report["wrist-0"]["/camera/camera/color/image_raw"], 5, "{report}");
     // rosbags-convert, the independent converter users run, into rosbag2.
-    let convert = donkit_tests::python().parent().unwrap().join("rosbags-convert");
     for spec in &specs {
-        let st = std::process::Command::new(&convert)
-            .arg("--src")
-            .arg(bags.join(format!("{}.bag", spec.id)))
-            .arg("--dst")
-            .arg(converted.join(spec.id.as_str()))
-            .args(["--dst-storage", "mcap"])
-            .status()
-            .unwrap();
-        assert!(st.success(), "rosbags-convert {}", spec.id);
+        donkit_tests::rosbags_convert(&bags.join(format!("{}.bag", spec.id)), &converted.join(spec.id.as_str()));
     }
     let settings = ShardSettings {
         seed: 5,

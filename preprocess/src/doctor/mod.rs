@@ -22,17 +22,6 @@ use handeye::{estimate_hand_eye, HandEyeEstimate};
 use offset::{estimate_offset, measure_pairs, OffsetEstimate, OffsetFrame, OffsetSearch};
 use std::path::{Path, PathBuf};
 
-/// The robot time of an image stamped `stamp_ns` under an offset.
-#[allow(
-    clippy::cast_precision_loss,
-    clippy::cast_possible_truncation,
-    clippy::cast_sign_loss,
-    reason = "stamps in ns within f64's exact range for offsets of ms"
-)]
-fn corrected_ns(stamp_ns: u64, offset_ms: f64) -> u64 {
-    (stamp_ns as f64 - offset_ms * 1e6).max(0.0).round() as u64
-}
-
 /// Frames of a scene the check uses at most (evenly spread; bounded memory).
 pub const MAX_FRAMES: usize = 64;
 
@@ -119,8 +108,8 @@ pub fn check(
                 .pairs
                 .iter()
                 .filter_map(|p| {
-                    let wa = pose_at(p.a, corrected_ns(frames[p.a].stamp_ns, applied_ms))?;
-                    let wb = pose_at(p.b, corrected_ns(frames[p.b].stamp_ns, applied_ms))?;
+                    let wa = pose_at(p.a, offset::ns_at(frames[p.a].stamp_ns, applied_ms))?;
+                    let wb = pose_at(p.b, offset::ns_at(frames[p.b].stamp_ns, applied_ms))?;
                     Some((wb.inverse() * wa, p))
                 })
                 .collect();

@@ -98,7 +98,8 @@ pub struct MeasuredPairs {
     pub sensitivity_px_per_ms: f64,
 }
 
-fn ns_at(stamp_ns: u64, offset_ms: f64) -> u64 {
+/// The robot time of an image stamped `stamp_ns` under an offset of `offset_ms`.
+pub(super) fn ns_at(stamp_ns: u64, offset_ms: f64) -> u64 {
     let t = stamp_ns as f64 - offset_ms * 1e6;
     t.max(0.0).round() as u64
 }
