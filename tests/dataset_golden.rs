@@ -20,7 +20,9 @@
 //! pinned by `views/src/geoaug.rs`'s golden test. Then producer
 //! revision 2 (matches placed with the local plane's depth) re-blessed the
 //! manifests and the one non-empty match table, `matches/inv-twist.npz`, of
-//! each dataset.
+//! each dataset. Producer revision 3 (registered depth's footprints over
+//! a farther mesh; these datasets have no unregistered depth) re-blessed
+//! the two manifests' fingerprints only.
 //!
 //! To remake the fixture after an intended change: `DONKIT_BLESS=1 cargo
 //! test -p donkit-tests --test dataset_golden`, and say why in the commit.

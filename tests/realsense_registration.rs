@@ -104,7 +104,8 @@ fn check_figures(what: &str, (median, holes, far, n): (f64, usize, usize, usize)
     );
     assert!(median <= median_max_m, "{what}: median {median}");
     // Guards a little above the figures measured (0.35–0.48 % holes,
-    // 0.50–0.56 % off; the target for pixels more than 2 cm off is 0.5 %).
+    // 0.43–0.51 % off; the target for pixels more than 2 cm off is 0.5 %).
+    // Before footprints replaced a farther surface's mesh, 0.50–0.56 % off.
     // Footprints reaching 0.4 instead of 0.5 depth pixels toward a depth
     // edge gave 0.38–0.42 % off but 1.1–1.3 % holes here, and 0.73 % off
     // with 3.0 % holes on tests/registration_truth.rs's coarser rig: kept

@@ -19,6 +19,10 @@
 //!    pixel a footprint covers is left without depth when the colour camera
 //!    has the longer focal length, and the far side of an edge keeps the
 //!    occlusion shadow the colour camera sees and the depth camera cannot.
+//!    A footprint also replaces a mesh's depth that is farther by more than
+//!    [`EDGE_TOLERANCE`]: where the colour camera sees a background beside
+//!    a foreground, the foreground's last half depth pixel lies over the
+//!    background's mesh, and the nearest surface is kept.
 //!
 //! The output has the colour camera's size and the input's sample type:
 //! millimetres stay millimetres (the colour-frame depth rounded to the
@@ -143,8 +147,13 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
     }
     // The footprints fill what the surfaces' mesh leaves: the borders of
     // surfaces (half a depth pixel beyond their last centres) and the image's.
+    // A footprint also wins where the mesh drew a farther surface: the
+    // half depth pixel a foreground reaches beyond its last centres lies
+    // over the background's mesh wherever the colour camera sees that
+    // background, and the nearest surface is kept. On one surface (within
+    // EDGE_TOLERANCE) the mesh's interpolated depth stays.
     for (b, f) in best.iter_mut().zip(&fill) {
-        if !b.is_finite() {
+        if f.is_finite() && *b > *f * (1.0 + EDGE_TOLERANCE) {
             *b = *f;
         }
     }

@@ -9,7 +9,11 @@
 //! - depth registration (`preprocess::register`) of a D435-like depth
 //!   stream (848×480, a 90° lens, 15 mm beside the colour camera) into the
 //!   640×480 colour camera, in ms per frame, against `preprocess shard`'s
-//!   time per frame on the same recording (1 thread, the default settings).
+//!   time per frame on the same recording (1 thread, the default settings);
+//! - `preprocess shard` on the same orbit published as realsense-ros
+//!   without alignment does (the depth sensor 848×480 beside the colour
+//!   camera, so every frame is registered), against the shard of the
+//!   registered recording: ms per frame, 1 thread, best of 3.
 //!
 //! Prints a Markdown table and a JSON line.
 
@@ -20,9 +24,7 @@ use donkit_preprocess::geometric::Depth;
 use donkit_preprocess::recording::Recording;
 use donkit_preprocess::register::{register, Registration};
 use donkit_preprocess::settings::ShardSettings;
-use donkit_schemas::calib::Intrinsics;
-use donkit_schemas::geom::{Pose, Quat};
-use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
+use donkit_sim::cell::{CellSettings, DepthSensor, SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 use donkit_sim::render::render;
@@ -95,9 +97,8 @@ fn run() -> anyhow::Result<ExitCode> {
     let mbps = |b: u64, t: f64| b as f64 / t / 1e6;
 
     // Registration of a D435-like depth stream into the colour camera.
-    let depth_k = Intrinsics::new(848, 480, 424.0, 424.0, 423.5, 239.5);
-    let color_from_depth =
-        Pose { rotation: Quat::from_axis_angle([0.3, 1.0, -0.2], 0.0105), translation: [0.0147, 0.0001, 0.0003] };
+    let sensor = DepthSensor::d435_like(cell.wrist.intrinsics.width, "wrist_camera");
+    let (depth_k, color_from_depth) = (sensor.intrinsics.clone(), sensor.color_from_depth);
     let rig = Registration { depth: depth_k.clone(), color: cell.wrist.intrinsics.clone(), color_from_depth };
     let frames: Vec<Depth> = (0..cli.frames.min(8))
         .map(|i| {
@@ -115,21 +116,32 @@ fn run() -> anyhow::Result<ExitCode> {
         best_reg = best_reg.min(t.elapsed().as_secs_f64() / frames.len() as f64);
     }
 
-    // The reference: `preprocess shard` on the same recording, one thread.
+    // The reference: `preprocess shard` on the same recording, one thread;
+    // and on the same orbit with its depth unaligned, which the shard
+    // registers frame by frame. The two alternate.
+    let mut unaligned_cell = cell.clone();
+    unaligned_cell.wrist.depth_sensor = Some(sensor);
+    let unaligned = dir.path().join("unaligned");
+    std::fs::create_dir_all(&unaligned)?;
+    let sim_unaligned = SimScene::new(&unaligned_cell, &SceneSpec::sequence("bench", PathKind::Orbit, cli.frames, 3));
+    write_scene(&sim_unaligned, &unaligned.join("bench.mcap"), McapOptions::default())?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    let mut best_shard = f64::INFINITY;
-    for r in 0..cli.runs.min(3) {
-        let out = dir.path().join(format!("ds-{r}"));
+    let shard_s = |input: &Path, out: &Path| -> anyhow::Result<f64> {
         let t = Instant::now();
         pool.install(|| {
             shard(&RunOptions {
-                inputs: vec![rec.clone()],
-                output: out.clone(),
+                inputs: vec![input.to_owned()],
+                output: out.to_owned(),
                 settings: ShardSettings::default(),
                 progress: false,
             })
         })?;
-        best_shard = best_shard.min(t.elapsed().as_secs_f64() / f64::from(cli.frames));
+        Ok(t.elapsed().as_secs_f64() / f64::from(cli.frames))
+    };
+    let (mut best_shard, mut best_unaligned) = (f64::INFINITY, f64::INFINITY);
+    for r in 0..cli.runs.min(3) {
+        best_shard = best_shard.min(shard_s(&rec, &dir.path().join(format!("ds-{r}")))?);
+        best_unaligned = best_unaligned.min(shard_s(&unaligned, &dir.path().join(format!("ds-unaligned-{r}")))?);
     }
 
     println!("| measurement | value | reference (same run) | ratio |");
@@ -147,11 +159,18 @@ fn run() -> anyhow::Result<ExitCode> {
         best_reg / best_shard
     );
     println!(
-        "{{\"bag_mb_s\":{:.1},\"mcap_mb_s\":{:.1},\"register_ms\":{:.2},\"shard_ms_per_frame\":{:.2},\"frames\":{},\"runs\":{}}}",
+        "| shard, the orbit with unaligned depth (registered per frame), ms per frame | {:.1} | shard, the same orbit registered, {:.1} ms per frame | {:.2}× |",
+        best_unaligned * 1e3,
+        best_shard * 1e3,
+        best_unaligned / best_shard
+    );
+    println!(
+        "{{\"bag_mb_s\":{:.1},\"mcap_mb_s\":{:.1},\"register_ms\":{:.2},\"shard_ms_per_frame\":{:.2},\"shard_unaligned_ms_per_frame\":{:.2},\"frames\":{},\"runs\":{}}}",
         mbps(bytes.1, best_bag),
         mbps(bytes.0, best_mcap),
         best_reg * 1e3,
         best_shard * 1e3,
+        best_unaligned * 1e3,
         cli.frames,
         cli.runs
     );

@@ -68,8 +68,9 @@ pub fn make_draft(scanned: &[ScannedScene], plan: &Plan, s: &ShardSettings, p: u
 /// within one format version: bumped when the same inputs would give other
 /// bytes (so that a re-run rebuilds instead of reusing the old outputs).
 /// 1: the tables' back-facing test (2026-12-17). 2: matches placed with the
-/// local plane fit's depth (2026-12-18).
-pub const PRODUCER_REVISION: u32 = 2;
+/// local plane fit's depth (2026-12-18). 3: registered depth keeps a
+/// foreground's footprint over a farther surface's mesh (2026-12-23).
+pub const PRODUCER_REVISION: u32 = 3;
 
 fn fingerprint(scene: &Scene, s: &ShardSettings, p: u32) -> String {
     let mut h = blake3::Hasher::new();
