@@ -22,7 +22,9 @@
 //! manifests and the one non-empty match table, `matches/inv-twist.npz`, of
 //! each dataset. Producer revision 3 (registered depth's footprints over
 //! a farther mesh; these datasets have no unregistered depth) re-blessed
-//! the two manifests' fingerprints only.
+//! the two manifests' fingerprints only. The geometry check inside
+//! `shard` (issue 34) re-blessed the two manifests again: their sequence
+//! scenes gained `geometry_check` records; no other byte changed.
 //!
 //! To remake the fixture after an intended change: `DONKIT_BLESS=1 cargo
 //! test -p donkit-tests --test dataset_golden`, and say why in the commit.

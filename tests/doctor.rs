@@ -9,6 +9,21 @@ use donkit_sim::cell::{SceneSpec, SimScene};
 use donkit_sim::mcap_out::{write_scene, McapOptions};
 use donkit_sim::motion::PathKind;
 
+/// `spec` of the cell `c` written as `<rec>/<name>.mcap` in a fresh
+/// directory: (the directory, `rec`, the scene).
+fn recorded(
+    c: &donkit_sim::cell::CellSettings,
+    spec: &SceneSpec,
+    name: &str,
+) -> (tempfile::TempDir, std::path::PathBuf, SimScene) {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir_all(&rec).unwrap();
+    let sim = SimScene::new(c, spec);
+    write_scene(&sim, &rec.join(format!("{name}.mcap")), McapOptions::default()).unwrap();
+    (dir, rec, sim)
+}
+
 /// The offset measured on an orbit recorded with `offset_ms` (ms).
 fn measured(offset_ms: i64, path: PathKind, frames: u32, rate_hz: f64) -> Result<(f64, f64, f64), String> {
     measured_with(offset_ms, path, frames, rate_hz, 0.0)
@@ -22,15 +37,11 @@ fn measured_with(
     rate_hz: f64,
     noise_per_m: f64,
 ) -> Result<(f64, f64, f64), String> {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    std::fs::create_dir_all(&rec).unwrap();
     let mut c = donkit_tests::cells::qvga();
     c.clock_offset_ns = offset_ms * 1_000_000;
     c.wrist.rate_hz = rate_hz;
     c.depth_noise_per_m = noise_per_m;
-    let sim = SimScene::new(&c, &SceneSpec::sequence("wrist", path, frames, 11));
-    write_scene(&sim, &rec.join("wrist.mcap"), McapOptions::default()).unwrap();
+    let (dir, rec, _) = recorded(&c, &SceneSpec::sequence("wrist", path, frames, 11), "wrist");
     let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
     checks[0].time_offset.as_ref().map(|e| (e.offset_ms, e.sigma_ms, e.sensitivity_px_per_ms)).map_err(Clone::clone)
 }
@@ -52,12 +63,8 @@ fn injected_clock_offsets_are_measured_within_two_milliseconds() {
 
 #[test]
 fn a_camera_that_does_not_move_or_a_stills_scene_is_not_measurable() {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    std::fs::create_dir_all(&rec).unwrap();
     let c = donkit_tests::cells::small();
-    let sim = SimScene::new(&c, &SceneSpec::stills("bin", 3, 2));
-    write_scene(&sim, &rec.join("bin.mcap"), McapOptions::default()).unwrap();
+    let (dir, rec, _) = recorded(&c, &SceneSpec::stills("bin", 3, 2), "bin");
     let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
     let why = checks[0].time_offset.as_ref().unwrap_err();
     assert!(why.contains("stills"), "{why}");
@@ -130,25 +137,21 @@ fn with_depth_noise_sigma_0_004_z2_the_same_figures_hold() {
 
 #[test]
 fn the_report_says_what_was_measured_and_draws_the_cost_curve() {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    std::fs::create_dir_all(&rec).unwrap();
     let mut c = donkit_tests::cells::qvga();
     c.wrist.rate_hz = 10.0;
     c.clock_offset_ns = 20_000_000;
-    let sim = SimScene::new(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 60, 4));
-    write_scene(&sim, &rec.join("wrist.mcap"), McapOptions::default()).unwrap();
+    let (dir, rec, _) = recorded(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 60, 4), "wrist");
     let still = SimScene::new(&donkit_tests::cells::small(), &SceneSpec::stills("bin", 2, 2));
     write_scene(&still, &rec.join("bin.mcap"), McapOptions::default()).unwrap();
     let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
-    let doc = donkit_preprocess::doctor::report::to_json(&checks);
+    let doc = donkit_preprocess::doctor::report::to_json(&checks, None);
     let by_id = |id: &str| doc["scenes"].as_array().unwrap().iter().find(|s| s["scene"] == id).unwrap().clone();
     let (wrist, bin) = (by_id("wrist"), by_id("bin"));
     assert!(bin["time_offset"]["not_measurable"].as_str().unwrap().contains("stills"), "{bin}");
     let est = wrist["time_offset"]["offset_ms"].as_f64().unwrap();
     assert!((est - 20.0).abs() <= 2.0, "{wrist}");
     assert_eq!(wrist["time_offset"]["curve"].as_array().unwrap().len(), 151, "±150 ms in 2 ms steps");
-    let text = donkit_preprocess::doctor::report::summary(&checks);
+    let text = donkit_preprocess::doctor::report::summary(&checks, None);
     assert!(text.contains("wrist: time offset +") && text.contains("bin: time offset not measurable"), "{text}");
     let e = checks.iter().find(|c| c.scene == "wrist").unwrap().time_offset.as_ref().unwrap();
     let png = donkit_preprocess::doctor::report::curve_png(&e.curve, e.offset_ms);
@@ -160,8 +163,9 @@ fn the_report_says_what_was_measured_and_draws_the_cost_curve() {
 }
 
 #[test]
-fn a_known_offset_applied_gives_the_clean_tables_back() {
+fn shard_refuses_a_50_ms_offset_and_accepts_it_measured_or_set() {
     use donkit_preprocess::dataset::{run, RunOptions};
+    use donkit_preprocess::error::PreprocessError;
     use donkit_preprocess::settings::Pairs;
     use donkit_tests::truth::{score_row, tables, Score};
     let score = |sim: &SimScene, out: &std::path::Path| {
@@ -174,27 +178,163 @@ fn a_known_offset_applied_gives_the_clean_tables_back() {
         }
         (sc.q(0.5), sc.q(0.99))
     };
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    std::fs::create_dir_all(&rec).unwrap();
     let mut c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
-    c.clock_offset_ns = 40_000_000;
-    let sim = SimScene::new(&c, &SceneSpec::sequence("orbit", PathKind::Orbit, 12, 21));
-    write_scene(&sim, &rec.join("orbit.mcap"), McapOptions::default()).unwrap();
+    c.clock_offset_ns = 50_000_000;
+    let (dir, rec, sim) = recorded(&c, &SceneSpec::sequence("orbit", PathKind::Orbit, 12, 21), "orbit");
     let mut s = ShardSettings { seed: 3, pairs: Pairs::Fixed(1), correspondences: 32, ..ShardSettings::default() };
     s.tables.match_pairs = 40;
     let go = |s: &ShardSettings, out: &std::path::Path| {
         run(&RunOptions { inputs: vec![rec.clone()], output: out.to_owned(), settings: s.clone(), progress: false })
-            .unwrap();
     };
+    // Refused: an error naming the scene, the estimate and the settings, and no dataset.
+    let refused = dir.path().join("refused");
+    let err = go(&s, &refused).unwrap_err();
+    let text = err.to_string();
+    println!("{text}");
+    let PreprocessError::GeometryCheck(r) = &err else { panic!("{err:?}") };
+    assert_eq!(r.scene, "orbit");
+    assert!((r.measured_ms - 50.0).abs() <= 2.0 && r.error_px > 1.0, "{err:?}");
+    for part in [
+        "scene `orbit`",
+        "orbit.mcap",
+        "--auto-time-offset",
+        "--time-offset-ms wrist_camera=",
+        "--no-geometry-check",
+        // This short orbit cannot check the hand-eye calibration: said.
+        "note: the offset was measured taking the recorded hand-eye calibration as exact",
+    ] {
+        assert!(text.contains(part), "`{part}` in: {text}");
+    }
+    assert!(!refused.join("manifest.json").exists() && !refused.join("shards").exists(), "nothing written");
+    // Not checked, the tables show the offset.
+    let mut unchecked = s.clone();
+    unchecked.check.enabled = false;
     let raw = dir.path().join("raw");
-    go(&s, &raw);
+    let m = go(&unchecked, &raw).unwrap();
+    assert_eq!(m.scenes[0].geometry_check, None, "not checked, nothing recorded");
     let (m0, p0) = score(&sim, &raw);
-    s.time_offset_ms.insert("wrist_camera".into(), 40.0);
-    let fixed = dir.path().join("fixed");
-    go(&s, &fixed);
-    let (m1, p1) = score(&sim, &fixed);
-    println!("40 ms offset: tables median {m0:.3} px, p99 {p0:.3} px; with time_offset_ms 40: median {m1:.3} px, p99 {p1:.3} px");
+    // Accepted with the estimate applied, then with it set by hand.
+    let mut auto = s.clone();
+    auto.check.auto_time_offset = true;
+    let measured = dir.path().join("measured");
+    let m = go(&auto, &measured).unwrap();
+    let g = m.scenes[0].geometry_check.clone().unwrap();
+    let est = g.time_offset_ms.unwrap();
+    assert!((est - 50.0).abs() <= 2.0, "{g:?}");
+    assert_eq!((g.applied_time_offset_ms, g.applied_from.as_str()), (est, "measured"));
+    assert!(g.residual_error_px.unwrap() < 0.01, "{g:?}");
+    let (m1, p1) = score(&sim, &measured);
+    s.time_offset_ms.insert("wrist_camera".into(), 50.0);
+    let set = dir.path().join("set");
+    let m = go(&s, &set).unwrap();
+    let g = m.scenes[0].geometry_check.clone().unwrap();
+    assert_eq!((g.applied_time_offset_ms, g.applied_from.as_str()), (50.0, "time_offset_ms"));
+    let (m2, p2) = score(&sim, &set);
+    println!(
+        "50 ms offset: tables unchecked median {m0:.3} px, p99 {p0:.3} px; measured {est:+.2} ms applied: median \
+         {m1:.3} px, p99 {p1:.3} px; time_offset_ms 50: median {m2:.3} px, p99 {p2:.3} px"
+    );
     assert!(p0 > 1.0, "the offset shows in the tables: p99 {p0}");
-    assert!(m1 <= 0.25 && p1 <= 1.0, "applied: median {m1}, p99 {p1}");
+    assert!(m1 <= 0.25 && p1 <= 1.0, "measured and applied: median {m1}, p99 {p1}");
+    assert!(m2 <= 0.25 && p2 <= 1.0, "set: median {m2}, p99 {p2}");
+}
+
+#[test]
+fn motion_blur_and_depth_coverage_are_given_per_frame() {
+    // A 20 ms exposure on the orbit, with the camera's clock 30 ms late:
+    // each frame's blur (its image speed from the transforms, at the
+    // measured offset, times the exposure) against the simulated camera's
+    // own (how far its points move in the image over the exposure).
+    let mut c = donkit_tests::cells::qvga();
+    c.wrist.rate_hz = 10.0;
+    c.clock_offset_ns = 30_000_000;
+    c.exposure_ms = 20.0;
+    let (dir, rec, sim) = recorded(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 40, 11), "wrist");
+    let checks = check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
+    let frames = &checks[0].frames;
+    assert!(frames.len() >= 39, "every frame with a pose: {}", frames.len());
+    let index_of =
+        |stamp_ns: u64| (0..40u32).find(|&i| sim.camera_stamp_ns(sim.frame_stamp_ns(i)) == stamp_ns).unwrap();
+    let truth_blur = |i: u32| {
+        let t = sim.truth(i);
+        let (a, b) = (sim.world_from_camera_at(t.stamp_ns, -0.01), sim.world_from_camera_at(t.stamp_ns, 0.01));
+        let k = &t.intrinsics;
+        let mut d: Vec<f64> = Vec::new();
+        for (x, z) in t.frame.world_xyz.iter().zip(&t.frame.depth_m).step_by(97) {
+            if !z.is_finite() {
+                continue;
+            }
+            let (Some(p), Some(q)) =
+                (k.project(a.inverse().transform_point(*x)), k.project(b.inverse().transform_point(*x)))
+            else {
+                continue;
+            };
+            d.push(((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt());
+        }
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2]
+    };
+    let mut worst: f64 = 0.0;
+    let mut without = 0;
+    for f in frames {
+        let i = index_of(f.stamp_ns);
+        // At the path's ends the transforms may not reach ±5 ms around the instant.
+        let Some(speed) = f.image_speed_px_per_ms else {
+            without += 1;
+            continue;
+        };
+        let blur = speed * 20.0;
+        let truth = truth_blur(i);
+        let t = sim.truth(i);
+        let coverage = t.frame.depth_m.iter().filter(|z| z.is_finite()).count() as f64 / t.frame.depth_m.len() as f64;
+        assert!(
+            (f.depth_coverage - coverage).abs() < 0.01,
+            "frame {i}: coverage {} against {coverage}",
+            f.depth_coverage
+        );
+        worst = worst.max((blur - truth).abs() / truth.max(0.5));
+        assert!((blur - truth).abs() <= 0.15 * truth.max(0.5), "frame {i}: blur {blur:.2} px against {truth:.2} px");
+    }
+    assert!(without <= 2, "{without} frames without an image speed");
+    let fastest = frames.iter().filter_map(|f| f.image_speed_px_per_ms).fold(0.0, f64::max) * 20.0;
+    println!("20 ms exposure: blur up to {fastest:.2} px, each frame within {:.1} % of the truth", 100.0 * worst);
+    let text = donkit_preprocess::doctor::report::summary(&checks, Some(20.0));
+    assert!(text.contains("motion blur up to") && text.contains("depth coverage"), "{text}");
+    let doc = donkit_preprocess::doctor::report::to_json(&checks, Some(20.0));
+    let blurs: Vec<f64> =
+        doc["scenes"][0]["frames"].as_array().unwrap().iter().filter_map(|f| f["motion_blur_px"].as_f64()).collect();
+    assert!(blurs.len() + 2 >= frames.len() && blurs.iter().all(|&b| b > 0.0), "{doc}");
+}
+
+#[test]
+fn shard_refuses_a_broken_hand_eye_calibration() {
+    use donkit_preprocess::dataset::{run, RunOptions};
+    use donkit_preprocess::error::PreprocessError;
+    use donkit_preprocess::settings::Pairs;
+    let mut c = donkit_tests::cells::qvga();
+    c.wrist.rate_hz = 10.0;
+    c.hand_eye_error = Some(donkit_sim::cell::hand_eye_error(2.0, 0.5));
+    let (dir, rec, _) = recorded(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 90, 11), "wrist");
+    let mut s = ShardSettings { seed: 3, pairs: Pairs::Fixed(1), correspondences: 32, ..ShardSettings::default() };
+    s.tables.match_pairs = 20;
+    s.tables.geometric_pairs = 20;
+    let go = |s: &ShardSettings, out: &std::path::Path| {
+        run(&RunOptions { inputs: vec![rec.clone()], output: out.to_owned(), settings: s.clone(), progress: false })
+    };
+    let refused = dir.path().join("refused");
+    let err = go(&s, &refused).unwrap_err();
+    let text = err.to_string();
+    println!("{text}");
+    let PreprocessError::GeometryCheckHandEye(r) = &err else { panic!("{err:?}") };
+    assert_eq!(r.scene, "wrist");
+    assert!((r.mm - 2.0).abs() <= 0.6 && (r.deg - 0.5).abs() <= 0.1 && r.error_px > 1.0, "{err:?}");
+    for part in ["scene `wrist`", "wrist.mcap", "--max-hand-eye-error-px", "--no-geometry-check"] {
+        assert!(text.contains(part), "`{part}` in: {text}");
+    }
+    assert!(!refused.join("manifest.json").exists(), "nothing written");
+    // Accepted above a raised limit, with the error recorded.
+    s.check.max_hand_eye_error_px = 1000.0;
+    let m = go(&s, &dir.path().join("accepted")).unwrap();
+    let g = m.scenes[0].geometry_check.clone().unwrap();
+    assert!(g.hand_eye_error_px.unwrap() > 1.0 && g.hand_eye_mm.unwrap()[0] > 1.4, "{g:?}");
 }

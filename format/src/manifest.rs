@@ -203,6 +203,10 @@ pub struct SceneEntry {
     /// already registered).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub depth_streams: Vec<DepthStreamRecord>,
+    /// What the geometry check measured and what was applied (sequence
+    /// scenes, when the check ran).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geometry_check: Option<GeometryCheckRecord>,
     /// Frames usable by the geometric tables (depth, pose, calibration).
     #[serde(default)]
     pub table_frames: u64,
@@ -246,6 +250,51 @@ pub struct UnitRecord {
     /// The support model found for the match table.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub support: Option<Support>,
+}
+
+/// What the geometry check (`preprocess doctor`'s measurement) found for a
+/// sequence scene, and the time offset its pose lookups used. Figures are
+/// rounded to 1 µs, 1 µm and 0.0001°.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GeometryCheckRecord {
+    /// The measured camera–robot time offset, ms (an image stamped t shows
+    /// the robot's instant t − offset); absent when not measurable.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_offset_ms: Option<f64>,
+    /// Its standard uncertainty, ms.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_offset_sigma_ms: Option<f64>,
+    /// How far the pairs' points move per ms of offset, px (median).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_px_per_ms: Option<f64>,
+    /// The offset the scene's pose lookups used, ms.
+    pub applied_time_offset_ms: f64,
+    /// Where it came from: `none`, `time_offset_ms` (the setting) or
+    /// `measured` (`check.auto_time_offset`).
+    pub applied_from: String,
+    /// How far the offset left unapplied (measured minus applied)
+    /// misplaces the tables' points: the 99th percentile over the checked
+    /// frames' overlapping pairs, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_error_px: Option<f64>,
+    /// The hand-eye correction's size, mm, and its uncertainty.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye_mm: Option<[f64; 2]>,
+    /// The hand-eye correction's angle, degrees, and its uncertainty.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye_deg: Option<[f64; 2]>,
+    /// How far the recorded hand-eye calibration misplaces the tables'
+    /// points against the measured correction, px (p99, as
+    /// `residual_error_px`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye_error_px: Option<f64>,
+    /// Why a quantity (`time_offset`, `hand_eye`) is not measurable.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub not_measurable: BTreeMap<String, String>,
+    /// What the figures rest on, where the motion leaves something unchecked.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub caveat: Option<String>,
 }
 
 /// How one depth stream of a scene was read (sensors.md).

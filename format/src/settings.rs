@@ -81,6 +81,10 @@ pub struct ShardSettings {
     /// the manifest when not given).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scene_map: Option<SceneMap>,
+    /// The geometry check of sequence scenes before their tables are built
+    /// (omitted from the manifest when at the defaults).
+    #[serde(skip_serializing_if = "CheckSettings::is_default")]
+    pub check: CheckSettings,
 }
 
 impl Default for ShardSettings {
@@ -105,6 +109,7 @@ impl Default for ShardSettings {
             time_offset_ms: std::collections::BTreeMap::new(),
             depth: DepthSettings::default(),
             scene_map: None,
+            check: CheckSettings::default(),
         }
     }
 }
@@ -172,6 +177,14 @@ impl ShardSettings {
                     "time_offset_ms",
                     format!("camera `{camera}`: {ms} ms is not a finite offset of at most 10 s"),
                 ));
+            }
+        }
+        for (field, flag, e) in [
+            ("check.max_offset_error_px", "--max-offset-error-px", self.check.max_offset_error_px),
+            ("check.max_hand_eye_error_px", "--max-hand-eye-error-px", self.check.max_hand_eye_error_px),
+        ] {
+            if !(e.is_finite() && e > 0.0) {
+                return Err(bad(field, format!("{flag} {e}: must be a positive number of pixels")));
             }
         }
         if let Some(u) = self.depth.unit_m {
@@ -422,6 +435,43 @@ pub enum RegisterDepth {
     /// Never: the depth is taken as registered (a size other than the
     /// colour's is an error).
     Never,
+}
+
+/// The geometry check of sequence scenes (`preprocess doctor`'s
+/// measurement, made by `shard` before a scene's tables are built).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CheckSettings {
+    /// Measure each sequence scene's camera–robot time offset and hand-eye
+    /// error (`--no-geometry-check` turns it off).
+    pub enabled: bool,
+    /// Apply each scene's measured time offset to its pose lookups, over
+    /// `time_offset_ms` (`--auto-time-offset`).
+    pub auto_time_offset: bool,
+    /// The image error, px, that a measured offset left unapplied may
+    /// cause in a scene's geometric pairs and match tables; above it (by
+    /// more than twice the estimate's uncertainty) `shard` refuses to build
+    /// them (`--max-offset-error-px`; 1 px, the tables' p99 target).
+    pub max_offset_error_px: f64,
+    /// The same for the hand-eye calibration: the image error the measured
+    /// correction says the recorded `flange → camera` causes
+    /// (`--max-hand-eye-error-px`; 1 px).
+    pub max_hand_eye_error_px: f64,
+}
+
+impl Default for CheckSettings {
+    fn default() -> Self {
+        Self { enabled: true, auto_time_offset: false, max_offset_error_px: 1.0, max_hand_eye_error_px: 1.0 }
+    }
+}
+
+impl CheckSettings {
+    /// True at the defaults (left out of the manifest, so older manifests
+    /// and their fingerprints stay as they were).
+    #[must_use]
+    pub fn is_default(&self) -> bool {
+        self == &Self::default()
+    }
 }
 
 /// How depth is read.

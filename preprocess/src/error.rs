@@ -103,10 +103,79 @@ pub enum PreprocessError {
         /// What is wrong.
         reason: String,
     },
+    /// The geometry check measured a time offset that, left unapplied,
+    /// would misplace a scene's geometric pairs and match tables.
+    #[error(transparent)]
+    GeometryCheck(Box<OffsetRefusal>),
+    /// The geometry check measured a hand-eye error that would misplace a
+    /// scene's geometric pairs and match tables.
+    #[error(transparent)]
+    GeometryCheckHandEye(Box<HandEyeRefusal>),
     /// Nothing to do.
     #[error("no finished recordings (*.mcap, rosbag2 bag directories, ROS 1 *.bag) under {inputs:?}")]
     NoInput {
         /// The input paths.
         inputs: Vec<PathBuf>,
     },
+}
+
+/// Why `shard` refuses a scene's tables: its measured time offset.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error(
+    "scene `{scene}` ({path}): the camera–robot time offset measured from the data is {measured_ms:+.1} ± \
+     {sigma_ms:.1} ms, and {applied_ms:+.1} ms is applied to camera `{camera}`; the {residual_ms:+.1} ms left would \
+     misplace its geometric pairs and match tables by about {error_px:.1} px, more than \
+     check.max_offset_error_px = {max_px} px: they are not built. Apply the measured offset with \
+     --auto-time-offset, or set it with --time-offset-ms {camera}={measured_ms:.1}; --max-offset-error-px raises \
+     the limit and --no-geometry-check skips the check (preprocess doctor reports it){note}"
+)]
+pub struct OffsetRefusal {
+    /// What the estimate rests on, when the motion leaves something unchecked ("" or "; note: …").
+    pub note: String,
+    /// The scene.
+    pub scene: String,
+    /// Its first file.
+    pub path: PathBuf,
+    /// The camera.
+    pub camera: String,
+    /// The measured offset, ms.
+    pub measured_ms: f64,
+    /// Its uncertainty, ms.
+    pub sigma_ms: f64,
+    /// The offset applied, ms.
+    pub applied_ms: f64,
+    /// Measured minus applied, ms.
+    pub residual_ms: f64,
+    /// The image error of the residual, px.
+    pub error_px: f64,
+    /// The limit, px.
+    pub max_px: f64,
+}
+
+/// Why `shard` refuses a scene's tables: its measured hand-eye error.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error(
+    "scene `{scene}` ({path}): the hand-eye calibration (flange → camera) is off by {mm:.2} ± {sigma_mm:.2} mm and \
+     {deg:.3} ± {sigma_deg:.3}° as measured from the data, which would misplace its geometric pairs and match \
+     tables by about {error_px:.1} px, more than check.max_hand_eye_error_px = {max_px} px: they are not built. \
+     Calibrate the camera again (preprocess doctor reports the correction); --max-hand-eye-error-px raises the \
+     limit and --no-geometry-check skips the check"
+)]
+pub struct HandEyeRefusal {
+    /// The scene.
+    pub scene: String,
+    /// Its first file.
+    pub path: PathBuf,
+    /// The correction's size, mm.
+    pub mm: f64,
+    /// Its uncertainty, mm.
+    pub sigma_mm: f64,
+    /// The correction's angle, degrees.
+    pub deg: f64,
+    /// Its uncertainty, degrees.
+    pub sigma_deg: f64,
+    /// The image error, px.
+    pub error_px: f64,
+    /// The limit, px.
+    pub max_px: f64,
 }

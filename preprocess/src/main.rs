@@ -25,7 +25,7 @@ enum Cmd {
         /// Recordings: files or directories (repeatable).
         #[arg(long = "input", required = true)]
         inputs: Vec<PathBuf>,
-        /// Write the report here: `report.json`, `summary.txt` and `<scene>-offset.png`.
+        /// Write the report here: `report.json`, `summary.txt`, `<scene>-offset.png` and `<scene>-residual.png`.
         #[arg(long)]
         report: Option<PathBuf>,
         /// Half the searched offset range, ms.
@@ -37,6 +37,10 @@ enum Cmd {
         /// The world frame of the transform tree (default: its single root).
         #[arg(long)]
         world_frame: Option<String>,
+        /// The colour camera's exposure, ms, where known: the report gives each frame's motion
+        /// blur (its image speed from the transforms times the exposure).
+        #[arg(long, value_name = "MS")]
+        exposure_ms: Option<f64>,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -155,6 +159,20 @@ struct ShardArgs {
     /// robot's instant t − MS (`preprocess doctor` measures it).
     #[arg(long, value_name = "CAMERA=MS", allow_hyphen_values = true)]
     time_offset_ms: Vec<String>,
+    /// Apply each sequence scene's time offset measured by the geometry check to its pose lookups.
+    #[arg(long)]
+    auto_time_offset: bool,
+    /// Refuse a scene's geometric pairs and tables when the measured offset left unapplied would
+    /// misplace them by more than this many pixels (default 1).
+    #[arg(long, value_name = "PX")]
+    max_offset_error_px: Option<f64>,
+    /// Refuse a scene's geometric pairs and tables when the measured hand-eye error would misplace
+    /// them by more than this many pixels (default 1).
+    #[arg(long, value_name = "PX")]
+    max_hand_eye_error_px: Option<f64>,
+    /// Skip the geometry check (the time offset and hand-eye error measured before the tables).
+    #[arg(long)]
+    no_geometry_check: bool,
     /// Colour and depth pair when their stamps differ by at most this (ms; default 0: equal stamps).
     #[arg(long)]
     depth_tolerance_ms: Option<f64>,
@@ -244,6 +262,14 @@ fn settings(a: &ShardArgs) -> anyhow::Result<ShardSettings> {
         let ms: f64 = ms.trim().parse().with_context(|| format!("--time-offset-ms `{t}`: milliseconds"))?;
         s.time_offset_ms.insert(camera.trim().to_owned(), ms);
     }
+    s.check.auto_time_offset |= a.auto_time_offset;
+    s.check.enabled &= !a.no_geometry_check;
+    if let Some(px) = a.max_offset_error_px {
+        s.check.max_offset_error_px = px;
+    }
+    if let Some(px) = a.max_hand_eye_error_px {
+        s.check.max_hand_eye_error_px = px;
+    }
     if let Some(r) = &a.register_depth {
         s.depth.register = match r.as_str() {
             "auto" => donkit_preprocess::settings::RegisterDepth::Auto,
@@ -275,7 +301,10 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.cmd {
-        Cmd::Doctor { inputs, report, range_ms, depth_tolerance_ms, world_frame, json } => {
+        Cmd::Doctor { inputs, report, range_ms, depth_tolerance_ms, world_frame, exposure_ms, json } => {
+            if let Some(e) = exposure_ms {
+                anyhow::ensure!(e.is_finite() && e > 0.0, "--exposure-ms {e}: must be > 0");
+            }
             anyhow::ensure!(range_ms.is_finite() && range_ms > 0.0, "--range-ms {range_ms}: must be > 0");
             let mut s = ShardSettings { world_frame, ..ShardSettings::default() };
             if let Some(ms) = depth_tolerance_ms {
@@ -294,8 +323,8 @@ fn run() -> anyhow::Result<ExitCode> {
             let checks = donkit_preprocess::doctor::check(&inputs, &s, &work, &search);
             let _ = std::fs::remove_dir_all(&work);
             let checks = checks?;
-            let doc = donkit_preprocess::doctor::report::to_json(&checks);
-            let text = donkit_preprocess::doctor::report::summary(&checks);
+            let doc = donkit_preprocess::doctor::report::to_json(&checks, exposure_ms);
+            let text = donkit_preprocess::doctor::report::summary(&checks, exposure_ms);
             if let Some(dir) = &report {
                 std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
                 let write = |name: &str, bytes: &[u8]| {
@@ -309,6 +338,12 @@ fn run() -> anyhow::Result<ExitCode> {
                         write(
                             &format!("{}-offset.png", c.scene),
                             &donkit_preprocess::doctor::report::curve_png(&e.curve, e.offset_ms),
+                        )?;
+                    }
+                    if let (Some(b), Some(a)) = (&c.before, &c.after) {
+                        write(
+                            &format!("{}-residual.png", c.scene),
+                            &donkit_preprocess::doctor::report::residual_png(b, a),
                         )?;
                     }
                 }

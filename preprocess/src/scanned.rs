@@ -15,11 +15,14 @@ use std::path::PathBuf;
 /// Resolve the poses of a sequence scene's frames through its transform
 /// tree. A tree with several roots and no `world_frame` setting is an
 /// error (geometry.md), naming the scene's first file.
+/// `offset_ms` (a measured offset) replaces the `time_offset_ms` setting
+/// for every frame when given.
 fn resolve_poses(
     scene: &Scene,
     scan: &mut ScanResult,
     tf: &mut TransformBuffer,
     s: &ShardSettings,
+    offset_ms: Option<f64>,
 ) -> Result<BTreeMap<String, u64>, InputError> {
     let mut no_pose: BTreeMap<String, u64> = BTreeMap::new();
     if tf.is_empty() {
@@ -42,7 +45,9 @@ fn resolve_poses(
     };
     for f in &mut scan.frames {
         // A known camera clock offset: the image shows the robot's instant stamp − offset.
-        let at_ns = match s.time_offset_ms.get(&f.camera) {
+        f.world_from_camera = None;
+        f.pose_error = None;
+        let at_ns = match offset_ms.or_else(|| s.time_offset_ms.get(&f.camera).copied()) {
             #[allow(clippy::cast_possible_truncation, reason = "validated to at most 10 s")]
             Some(ms) => f.stamp_ns.saturating_add_signed(-((ms * 1e6).round() as i64)),
             None => f.stamp_ns,
@@ -63,6 +68,13 @@ fn resolve_poses(
         }
     }
     Ok(no_pose)
+}
+
+/// Look a sequence scene's poses up again with every frame's stamp
+/// corrected by `offset_ms` (a measured offset; None: the settings').
+pub fn resolve_scene_poses(sc: &mut ScannedScene, s: &ShardSettings, offset_ms: Option<f64>) -> Result<(), InputError> {
+    sc.no_pose = resolve_poses(&sc.scene, &mut sc.scan, &mut sc.tf, s, offset_ms)?;
+    Ok(())
 }
 
 /// A scanned scene, ready to write.
@@ -91,7 +103,7 @@ pub fn scan_all(
             let mut tf = TransformBuffer::default();
             let mut sc = scan(&scene, s, &mut tf)?;
             let no_pose = if scene.kind == SceneKind::Sequence {
-                resolve_poses(&scene, &mut sc, &mut tf, s)?
+                resolve_poses(&scene, &mut sc, &mut tf, s, None)?
             } else {
                 BTreeMap::new()
             };

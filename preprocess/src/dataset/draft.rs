@@ -103,6 +103,7 @@ pub fn scene_header(sc: &ScannedScene, plan: &ScenePlan, s: &ShardSettings, p: u
         no_pose: sc.no_pose.clone(),
         no_depth: if scene.kind == SceneKind::Sequence { sc.scan.unpaired } else { 0 },
         depth_streams: sc.scan.depth_streams.iter().filter_map(crate::depthstream::DepthStream::record).collect(),
+        geometry_check: None,
         table_frames: plan.geo.len() as u64,
         left_out: plan.left_out.clone(),
         shards: (0..plan.shards.len()).map(|n| shard_name(scene.id.as_str(), n)).collect(),

@@ -31,12 +31,22 @@ pub(super) fn prepare(opts: &RunOptions) -> Result<(Vec<ScannedScene>, Plan, Dra
     s.validate()?;
     let out = &opts.output;
     std::fs::create_dir_all(out).map_err(|source| PreprocessError::Output { path: out.clone(), source })?;
-    let (scanned, warnings) = scan_all(&opts.inputs, s, opts.progress)?;
+    let (mut scanned, warnings) = scan_all(&opts.inputs, s, opts.progress)?;
     let total_frames: u64 = scanned.iter().map(|x| x.scan.frames.len() as u64).sum();
     // The plan (folds, calibrations, sizes) is checked before anything is written.
-    let plan = crate::plan::make_plan(&scanned, s)?;
+    let mut plan = crate::plan::make_plan(&scanned, s)?;
+    // The geometry check: offsets measured, applied or refused, before any
+    // table is built (poses looked up again at measured offsets, so the
+    // plan is made again).
+    let gate = crate::doctor::gate::gate(&mut scanned, &plan, s, out)?;
+    if gate.re_resolved {
+        plan = crate::plan::make_plan(&scanned, s)?;
+    }
     let p = s.pairs_per_frame(total_frames);
-    let draft = make_draft(&scanned, &plan, s, p, warnings);
+    let mut draft = make_draft(&scanned, &plan, s, p, warnings);
+    for (entry, record) in draft.scenes.iter_mut().zip(gate.records) {
+        entry.geometry_check = record;
+    }
     Ok((scanned, plan, draft))
 }
 

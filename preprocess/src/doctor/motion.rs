@@ -67,7 +67,10 @@ pub fn local_plane(d: &Depth, x: u32, y: u32) -> Option<[f64; 3]> {
 
 /// B's surface at pixel (x, y) from its local plane: its point and its
 /// normal (toward the camera).
-fn surface(k: &Intrinsics, d: &Depth, x: u32, y: u32) -> Option<([f64; 3], [f64; 3])> {
+/// A point of B's surface and its unit normal (toward the camera).
+pub(super) type Surface = ([f64; 3], [f64; 3]);
+
+pub(super) fn surface(k: &Intrinsics, d: &Depth, x: u32, y: u32) -> Option<Surface> {
     let [z, dz_du, dz_dv] = local_plane(d, x, y)?;
     let (fx, fy) = (f64::from(x), f64::from(y));
     let q = k.back_project(fx, fy, z);
@@ -122,6 +125,10 @@ pub fn align(points_a: &[[f64; 3]], kb: &Intrinsics, db: &Depth, init: Pose) -> 
     // Distances beyond which a pairing is an outlier, coarse to fine.
     let thresholds = [0.03, 0.03, 0.02, 0.015, 0.01, 0.01, 0.006, 0.006, 0.004, 0.004, 0.004, 0.004];
     let mut last = (0usize, 0.0f64);
+    // B's surface at a pixel, computed once per pixel: the points land on
+    // nearly the same pixels from one iteration to the next.
+    let mut surfaces: std::collections::HashMap<u32, Option<Surface>> =
+        std::collections::HashMap::with_capacity(points_a.len() * 2);
     for &thr in &thresholds {
         let mut h = [[0.0f64; 6]; 6];
         let mut g = [0.0f64; 6];
@@ -136,7 +143,10 @@ pub fn align(points_a: &[[f64; 3]], kb: &Intrinsics, db: &Depth, init: Pose) -> 
             if !(u >= 0.0 && v >= 0.0 && u < f64::from(kb.width) && v < f64::from(kb.height)) {
                 continue;
             }
-            let Some((q, nq)) = surface(kb, db, u as u32, v as u32) else { continue };
+            let (u, v) = (u as u32, v as u32);
+            let Some((q, nq)) = *surfaces.entry(v * kb.width + u).or_insert_with(|| surface(kb, db, u, v)) else {
+                continue;
+            };
             let r = nq[0] * (p[0] - q[0]) + nq[1] * (p[1] - q[1]) + nq[2] * (p[2] - q[2]);
             if r.abs() > thr {
                 continue;

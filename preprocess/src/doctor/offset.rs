@@ -113,6 +113,7 @@ fn cost(
     use_pair: &dyn Fn(usize) -> bool,
     pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>,
     offset_ms: f64,
+    stride: usize,
 ) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     for (i, p) in pairs.iter().enumerate() {
@@ -127,7 +128,7 @@ fn cost(
         };
         let tf = wb.inverse() * wa;
         let k = &frames[p.b].k;
-        for (x, seen) in p.points.iter().zip(&p.seen) {
+        for (x, seen) in p.points.iter().zip(&p.seen).step_by(stride) {
             if let Some(uv) = k.project(tf.transform_point(*x)) {
                 sum += (uv[0] - seen[0]).powi(2) + (uv[1] - seen[1]).powi(2);
                 n += 1;
@@ -282,6 +283,18 @@ pub fn measure_pairs(
     Ok(MeasuredPairs { pairs, sensitivity_px_per_ms })
 }
 
+/// How much of the search a call to [`estimate_offset`] makes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SearchPass {
+    /// The whole range on the coarse grid (its cost curve kept), refined,
+    /// with the jackknife's uncertainty.
+    Full,
+    /// Refined within two coarse steps of an offset already found (no curve,
+    /// no uncertainty): the rounds that alternate with the hand-eye fit.
+    /// Falls back to the whole range when the best lies at the window's edge.
+    Near(f64),
+}
+
 /// Measure the offset from the measured pairs, or say why it cannot be
 /// measured. `pose_at(i, t)` is `world_from_camera` of frame i's camera at
 /// robot time t (None where the transforms do not reach).
@@ -290,11 +303,37 @@ pub fn estimate_offset(
     measured: &MeasuredPairs,
     pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>,
     search: &OffsetSearch,
+    pass: SearchPass,
 ) -> Result<OffsetEstimate, String> {
     let (pairs, sensitivity_px_per_ms) = (&measured.pairs, measured.sensitivity_px_per_ms);
     let r = search.range_ms;
     let all = |_: usize| true;
-    let (coarse, curve) = minimise(&mut |o| cost(frames, pairs, &all, pose_at, o), -r, r, search.step_ms);
+    let fine_step = (search.step_ms / 20.0).max(0.01);
+    let points = pairs.iter().map(|p| p.points.len()).sum();
+    let refine = |centre: f64,
+                  half: f64,
+                  use_pair: &dyn Fn(usize) -> bool,
+                  pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>| {
+        let (lo, hi) = ((centre - half).max(-r), (centre + half).min(r));
+        let x = minimise(&mut |o| cost(frames, pairs, use_pair, pose_at, o, 1), lo, hi, fine_step).0;
+        let at_edge = (x - lo).abs() < fine_step && lo > -r || (hi - x).abs() < fine_step && hi < r;
+        (x, at_edge)
+    };
+    if let SearchPass::Near(prior) = pass {
+        let (offset_ms, at_edge) = refine(prior, 2.0 * search.step_ms, &all, pose_at);
+        if !at_edge {
+            return Ok(OffsetEstimate {
+                offset_ms,
+                sigma_ms: f64::NAN,
+                curve: Vec::new(),
+                pairs: pairs.len(),
+                points,
+                sensitivity_px_per_ms,
+            });
+        }
+    }
+    // The coarse grid only finds the basin: every fourth point.
+    let (coarse, curve) = minimise(&mut |o| cost(frames, pairs, &all, pose_at, o, 4), -r, r, search.step_ms);
     let (lo_c, hi_c) =
         curve.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, c)| (lo.min(c), hi.max(c)));
     if (hi_c - lo_c).is_nan() || hi_c - lo_c <= 1e-6 {
@@ -302,23 +341,17 @@ pub fn estimate_offset(
             "the consistency does not change over ±{r} ms (cost {lo_c:.5}…{hi_c:.5}): the camera moves too little"
         ));
     }
-    let fine_step = (search.step_ms / 20.0).max(0.01);
-    let refine = |use_pair: &dyn Fn(usize) -> bool, pose_at: &mut dyn FnMut(usize, u64) -> Option<Pose>| {
-        let lo = (coarse - 2.0 * search.step_ms).max(-r);
-        let hi = (coarse + 2.0 * search.step_ms).min(r);
-        minimise(&mut |o| cost(frames, pairs, use_pair, pose_at, o), lo, hi, fine_step).0
-    };
-    let offset_ms = refine(&all, pose_at);
-    // Jackknife over five groups of pairs.
+    let (offset_ms, _) = refine(coarse, 2.0 * search.step_ms, &all, pose_at);
+    // Jackknife over five groups of pairs, each refined near the estimate.
     let groups = 5.min(pairs.len());
     let sigma_ms = if groups >= 2 {
-        let est: Vec<f64> = (0..groups).map(|g| refine(&|i| i % groups != g, pose_at)).collect();
+        let est: Vec<f64> =
+            (0..groups).map(|g| refine(offset_ms, search.step_ms, &|i| i % groups != g, pose_at).0).collect();
         let mean = est.iter().sum::<f64>() / groups as f64;
         let var = est.iter().map(|e| (e - mean) * (e - mean)).sum::<f64>() * (groups as f64 - 1.0) / groups as f64;
         var.sqrt().max(fine_step / 2.0)
     } else {
         search.step_ms
     };
-    let points = pairs.iter().map(|p| p.points.len()).sum();
     Ok(OffsetEstimate { offset_ms, sigma_ms, curve, pairs: pairs.len(), points, sensitivity_px_per_ms })
 }

@@ -141,6 +141,12 @@ pub fn clock_offset_ns(ms: f64) -> anyhow::Result<i64> {
     Ok((ms * 1e6).round() as i64)
 }
 
+/// `--exposure-ms` checked (motion blur of the wrist camera).
+pub fn exposure_ms(ms: f64) -> anyhow::Result<f64> {
+    anyhow::ensure!(ms.is_finite() && (0.0..=200.0).contains(&ms), "--exposure-ms {ms}: from 0 to 200 ms");
+    Ok(ms)
+}
+
 /// `--hand-eye-error MM,DEG` as the fault's pose.
 pub fn hand_eye_error(s: &str) -> anyhow::Result<donkit_schemas::geom::Pose> {
     let (mm, deg) = s.split_once(',').with_context(|| format!("--hand-eye-error `{s}`: expected MM,DEG"))?;

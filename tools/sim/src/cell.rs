@@ -134,6 +134,10 @@ pub struct CellSettings {
     /// `flange → camera` the cell publishes is the true one times this
     /// (`flange_from_camera · error`). `None` = the true calibration.
     pub hand_eye_error: Option<Pose>,
+    /// Motion blur: the wrist camera's colour exposure, ms. Its published
+    /// image is the mean of renders over the exposure (centred on the
+    /// frame's instant; the ground truth stays the instant's). 0 = none.
+    pub exposure_ms: f64,
 }
 
 impl Default for CellSettings {
@@ -149,6 +153,7 @@ impl Default for CellSettings {
             depth_noise_per_m: 0.0,
             clock_offset_ns: 0,
             hand_eye_error: None,
+            exposure_ms: 0.0,
         }
     }
 }
@@ -408,6 +413,39 @@ impl SimScene {
         self.settings.hand_eye_error.map_or(t, |e| t * e)
     }
 
+    /// The wrist camera's true pose `dt_s` seconds after the true instant
+    /// `stamp_ns` (sequences).
+    #[must_use]
+    pub fn world_from_camera_at(&self, stamp_ns: u64, dt_s: f64) -> Pose {
+        self.path.world_from_camera(self.seconds_since_start(stamp_ns) + dt_s)
+    }
+
+    /// Sub-frames a blurred image averages (`exposure_ms` > 0).
+    pub const BLUR_SUBFRAMES: u32 = 9;
+
+    /// The colour image the camera publishes for `truth`: the instant's
+    /// render, or with an exposure (sequences) the mean of
+    /// [`Self::BLUR_SUBFRAMES`] renders evenly over it.
+    #[must_use]
+    pub fn published_rgb<'a>(&self, truth: &'a FrameTruth) -> std::borrow::Cow<'a, [u8]> {
+        let e_s = self.settings.exposure_ms * 1e-3;
+        if e_s <= 0.0 || self.spec.kind != SceneKind::Sequence {
+            return std::borrow::Cow::Borrowed(&truth.frame.rgb);
+        }
+        let t = self.seconds_since_start(truth.stamp_ns);
+        let n = Self::BLUR_SUBFRAMES;
+        let mut sum = vec![0u32; truth.frame.rgb.len()];
+        for k in 0..n {
+            let tk = t + e_s * ((f64::from(k) + 0.5) / f64::from(n) - 0.5);
+            let f = render(&self.scene, &truth.intrinsics, &self.path.world_from_camera(tk));
+            for (s, &c) in sum.iter_mut().zip(&f.rgb) {
+                *s += u32::from(c);
+            }
+        }
+        #[allow(clippy::cast_possible_truncation, reason = "a mean of u8 values")]
+        std::borrow::Cow::Owned(sum.iter().map(|&s| ((s + n / 2) / n) as u8).collect())
+    }
+
     /// The stamp an image of true instant `stamp_ns` carries (the camera's clock).
     #[must_use]
     pub fn camera_stamp_ns(&self, stamp_ns: u64) -> u64 {
@@ -541,7 +579,7 @@ impl SimScene {
                 height: f.height,
                 encoding: "rgb8".into(),
                 step: f.width * 3,
-                data: f.rgb.clone().into(),
+                data: self.published_rgb(truth).into_owned().into(),
             };
             out.push(mk(t.color_image(), MessageKind::RawImage, msg::encode(&m)));
         }

@@ -44,6 +44,9 @@ struct SceneArgs {
     /// A wrong hand-eye calibration on /tf_static: MM,DEG (fixed directions: donkit_sim::cell::hand_eye_error).
     #[arg(long, value_name = "MM,DEG")]
     hand_eye_error: Option<String>,
+    /// Motion blur: the wrist camera's exposure, ms (its images are the mean over it; 0 = none).
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    exposure_ms: f64,
 }
 
 #[derive(Subcommand)]
@@ -112,6 +115,7 @@ fn settings(a: &SceneArgs) -> anyhow::Result<CellSettings> {
         depth_noise_per_m: a.depth_noise,
         clock_offset_ns: simcli::clock_offset_ns(a.clock_offset_ms)?,
         hand_eye_error: a.hand_eye_error.as_deref().map(simcli::hand_eye_error).transpose()?,
+        exposure_ms: simcli::exposure_ms(a.exposure_ms)?,
         ..CellSettings::default()
     })
 }
