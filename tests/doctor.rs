@@ -24,6 +24,32 @@ fn recorded(
     (dir, rec, sim)
 }
 
+/// Small shard settings whose match tables have `match_pairs` pairs.
+fn table_settings(match_pairs: usize) -> ShardSettings {
+    let mut s = ShardSettings {
+        seed: 3,
+        pairs: donkit_preprocess::settings::Pairs::Fixed(1),
+        correspondences: 32,
+        ..ShardSettings::default()
+    };
+    s.tables.match_pairs = match_pairs;
+    s
+}
+
+/// `preprocess shard` of the recordings under `rec` into `out`.
+fn shard(
+    rec: &std::path::Path,
+    s: &ShardSettings,
+    out: &std::path::Path,
+) -> Result<donkit_format::manifest::Manifest, donkit_preprocess::error::PreprocessError> {
+    donkit_preprocess::dataset::run(&donkit_preprocess::dataset::RunOptions {
+        inputs: vec![rec.to_owned()],
+        output: out.to_owned(),
+        settings: s.clone(),
+        progress: false,
+    })
+}
+
 /// The offset measured on an orbit recorded with `offset_ms` (ms).
 fn measured(offset_ms: i64, path: PathKind, frames: u32, rate_hz: f64) -> Result<(f64, f64, f64), String> {
     measured_with(offset_ms, path, frames, rate_hz, 0.0)
@@ -164,9 +190,7 @@ fn the_report_says_what_was_measured_and_draws_the_cost_curve() {
 
 #[test]
 fn shard_refuses_a_50_ms_offset_and_accepts_it_measured_or_set() {
-    use donkit_preprocess::dataset::{run, RunOptions};
     use donkit_preprocess::error::PreprocessError;
-    use donkit_preprocess::settings::Pairs;
     use donkit_tests::truth::{score_row, tables, Score};
     let score = |sim: &SimScene, out: &std::path::Path| {
         let t = tables(&out.join("matches/orbit.npz"));
@@ -181,11 +205,8 @@ fn shard_refuses_a_50_ms_offset_and_accepts_it_measured_or_set() {
     let mut c = donkit_tests::cells::moving(donkit_tests::cells::qvga());
     c.clock_offset_ns = 50_000_000;
     let (dir, rec, sim) = recorded(&c, &SceneSpec::sequence("orbit", PathKind::Orbit, 12, 21), "orbit");
-    let mut s = ShardSettings { seed: 3, pairs: Pairs::Fixed(1), correspondences: 32, ..ShardSettings::default() };
-    s.tables.match_pairs = 40;
-    let go = |s: &ShardSettings, out: &std::path::Path| {
-        run(&RunOptions { inputs: vec![rec.clone()], output: out.to_owned(), settings: s.clone(), progress: false })
-    };
+    let mut s = table_settings(40);
+    let go = |s: &ShardSettings, out: &std::path::Path| shard(&rec, s, out);
     // Refused: an error naming the scene, the estimate and the settings, and no dataset.
     let refused = dir.path().join("refused");
     let err = go(&s, &refused).unwrap_err();
@@ -308,19 +329,14 @@ fn motion_blur_and_depth_coverage_are_given_per_frame() {
 
 #[test]
 fn shard_refuses_a_broken_hand_eye_calibration() {
-    use donkit_preprocess::dataset::{run, RunOptions};
     use donkit_preprocess::error::PreprocessError;
-    use donkit_preprocess::settings::Pairs;
     let mut c = donkit_tests::cells::qvga();
     c.wrist.rate_hz = 10.0;
     c.hand_eye_error = Some(donkit_sim::cell::hand_eye_error(2.0, 0.5));
     let (dir, rec, _) = recorded(&c, &SceneSpec::sequence("wrist", PathKind::Orbit, 90, 11), "wrist");
-    let mut s = ShardSettings { seed: 3, pairs: Pairs::Fixed(1), correspondences: 32, ..ShardSettings::default() };
-    s.tables.match_pairs = 20;
+    let mut s = table_settings(20);
     s.tables.geometric_pairs = 20;
-    let go = |s: &ShardSettings, out: &std::path::Path| {
-        run(&RunOptions { inputs: vec![rec.clone()], output: out.to_owned(), settings: s.clone(), progress: false })
-    };
+    let go = |s: &ShardSettings, out: &std::path::Path| shard(&rec, s, out);
     let refused = dir.path().join("refused");
     let err = go(&s, &refused).unwrap_err();
     let text = err.to_string();
@@ -337,4 +353,24 @@ fn shard_refuses_a_broken_hand_eye_calibration() {
     let m = go(&s, &dir.path().join("accepted")).unwrap();
     let g = m.scenes[0].geometry_check.clone().unwrap();
     assert!(g.hand_eye_error_px.unwrap() > 1.0 && g.hand_eye_mm.unwrap()[0] > 1.4, "{g:?}");
+}
+
+#[test]
+fn offsets_on_the_demos_own_wrist_scene_are_measured() {
+    // `donkit-demo`'s cell and its first wrist scene (640×480 at 5 Hz, 40
+    // frames of the orbit); the full sweep over every wrist scene and
+    // offset is `cargo bench -p donkit-tests --bench doctor_demo`.
+    let spec = donkit_sim::cell::default_scenes(8, 40, 12).into_iter().find(|s| s.id.as_str() == "wrist-00").unwrap();
+    for offset_ms in [-60i64, 0, 60] {
+        let mut c = donkit_sim::cell::CellSettings::default();
+        c.wrist.rate_hz = 5.0;
+        c.clock_offset_ns = offset_ms * 1_000_000;
+        let (dir, rec, _) = recorded(&c, &spec, "wrist-00");
+        let checks =
+            check(&[rec], &ShardSettings::default(), &dir.path().join("work"), &OffsetSearch::default()).unwrap();
+        let e = checks[0].time_offset.as_ref().unwrap();
+        println!("demo wrist-00, injected {offset_ms:+} ms: measured {:+.2} ± {:.2} ms", e.offset_ms, e.sigma_ms);
+        let tol = if offset_ms == 0 { 1.0 } else { 2.0 };
+        assert!((e.offset_ms - offset_ms as f64).abs() <= tol, "injected {offset_ms} ms, measured {e:?}");
+    }
 }

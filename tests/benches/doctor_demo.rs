@@ -9,7 +9,9 @@
 //! and held to the exact truth (median and p99 px), beside the same
 //! tables built with the check off.
 //!
-//! Prints Markdown tables and a JSON line.
+//! Prints Markdown tables and a JSON line; exits 1 when a figure misses
+//! issue 34's target (±2 ms, ±1 ms clean; tables ≤ 0.25 px median and
+//! ≤ 1 px p99 with the estimate applied).
 
 use clap::Parser;
 use donkit_preprocess::dataset::{run as shard, RunOptions};
@@ -115,7 +117,7 @@ fn run() -> anyhow::Result<ExitCode> {
     println!();
     println!("| injected | tables, check off: median / p99 | tables, --auto-time-offset: median / p99 |");
     println!("|---|---|---|");
-    let mut worst_p99: f64 = 0.0;
+    let (mut worst_p99, mut worst_median): (f64, f64) = (0.0, 0.0);
     for &offset in &cli.tables_at {
         let c = cell(offset, cli.depth_noise);
         let spec = &wrist[0];
@@ -143,13 +145,20 @@ fn run() -> anyhow::Result<ExitCode> {
         let (m0, p0) = go(&off, "off")?;
         let (m1, p1) = go(&s, "auto")?;
         worst_p99 = worst_p99.max(p1);
+        worst_median = worst_median.max(m1);
         println!("| {offset:+} ms | {m0:.3} / {p0:.3} px | {m1:.3} / {p1:.3} px |");
     }
+    // The issue's targets: ±2 ms (±1 ms clean); tables back at ≤ 0.25 px median, ≤ 1 px p99.
+    let met = worst_all <= 2.0 && worst_clean <= 1.0 && worst_p99 <= 1.0 && worst_median <= 0.25;
     println!(
         "{{\"worst_error_ms\":{worst_all:.3},\"worst_clean_ms\":{worst_clean:.3},\"worst_p99_auto_px\":{worst_p99:.3},\"scenes\":{},\"depth_noise\":{}}}",
         wrist.len(),
         cli.depth_noise
     );
+    if !met {
+        eprintln!("doctor-demo: a figure misses its target (see above)");
+        return Ok(ExitCode::from(1));
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -85,6 +85,22 @@ pub fn consistency(
     Some(Consistency { reprojection_px, depth_m: quantiles(&mut dz)?, points, reprojection_percentiles_px })
 }
 
+/// The frame's points (its camera frame) on a grid of about 16 × 16 of
+/// its pixels, where it has depth.
+fn depth_grid(f: &OffsetFrame) -> Vec<[f64; 3]> {
+    let d = &f.depth;
+    let step = (d.width.max(d.height) / 16).max(1);
+    let mut pts = Vec::new();
+    for v in (step / 2..d.height).step_by(step as usize) {
+        for u in (step / 2..d.width).step_by(step as usize) {
+            if let Some(z) = d.at(u, v) {
+                pts.push(f.k.back_project(f64::from(u), f64::from(v), z));
+            }
+        }
+    }
+    pts
+}
+
 /// One checked frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameFigures {
@@ -125,17 +141,11 @@ pub fn frame_figures(
                     // The camera at −5 ms seeing the points of the camera at +5 ms.
                     let c0_from_c1 = w0.inverse() * w1;
                     let mut speeds = Vec::new();
-                    let step = (w.max(h) / 16).max(1);
-                    for v in (step / 2..h).step_by(step as usize) {
-                        for u in (step / 2..w).step_by(step as usize) {
-                            let Some(z) = d.at(u, v) else { continue };
-                            let x = f.k.back_project(f64::from(u), f64::from(v), z);
-                            let (Some(a), Some(b)) = (f.k.project(x), f.k.project(c0_from_c1.transform_point(x)))
-                            else {
-                                continue;
-                            };
-                            speeds.push(((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() / (2.0 * d_ms));
-                        }
+                    for x in depth_grid(f) {
+                        let (Some(a), Some(b)) = (f.k.project(x), f.k.project(c0_from_c1.transform_point(x))) else {
+                            continue;
+                        };
+                        speeds.push(((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt() / (2.0 * d_ms));
                     }
                     quantiles(&mut speeds).map(|q| q[0])
                 }
@@ -159,22 +169,7 @@ pub fn table_error_px(
     from: (f64, Pose),
     to: (f64, Pose),
 ) -> Option<f64> {
-    let grid: Vec<Vec<[f64; 3]>> = frames
-        .iter()
-        .map(|f| {
-            let d = &f.depth;
-            let step = (d.width.max(d.height) / 16).max(1);
-            let mut pts = Vec::new();
-            for v in (step / 2..d.height).step_by(step as usize) {
-                for u in (step / 2..d.width).step_by(step as usize) {
-                    if let Some(z) = d.at(u, v) {
-                        pts.push(f.k.back_project(f64::from(u), f64::from(v), z));
-                    }
-                }
-            }
-            pts
-        })
-        .collect();
+    let grid: Vec<Vec<[f64; 3]>> = frames.iter().map(depth_grid).collect();
     let poses: Vec<Option<(Pose, Pose)>> = frames
         .iter()
         .enumerate()

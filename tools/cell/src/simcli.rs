@@ -158,3 +158,32 @@ pub fn hand_eye_error(s: &str) -> anyhow::Result<donkit_schemas::geom::Pose> {
     );
     Ok(donkit_sim::cell::hand_eye_error(mm, deg))
 }
+
+/// The injected faults of the simulated cell, the same flags on `simcell`
+/// and `donkit-demo`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct FaultArgs {
+    /// Depth noise: Gaussian σ = K·Z² metres (0.004 is a D435-class sensor; 0 = exact depth).
+    #[arg(long, value_name = "K", default_value_t = 0.0)]
+    pub depth_noise: f64,
+    /// A camera clock off the robot's: images stamped this much after the instant they show (ms).
+    #[arg(long, value_name = "MS", default_value_t = 0.0, allow_hyphen_values = true)]
+    pub clock_offset_ms: f64,
+    /// A wrong hand-eye calibration on /tf_static: MM,DEG (fixed directions: donkit_sim::cell::hand_eye_error).
+    #[arg(long, value_name = "MM,DEG")]
+    pub hand_eye_error: Option<String>,
+    /// Motion blur: the wrist camera's exposure, ms (its images are the mean over it; 0 = none).
+    #[arg(long, value_name = "MS", default_value_t = 0.0)]
+    pub exposure_ms: f64,
+}
+
+impl FaultArgs {
+    /// Set the faults on `settings`, each checked.
+    pub fn apply(&self, settings: &mut CellSettings) -> anyhow::Result<()> {
+        settings.depth_noise_per_m = self.depth_noise;
+        settings.clock_offset_ns = clock_offset_ns(self.clock_offset_ms)?;
+        settings.hand_eye_error = self.hand_eye_error.as_deref().map(hand_eye_error).transpose()?;
+        settings.exposure_ms = exposure_ms(self.exposure_ms)?;
+        Ok(())
+    }
+}

@@ -34,18 +34,8 @@ struct Cli {
     /// Bin configurations of the stills scene.
     #[arg(long, default_value_t = 12)]
     stills: u32,
-    /// Depth noise of the cameras: Gaussian σ = K·Z² metres (0.004 is a D435-class sensor; 0 = exact depth).
-    #[arg(long, value_name = "K", default_value_t = 0.0)]
-    depth_noise: f64,
-    /// A camera clock off the robot's: images stamped this much after the instant they show (ms).
-    #[arg(long, value_name = "MS", default_value_t = 0.0, allow_hyphen_values = true)]
-    clock_offset_ms: f64,
-    /// A wrong hand-eye calibration on /tf_static: MM,DEG (fixed directions: donkit_sim::cell::hand_eye_error).
-    #[arg(long, value_name = "MM,DEG")]
-    hand_eye_error: Option<String>,
-    /// Motion blur: the wrist camera's exposure, ms (its images are the mean over it; 0 = none).
-    #[arg(long, value_name = "MS", default_value_t = 0.0)]
-    exposure_ms: f64,
+    #[command(flatten)]
+    faults: simcli::FaultArgs,
     /// Playback speed of the cell (0 = as fast as possible).
     #[arg(long, default_value_t = 0.0)]
     speed: f64,
@@ -75,10 +65,7 @@ fn run() -> anyhow::Result<ExitCode> {
     let t0 = Instant::now();
     let mut settings = CellSettings::default();
     settings.wrist.rate_hz = cli.wrist_rate;
-    settings.depth_noise_per_m = cli.depth_noise;
-    settings.clock_offset_ns = simcli::clock_offset_ns(cli.clock_offset_ms)?;
-    settings.hand_eye_error = cli.hand_eye_error.as_deref().map(simcli::hand_eye_error).transpose()?;
-    settings.exposure_ms = simcli::exposure_ms(cli.exposure_ms)?;
+    cli.faults.apply(&mut settings)?;
     let scenes = simcli::scenes_from_counts(cli.sequences, cli.frames, cli.stills);
     let rec_dir = cli.out.join("recordings");
     std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;

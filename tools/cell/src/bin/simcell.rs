@@ -35,18 +35,8 @@ struct SceneArgs {
     /// Publish stills as PNG CompressedImage.
     #[arg(long)]
     compress_stills: bool,
-    /// Depth noise: Gaussian σ = K·Z² metres (0.004 is a D435-class sensor; 0 = exact depth).
-    #[arg(long, value_name = "K", default_value_t = 0.0)]
-    depth_noise: f64,
-    /// A camera clock off the robot's: images stamped this much after the instant they show (ms).
-    #[arg(long, value_name = "MS", default_value_t = 0.0, allow_hyphen_values = true)]
-    clock_offset_ms: f64,
-    /// A wrong hand-eye calibration on /tf_static: MM,DEG (fixed directions: donkit_sim::cell::hand_eye_error).
-    #[arg(long, value_name = "MM,DEG")]
-    hand_eye_error: Option<String>,
-    /// Motion blur: the wrist camera's exposure, ms (its images are the mean over it; 0 = none).
-    #[arg(long, value_name = "MS", default_value_t = 0.0)]
-    exposure_ms: f64,
+    #[command(flatten)]
+    faults: simcli::FaultArgs,
 }
 
 #[derive(Subcommand)]
@@ -108,16 +98,14 @@ enum Cmd {
 }
 
 fn settings(a: &SceneArgs) -> anyhow::Result<CellSettings> {
-    Ok(CellSettings {
+    let mut s = CellSettings {
         seed: a.seed,
         bin: donkit_sim::cell::CameraSpec::bin_default(a.downscale),
         compress_stills: a.compress_stills,
-        depth_noise_per_m: a.depth_noise,
-        clock_offset_ns: simcli::clock_offset_ns(a.clock_offset_ms)?,
-        hand_eye_error: a.hand_eye_error.as_deref().map(simcli::hand_eye_error).transpose()?,
-        exposure_ms: simcli::exposure_ms(a.exposure_ms)?,
         ..CellSettings::default()
-    })
+    };
+    a.faults.apply(&mut s)?;
+    Ok(s)
 }
 
 fn run() -> anyhow::Result<ExitCode> {
