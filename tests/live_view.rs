@@ -351,3 +351,106 @@ fn clients_over_the_limit_silent_flooding_or_stalled_are_refused_or_cut_off() {
     assert_eq!(status.total(|t| t.dropped), 0, "{status:?}");
     assert_eq!(status.errors, 0);
 }
+
+#[test]
+fn a_live_view_with_tls_and_a_token_lets_only_the_token_in() {
+    use donkit_cell_tools::live_client::Target;
+    let _serial = SERIAL.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = tempfile::tempdir().unwrap();
+    let ca = donkit_cell_tools::pki::CellCa::new(&dir.path().join("certs"), "test cell CA").unwrap();
+    let server_id = ca.issue("recorder").unwrap();
+    let token = "3b1c5e0f9a7d42e6b8c1d0f2a4e6c8b0";
+    let token_file = dir.path().join("live-token");
+    std::fs::write(&token_file, format!("{token}\n")).unwrap();
+    let live = LiveSettings {
+        image_max_width: 80,
+        tls_cert: Some(server_id.cert.clone()),
+        tls_key: Some(server_id.key.clone()),
+        token_file: Some(token_file),
+        ..LiveSettings::default()
+    };
+    let out = dir.path().join("rec");
+    let (rec, port, addr) = recorder(&out, live);
+    let live = |rec: &Recorder| rec.status().live.unwrap();
+    let tls = Some((donkit_recorder::live::tls::client_config(&server_id.ca).unwrap(), "localhost".to_owned()));
+    let wss = |path: &str| Target { path: path.into(), tls: tls.clone() };
+    let t = Duration::from_secs(5);
+
+    // No token, a wrong one, the right one in plain ws:// to the TLS server.
+    let e = LiveClient::connect_to(addr, t, &wss("/")).err().expect("no token");
+    assert!(e.to_string().contains("401 Unauthorized"), "{e}");
+    let e = LiveClient::connect_to(addr, t, &wss("/?token=0000000000000000000000000000000")).err().expect("wrong");
+    assert!(e.to_string().contains("403 Forbidden"), "{e}");
+    let plain = Target { path: format!("/?token={token}"), tls: None };
+    let e = LiveClient::connect_to(addr, t, &plain).err().expect("plain ws:// to a wss:// server");
+    assert!(!e.to_string().contains("101"), "{e}");
+    wait_until("the refusals counted", t, || {
+        let l = live(&rec);
+        (l.unauthorized, l.tls_failed) == (2, 1)
+    });
+    // Another CA's server name check: a client that trusts another CA refuses the server.
+    let other = donkit_cell_tools::pki::CellCa::new(&dir.path().join("other"), "other CA").unwrap();
+    let other_tls = donkit_recorder::live::tls::client_config(&other.dir().join("ca.pem")).unwrap();
+    let mistrust = Target { path: format!("/?token={token}"), tls: Some((other_tls, "localhost".into())) };
+    assert!(LiveClient::connect_to(addr, t, &mistrust).is_err(), "a client of another CA trusted the server");
+    assert_eq!(live(&rec).connections, 0, "nobody reached the Foxglove server yet");
+
+    // The right token over wss://: images, with our client and with Python's `websockets`.
+    let sim = SimScene::new(&cell_settings(160, 120), &SceneSpec::sequence("tls-seq", PathKind::Orbit, 60, 5));
+    rec.start_scene(&SceneRequest::new("tls-seq", SceneKind::Sequence)).unwrap();
+    let publisher = std::thread::spawn(move || {
+        let mut cell =
+            CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap(), "cell").unwrap();
+        let opts = PublishOptions {
+            speed: 1.0,
+            live_clock: true,
+            latch_period: Duration::from_hours(1),
+            ..PublishOptions::default()
+        };
+        let p = cell.publish_scene(&sim, opts).unwrap();
+        cell.close();
+        p
+    });
+    let mut client = LiveClient::connect_to(addr, t, &wss(&format!("/?token={token}"))).unwrap();
+    client.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let mut python_client = Command::new(python())
+        .arg(workspace_root().join("tests/python/live_client.py"))
+        .args([format!("wss://localhost:{}/?token={token}", addr.port()), "1.5".into()])
+        .arg(&server_id.ca)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut images = 0;
+    let t0 = Instant::now();
+    while images < 3 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no images over wss://");
+        if let Event::Message { channel, .. } = client.next_event().unwrap() {
+            if client.topic(channel) == Some("/wrist_camera/color/image") {
+                images += 1;
+            }
+        }
+    }
+    let mut out_py = BufReader::new(python_client.stdout.take().unwrap());
+    let mut line = String::new();
+    out_py.read_line(&mut line).unwrap();
+    assert_eq!(line.trim(), "ready");
+    line.clear();
+    out_py.read_line(&mut line).unwrap();
+    assert!(python_client.wait().unwrap().success());
+    let report: serde_json::Value = serde_json::from_str(&line).unwrap();
+    assert_eq!(report["errors"], serde_json::json!([]), "{report}");
+    let colour = &report["topics"]["/wrist_camera/color/image"];
+    assert!(colour["decoded"].as_u64().unwrap_or(0) > 0, "Python got no images over wss://: {report}");
+    assert_eq!(colour["sizes"], serde_json::json!([[80, 60, "rgb8", 240, 14400]]));
+    let published = publisher.join().unwrap();
+    drop(client);
+    wait_until("the recording", Duration::from_secs(30), || {
+        rec.status().total(|t| t.received) >= published.messages.len() as u64
+    });
+    rec.stop_scene().unwrap();
+    rec.flush().unwrap();
+    let status = rec.shutdown();
+    let l = status.live.clone().unwrap();
+    assert!(l.tls && l.token && l.connections == 2, "{l:?}");
+    assert_eq!(check_exactly_once(&published, &out.join("tls-seq_000.mcap")), 0);
+}

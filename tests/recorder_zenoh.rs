@@ -176,6 +176,15 @@ fn control_and_status_over_zenoh() {
     assert!(r["error"].as_str().unwrap().contains("bogus"));
     let r = ask(serde_json::json!({"cmd": "dance"}));
     assert_eq!(r["ok"], false);
+    // Ids, kinds and roles become file names and metadata: each checked, with a clear error.
+    let r = ask(serde_json::json!({"cmd": "start", "id": "", "kind": "stills"}));
+    assert_eq!(r["ok"], false, "{r}");
+    assert!(r["error"].as_str().unwrap().contains("id"), "{r}");
+    let r = ask(serde_json::json!({"cmd": "start", "id": "x", "kind": "movie"}));
+    assert_eq!(r["ok"], false, "{r}");
+    assert!(r["error"].as_str().unwrap().contains("movie"), "{r}");
+    let r = ask(serde_json::json!({"cmd": "start", "id": "x", "kind": "stills", "role": "invariance:spin"}));
+    assert!(r["error"].as_str().unwrap().contains("invariance:spin"), "{r}");
     let r = ask(serde_json::json!({"cmd": "stop"}));
     assert_eq!(r["ok"], true);
     rec.flush().unwrap();

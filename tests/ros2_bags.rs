@@ -353,3 +353,34 @@ fn bad_bags_are_clear_errors_naming_file_and_topic() {
     let e = expect_error(&odd, &out, &sm);
     assert!(e.contains("`no-such-bag` match no input"), "{e}");
 }
+
+#[test]
+fn a_bags_file_list_never_leads_outside_its_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let s = ShardSettings { pairs: Pairs::Fixed(1), correspondences: 8, ..ShardSettings::default() };
+    let rgb = vec![128u8; 4 * 3 * 3];
+    // A real recording outside the bag that a listed path could reach.
+    let mut b = Bag::new(dir.path(), "outside");
+    b.write("/color/image_color", ros2::Ros2Type::Image, 1, &image_cdr(1, "z", "rgb8", 4, 3, 3, &rgb));
+    let outside = b.finish();
+    let bag = dir.path().join("evil");
+    std::fs::create_dir_all(&bag).unwrap();
+    let listed = |name: &str| {
+        std::fs::write(
+            bag.join("metadata.yaml"),
+            format!("rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths:\n  - {name}\n"),
+        )
+        .unwrap();
+        expect_error(&bag, &out, &s)
+    };
+    for name in ["../../etc/passwd", "../outside/outside_0.mcap", "/etc/passwd", "sub/../../outside/outside_0.mcap"] {
+        let e = listed(name);
+        assert!(e.contains("evil/metadata.yaml") && e.contains(name) && e.contains("inside the bag"), "{name}: {e}");
+    }
+    // A symbolic link inside that resolves outside.
+    std::os::unix::fs::symlink(outside.join("outside_0.mcap"), bag.join("evil_0.mcap")).unwrap();
+    let e = listed("evil_0.mcap");
+    assert!(e.contains("resolves to") && e.contains("outside the bag"), "{e}");
+    assert!(!out.exists() || std::fs::read_dir(&out).unwrap().next().is_none(), "nothing written");
+}

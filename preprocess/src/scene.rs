@@ -128,7 +128,10 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
             compression.0, compression.1
         )));
     }
-    let mut paths: Vec<PathBuf> = files.iter().map(|f| dir.join(f)).collect();
+    let mut paths = Vec::with_capacity(files.len());
+    for f in &files {
+        paths.push(inside(dir, f).map_err(bag_err)?);
+    }
     if paths.is_empty() {
         let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(|source| InputError::Io { path: dir.to_owned(), source })?
@@ -156,6 +159,32 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
         return Err(bag_err("the bag has no .mcap file".into()));
     }
     Ok(paths)
+}
+
+/// `dir/name` for a file name a bag's metadata lists, refused when it could
+/// leave the bag's directory: an absolute path, a `..` component, or a
+/// symbolic link that resolves outside (a bag is untrusted input).
+fn inside(dir: &Path, name: &str) -> Result<PathBuf, String> {
+    use std::path::Component;
+    let rel = Path::new(name);
+    let plain = rel.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    if name.is_empty() || !plain {
+        return Err(format!(
+            "relative_file_paths entry `{}` is not a path inside the bag's directory",
+            name.escape_default()
+        ));
+    }
+    let path = dir.join(rel);
+    // Where the file exists, its real location must be inside the real directory too.
+    if let (Ok(real), Ok(real_dir)) = (path.canonicalize(), dir.canonicalize()) {
+        if !real.starts_with(&real_dir) {
+            return Err(format!(
+                "relative_file_paths entry `{name}` resolves to {}, outside the bag's directory",
+                real.display()
+            ));
+        }
+    }
+    Ok(path)
 }
 
 fn rel_of(root: &Path, p: &Path) -> String {

@@ -5,7 +5,7 @@ use clap::{Args, Parser, Subcommand};
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::{Recorder, SceneRequest};
 use donkit_recorder::recover;
-use donkit_recorder::zconf::SessionSpec;
+use donkit_recorder::zconf::{SessionSpec, TlsFiles};
 use donkit_schemas::meta::SceneKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -38,6 +38,15 @@ struct ZenohArgs {
     /// Turn multicast scouting off.
     #[arg(long)]
     no_multicast: bool,
+    /// Mutual TLS: the cell's CA certificate (PEM); with --tls-cert and --tls-key.
+    #[arg(long, requires_all = ["tls_cert", "tls_key"])]
+    tls_ca: Option<PathBuf>,
+    /// Mutual TLS: this node's certificate (PEM); its common name is its identity in the access-control policy.
+    #[arg(long, requires = "tls_ca")]
+    tls_cert: Option<PathBuf>,
+    /// Mutual TLS: this node's private key (PEM).
+    #[arg(long, requires = "tls_ca")]
+    tls_key: Option<PathBuf>,
 }
 
 impl ZenohArgs {
@@ -47,6 +56,12 @@ impl ZenohArgs {
             listen: self.listen.clone(),
             connect: self.connect.clone(),
             no_multicast: self.no_multicast,
+            tls: match (&self.tls_ca, &self.tls_cert, &self.tls_key) {
+                (Some(ca), Some(cert), Some(key)) => {
+                    Some(TlsFiles { ca: ca.clone(), cert: cert.clone(), key: key.clone() })
+                }
+                _ => None,
+            },
         };
         Ok(spec.build(self.zenoh_config.as_deref().or(file))?)
     }
@@ -70,6 +85,18 @@ struct CommonArgs {
     /// (needs a recorder built with `--features live`).
     #[arg(long, value_name = "ADDR")]
     live: Option<String>,
+    /// Serve the live view as wss:// with this certificate chain (PEM); with --live-tls-key.
+    #[arg(long, value_name = "PEM", requires = "live_tls_key")]
+    live_tls_cert: Option<PathBuf>,
+    /// The private key of --live-tls-cert (PEM).
+    #[arg(long, value_name = "PEM", requires = "live_tls_cert")]
+    live_tls_key: Option<PathBuf>,
+    /// A file with the token live-view clients must present (`?token=…` in the URL).
+    #[arg(long, value_name = "FILE")]
+    live_token_file: Option<PathBuf>,
+    /// Serve a live view beyond loopback without TLS and a token.
+    #[arg(long)]
+    insecure_live: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -93,6 +120,14 @@ impl CommonArgs {
             cfg.live.enabled = true;
             cfg.live.addr.clone_from(a);
         }
+        if self.live_tls_cert.is_some() {
+            cfg.live.tls_cert.clone_from(&self.live_tls_cert);
+            cfg.live.tls_key.clone_from(&self.live_tls_key);
+        }
+        if self.live_token_file.is_some() {
+            cfg.live.token_file.clone_from(&self.live_token_file);
+        }
+        cfg.live.insecure |= self.insecure_live;
         cfg.validate()?;
         Ok(cfg)
     }

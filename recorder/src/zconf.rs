@@ -1,6 +1,6 @@
 //! Zenoh session configurations: a standard zenoh json5 file, or a
 //! loopback default built from a few flags (peer or client mode, listen and
-//! connect endpoints, multicast scouting off).
+//! connect endpoints, multicast scouting off, mutual TLS).
 
 use thiserror::Error;
 
@@ -25,6 +25,29 @@ pub struct SessionSpec {
     pub connect: Vec<String>,
     /// Turn multicast scouting off (tests and loopback demos).
     pub no_multicast: bool,
+    /// Mutual TLS: this node's certificate and key, and the cell's CA
+    /// (endpoints are then `tls/…`).
+    pub tls: Option<TlsFiles>,
+}
+
+/// The PEM files of one node's identity on a mutual-TLS cell network.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// The cell's certificate authority: peers whose certificates it did not sign are refused.
+    pub ca: std::path::PathBuf,
+    /// This node's certificate (its common name is its identity in the access-control policy).
+    pub cert: std::path::PathBuf,
+    /// This node's private key.
+    pub key: std::path::PathBuf,
+}
+
+impl TlsFiles {
+    /// The files `<dir>/ca.pem`, `<dir>/<name>.pem` and `<dir>/<name>.key`
+    /// (the layout `recorder/dist/security/make-certs.sh` writes).
+    #[must_use]
+    pub fn in_dir(dir: &std::path::Path, name: &str) -> Self {
+        Self { ca: dir.join("ca.pem"), cert: dir.join(format!("{name}.pem")), key: dir.join(format!("{name}.key")) }
+    }
 }
 
 impl SessionSpec {
@@ -37,8 +60,24 @@ impl SessionSpec {
             listen: listen_port.map(|p| format!("tcp/127.0.0.1:{p}")).into_iter().collect(),
             connect: connect_ports.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
             no_multicast: true,
+            tls: None,
         }
     }
+
+    /// The same spec over mutual TLS: every `tcp/` endpoint becomes `tls/`.
+    #[must_use]
+    pub fn with_tls(mut self, tls: TlsFiles) -> Self {
+        let to_tls = |e: &mut String| {
+            if let Some(rest) = e.strip_prefix("tcp/") {
+                *e = format!("tls/{rest}");
+            }
+        };
+        self.listen.iter_mut().for_each(to_tls);
+        self.connect.iter_mut().for_each(to_tls);
+        self.tls = Some(tls);
+        self
+    }
+
     /// A client of the router at `port` on loopback.
     #[must_use]
     pub fn loopback_client(router_port: u16) -> Self {
@@ -47,6 +86,7 @@ impl SessionSpec {
             listen: Vec::new(),
             connect: vec![format!("tcp/127.0.0.1:{router_port}")],
             no_multicast: true,
+            tls: None,
         }
     }
     /// A router listening on loopback `port`.
@@ -57,6 +97,7 @@ impl SessionSpec {
             listen: vec![format!("tcp/127.0.0.1:{port}")],
             connect: Vec::new(),
             no_multicast: true,
+            tls: None,
         }
     }
 
@@ -79,6 +120,20 @@ impl SessionSpec {
         }
         if self.no_multicast {
             c.insert_json5("scouting/multicast/enabled", "false").map_err(|e| err("scouting/multicast/enabled", e))?;
+        }
+        if let Some(t) = &self.tls {
+            let path = |p: &std::path::Path| serde_json::to_string(&p.to_string_lossy()).expect("strings serialise");
+            for (key, value) in [
+                ("root_ca_certificate", path(&t.ca)),
+                ("listen_certificate", path(&t.cert)),
+                ("listen_private_key", path(&t.key)),
+                ("connect_certificate", path(&t.cert)),
+                ("connect_private_key", path(&t.key)),
+                ("enable_mtls", "true".to_owned()),
+            ] {
+                let what = format!("transport/link/tls/{key}");
+                c.insert_json5(&what, &value).map_err(|e| err(&what, e))?;
+            }
         }
         Ok(c)
     }

@@ -5,6 +5,7 @@ the server advertised (protobuf FileDescriptorSet, ros2msg via
 mcap-ros2-support, JSON), and report per topic what arrived and how late.
 
     python live_client.py HOST:PORT SECONDS
+    python live_client.py wss://HOST:PORT/?token=TOKEN SECONDS CA.pem
 
 Prints `ready` once subscribed to the first advertisement, then, after
 SECONDS, one JSON line: {"topics": {...}, "schemas": {...}, "errors": [...]}.
@@ -66,8 +67,13 @@ def note_message(t, m, kind, recv_ns):
 
 def main():
     addr, seconds = sys.argv[1], float(sys.argv[2])
+    url = addr if "://" in addr else f"ws://{addr}"
+    ssl_context = None
+    if len(sys.argv) > 3:
+        import ssl
+        ssl_context = ssl.create_default_context(cafile=sys.argv[3])
     channels, decoders, topics, schemas, errors = {}, {}, {}, {}, []
-    with connect(f"ws://{addr}", subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=5) as ws:
+    with connect(url, subprotocols=["foxglove.sdk.v1"], max_size=None, open_timeout=5, ssl=ssl_context) as ws:
         if ws.subprotocol != "foxglove.sdk.v1":
             errors.append(f"negotiated subprotocol {ws.subprotocol!r}")
         ready = False

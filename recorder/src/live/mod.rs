@@ -24,6 +24,8 @@ pub mod thin;
 mod gate;
 #[cfg(feature = "live")]
 pub mod server;
+#[cfg(feature = "live")]
+pub mod tls;
 
 use crate::config::OverflowPolicy;
 use crate::ingest::Incoming;
@@ -57,6 +59,10 @@ pub struct LiveCounters {
     pub refused: AtomicU64,
     /// Clients cut off (stalled, flooding, slow handshake).
     pub cut_off: AtomicU64,
+    /// Clients refused for no token or a wrong one (HTTP 401 or 403).
+    pub unauthorized: AtomicU64,
+    /// Clients that did not complete a TLS handshake.
+    pub tls_failed: AtomicU64,
 }
 
 /// The live view's part of the recorder's status.
@@ -72,6 +78,14 @@ pub struct LiveStatus {
     pub refused: u64,
     /// Clients cut off.
     pub cut_off: u64,
+    /// Clients refused for no token or a wrong one.
+    pub unauthorized: u64,
+    /// Clients that did not complete a TLS handshake.
+    pub tls_failed: u64,
+    /// Serves `wss://`.
+    pub tls: bool,
+    /// Clients must present a token.
+    pub token: bool,
     /// Messages queued for the live view.
     pub queued: u64,
     /// Images left out by the rate limit.
@@ -163,6 +177,10 @@ impl Tap {
             connections: get(&c.connections),
             refused: get(&c.refused),
             cut_off: get(&c.cut_off),
+            unauthorized: get(&c.unauthorized),
+            tls_failed: get(&c.tls_failed),
+            tls: self.settings.tls(),
+            token: self.settings.token_file.is_some(),
             queued: get(&c.queued),
             skipped_rate: get(&c.skipped_rate),
             dropped: get(&c.dropped),

@@ -28,6 +28,9 @@ pub enum LiveError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// The TLS files or the token file cannot be used.
+    #[error(transparent)]
+    Tls(#[from] super::tls::TlsError),
     /// Another part would not start.
     #[error("live view: {what}: {reason}")]
     Start {
@@ -81,8 +84,20 @@ impl LiveServer {
     pub fn start(tap: Arc<Tap>, recorder_name: &str, status: StatusFn) -> Result<Self, LiveError> {
         let settings = tap.settings().clone();
         let addr = settings.socket_addr().map_err(|reason| LiveError::Start { what: "address", reason })?;
-        if !addr.ip().is_loopback() {
-            tracing::warn!(%addr, "live view listens beyond loopback: the Foxglove WebSocket protocol has no authentication");
+        let tls = match (&settings.tls_cert, &settings.tls_key) {
+            (Some(cert), Some(key)) => Some(super::tls::server_config(cert, key)?),
+            _ => None,
+        };
+        let token = settings.token_file.as_deref().map(super::tls::read_token).transpose()?;
+        if !addr.ip().is_loopback() && (tls.is_none() || token.is_none()) {
+            // Only with `insecure`: `LiveSettings::validate` refuses it otherwise.
+            tracing::warn!(
+                %addr,
+                tls = tls.is_some(),
+                token = token.is_some(),
+                "live view serves beyond loopback without TLS and a token (--insecure-live): anyone who reaches \
+                 the address can watch the cell"
+            );
         }
         let start = |what, e: &dyn std::fmt::Display| LiveError::Start { what, reason: e.to_string() };
         let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -111,7 +126,11 @@ impl LiveServer {
         let local = public.local_addr().map_err(|source| LiveError::Bind { addr: settings.addr.clone(), source })?;
         tap.set_addr(local.to_string());
         let counters = Arc::clone(tap.counters());
-        runtime.spawn(async move { gate::serve(public, upstream, &settings, counters).await });
+        let scheme = if tls.is_some() { "wss" } else { "ws" };
+        let query = if token.is_some() { "/?token=…" } else { "" };
+        let guard = gate::Guard::new(&settings, tls, token);
+        let max_clients = settings.max_clients;
+        runtime.spawn(async move { gate::serve(public, upstream, max_clients, guard, counters).await });
         let thread = {
             let tap = Arc::clone(&tap);
             let name = recorder_name.to_owned();
@@ -120,7 +139,7 @@ impl LiveServer {
                 .spawn(move || live_loop(&tap, &ctx, &name, &status, &resend_rx))
                 .map_err(|e| start("live thread", &e))?
         };
-        tracing::info!(addr = %local, "live view: open ws://{local} in Foxglove (Open connection → Foxglove WebSocket)");
+        tracing::info!(addr = %local, "live view: open {scheme}://{local}{query} in Foxglove (Open connection → Foxglove WebSocket)");
         Ok(Self { tap, addr: local, runtime: Some(runtime), server: Some(server), thread: Some(thread) })
     }
 

@@ -6,6 +6,7 @@
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 
 /// Overrides for one topic (keyed by MCAP topic, e.g. `/wrist_camera/color/image`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,9 +33,22 @@ pub struct LiveSettings {
     /// Serve the live view (off by default).
     pub enabled: bool,
     /// Address the Foxglove WebSocket clients connect to. Loopback by
-    /// default: the protocol has no authentication, so a cell network
-    /// address is an explicit choice.
+    /// default. The Foxglove WebSocket protocol has no authentication of
+    /// its own: an address beyond loopback needs `tls_cert`, `tls_key` and
+    /// `token_file`, or `insecure`.
     pub addr: String,
+    /// Serve `wss://` with this certificate chain (PEM), with `tls_key`.
+    pub tls_cert: Option<PathBuf>,
+    /// The private key of `tls_cert` (PEM).
+    pub tls_key: Option<PathBuf>,
+    /// A file holding the token every client must present, as `?token=…`
+    /// in its URL or as `Authorization: Bearer …` (at least 16 characters
+    /// of `[A-Za-z0-9._~-]`; surrounding whitespace is ignored). Without
+    /// the token a client gets HTTP 401, with a wrong one 403.
+    pub token_file: Option<PathBuf>,
+    /// Serve an address beyond loopback without TLS or a token
+    /// (`--insecure-live`); a warning says so once, at start.
+    pub insecure: bool,
     /// Images per second per topic sent to the live view (0 = every image).
     pub image_rate_hz: f64,
     /// Images wider than this are subsampled by a whole factor to at most
@@ -68,6 +82,10 @@ impl Default for LiveSettings {
         Self {
             enabled: false,
             addr: "127.0.0.1:8765".into(),
+            tls_cert: None,
+            tls_key: None,
+            token_file: None,
+            insecure: false,
             image_rate_hz: 5.0,
             image_max_width: 640,
             topics: BTreeMap::new(),
@@ -100,9 +118,29 @@ impl LiveSettings {
         self.addr.parse().map_err(|e| format!("`{}` is not an address like 127.0.0.1:8765: {e}", self.addr))
     }
 
+    /// Serves `wss://`.
+    #[must_use]
+    pub fn tls(&self) -> bool {
+        self.tls_cert.is_some()
+    }
+
     /// Check ranges; the error names the setting.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        self.socket_addr().map_err(|r| ("live.addr", r))?;
+        let addr = self.socket_addr().map_err(|r| ("live.addr", r))?;
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err(("live.tls_cert", "give both live.tls_cert and live.tls_key, or neither".into()));
+        }
+        let guarded = self.tls() && self.token_file.is_some();
+        if self.enabled && !addr.ip().is_loopback() && !self.insecure && !guarded {
+            return Err((
+                "live.addr",
+                format!(
+                    "{addr} is beyond loopback, and the Foxglove WebSocket protocol has no authentication: give \
+                     live.tls_cert, live.tls_key and live.token_file (--live-tls-cert, --live-tls-key, \
+                     --live-token-file), or --insecure-live to serve anyone who reaches it"
+                ),
+            ));
+        }
         let rate_ok = |r: f64| r.is_finite() && r >= 0.0;
         if !rate_ok(self.image_rate_hz) {
             return Err(("live.image_rate_hz", format!("{} must be a finite rate ≥ 0", self.image_rate_hz)));
@@ -200,5 +238,17 @@ mod tests {
         assert_eq!(bad("max_clients = 0"), "live.max_clients");
         assert_eq!(bad("[topics.cam]\nrate_hz = 1.0"), "live.topics");
         assert!(toml::from_str::<LiveSettings>("clients = 3").is_err(), "unknown keys are errors");
+        // Beyond loopback: TLS and a token, or an explicit `insecure`.
+        assert_eq!(bad("enabled = true\naddr = \"0.0.0.0:8765\""), "live.addr");
+        assert_eq!(
+            bad("enabled = true\naddr = \"0.0.0.0:8765\"\ntls_cert = \"c.pem\"\ntls_key = \"k.pem\""),
+            "live.addr"
+        );
+        assert_eq!(bad("enabled = true\naddr = \"0.0.0.0:8765\"\ntoken_file = \"t\""), "live.addr");
+        assert_eq!(bad("tls_cert = \"c.pem\""), "live.tls_cert");
+        let ok = |t: &str| toml::from_str::<LiveSettings>(t).unwrap().validate().unwrap();
+        ok("enabled = true\naddr = \"0.0.0.0:8765\"\ntls_cert = \"c.pem\"\ntls_key = \"k.pem\"\ntoken_file = \"t\"");
+        ok("enabled = true\naddr = \"0.0.0.0:8765\"\ninsecure = true");
+        ok("enabled = true\naddr = \"[::1]:8765\"");
     }
 }

@@ -18,5 +18,6 @@
 
 pub mod cell;
 pub mod live_client;
+pub mod pki;
 pub mod ros2cell;
 pub mod simcli;

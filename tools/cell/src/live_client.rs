@@ -1,6 +1,7 @@
 //! A small Foxglove WebSocket client (`foxglove.sdk.v1`) on a blocking TCP
-//! stream: enough to subscribe to every channel a live view advertises and
-//! count what arrives. The recorder benchmark and the live view's tests use
+//! stream, plain (`ws://`) or TLS (`wss://`, [`Target`]), with a request
+//! path that may carry the live view's token: enough to subscribe to every
+//! channel a live view advertises and count what arrives. The recorder benchmark and the live view's tests use
 //! it; the independent check is the Python `websockets` client of the tests.
 //!
 //! ```no_run
@@ -36,9 +37,58 @@ pub enum Event {
     Closed,
 }
 
+/// Where and how to connect beyond a plain `ws://HOST:PORT/`.
+#[derive(Clone, Default)]
+pub struct Target {
+    /// The request target, e.g. `/?token=…` (`/` when empty).
+    pub path: String,
+    /// `wss://`: the client configuration (the CA it trusts) and the name
+    /// the server's certificate must carry.
+    pub tls: Option<(std::sync::Arc<rustls::ClientConfig>, String)>,
+}
+
+/// The byte stream under the WebSocket.
+enum Conn {
+    Plain(TcpStream),
+    Tls(Box<rustls::StreamOwned<rustls::ClientConnection, TcpStream>>),
+}
+
+impl Conn {
+    fn tcp(&self) -> &TcpStream {
+        match self {
+            Self::Plain(s) => s,
+            Self::Tls(s) => &s.sock,
+        }
+    }
+}
+
+impl Read for Conn {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        match self {
+            Self::Plain(s) => s.read(buf),
+            Self::Tls(s) => s.read(buf),
+        }
+    }
+}
+
+impl Write for Conn {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        match self {
+            Self::Plain(s) => s.write(buf),
+            Self::Tls(s) => s.write(buf),
+        }
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        match self {
+            Self::Plain(s) => s.flush(),
+            Self::Tls(s) => s.flush(),
+        }
+    }
+}
+
 /// A connected client that subscribes to every channel it is told of.
 pub struct LiveClient {
-    stream: TcpStream,
+    stream: Conn,
     topics: HashMap<u64, String>,
     /// Subscribe to channels as they are advertised.
     pub auto_subscribe: bool,
@@ -49,17 +99,40 @@ fn bad(what: impl Into<String>) -> io::Error {
 }
 
 impl LiveClient {
-    /// Connect and complete the WebSocket handshake with the `foxglove.sdk.v1` subprotocol.
+    /// Connect to `ws://ADDR/` and complete the WebSocket handshake with the `foxglove.sdk.v1` subprotocol.
     pub fn connect(addr: SocketAddr, timeout: Duration) -> io::Result<Self> {
-        let mut stream = TcpStream::connect_timeout(&addr, timeout)?;
-        stream.set_read_timeout(Some(timeout))?;
-        stream.set_nodelay(true)?;
+        Self::connect_to(addr, timeout, &Target::default())
+    }
+
+    /// Connect to `target` at `addr`. An answer other than `101 Switching
+    /// Protocols` is an error with the server's status line (`401 Unauthorized`, …).
+    pub fn connect_to(addr: SocketAddr, timeout: Duration, target: &Target) -> io::Result<Self> {
+        let tcp = TcpStream::connect_timeout(&addr, timeout)?;
+        tcp.set_read_timeout(Some(timeout))?;
+        tcp.set_write_timeout(Some(timeout))?;
+        tcp.set_nodelay(true)?;
+        let mut stream = match &target.tls {
+            None => Conn::Plain(tcp),
+            Some((config, name)) => {
+                let server_name =
+                    rustls_pki_types::ServerName::try_from(name.clone()).map_err(|e| bad(e.to_string()))?;
+                let conn = rustls::ClientConnection::new(std::sync::Arc::clone(config), server_name)
+                    .map_err(|e| bad(e.to_string()))?;
+                let mut s = rustls::StreamOwned::new(conn, tcp);
+                while s.conn.is_handshaking() {
+                    s.conn.complete_io(&mut s.sock)?;
+                }
+                Conn::Tls(Box::new(s))
+            }
+        };
+        let path = if target.path.is_empty() { "/" } else { target.path.as_str() };
         write!(
             stream,
-            "GET / HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+            "GET {path} HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
              Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
              Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
         )?;
+        stream.flush()?;
         let mut head = Vec::new();
         let mut byte = [0u8; 1];
         while !head.ends_with(b"\r\n\r\n") {
@@ -92,7 +165,7 @@ impl LiveClient {
 
     /// Set the read timeout (`None` blocks).
     pub fn set_read_timeout(&self, t: Option<Duration>) -> io::Result<()> {
-        self.stream.set_read_timeout(t)
+        self.stream.tcp().set_read_timeout(t)
     }
 
     /// Send a text message (masked, as a client must).
@@ -116,7 +189,8 @@ impl LiveClient {
         let mask = [0x5a, 0x13, 0xc7, 0x2e];
         f.extend_from_slice(&mask);
         f.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
-        self.stream.write_all(&f)
+        self.stream.write_all(&f)?;
+        self.stream.flush()
     }
 
     /// Subscribe to channels (subscription id = channel id).

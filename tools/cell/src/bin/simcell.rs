@@ -125,7 +125,13 @@ fn run() -> anyhow::Result<ExitCode> {
             } else {
                 listen
             };
-            let spec = SessionSpec { mode: Some("peer".into()), listen, connect, no_multicast: zenoh_config.is_none() };
+            let spec = SessionSpec {
+                mode: Some("peer".into()),
+                listen,
+                connect,
+                no_multicast: zenoh_config.is_none(),
+                tls: None,
+            };
             let config = spec.build(zenoh_config.as_deref())?;
             let mut cell = match ros2 {
                 Some(style) => donkit_cell_tools::cell::CellPublisher::open_ros2(config, &prefix, style.into())?,
