@@ -150,6 +150,24 @@ fn run(ids: &Identities, out: &Path, attack: bool) -> (Published, PathBuf) {
     assert_eq!(r["ok"], true, "{r}");
     rec.flush().unwrap();
     let status = rec.shutdown();
+    assert!(status.access_control);
+    // What the policy refused, by identity and kind: the attacks, counted exactly.
+    let counts =
+        |v: &[(&str, &[(&str, u64)])]| -> std::collections::BTreeMap<String, std::collections::BTreeMap<String, u64>> {
+            v.iter()
+                .map(|(who, m)| ((*who).to_owned(), m.iter().map(|(k, n)| ((*k).to_owned(), *n)).collect()))
+                .collect()
+        };
+    let expected = if attack {
+        counts(&[
+            ("intruder", &[("put", 40), ("query", 3)]),
+            ("monitor", &[("query", 2)]),
+            ("wrist-camera", &[("query", 2)]),
+        ])
+    } else {
+        counts(&[])
+    };
+    assert_eq!(status.access_denied, expected);
     cell.close();
     controller.close().wait().unwrap();
     assert_eq!(status.errors, 0, "{status:?}");

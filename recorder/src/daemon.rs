@@ -8,6 +8,7 @@
 //! `error`, the state the threads share in `state`; this root holds the
 //! [`Recorder`]: the session setup and the scene control it offers.
 
+mod access;
 mod control;
 mod discovery;
 mod error;
@@ -95,7 +96,13 @@ impl Recorder {
                 .map_err(|e| RecorderError::WriterGone { reason: e.to_string() })?
         };
         let zerr = |what: &str, e: zenoh::Error| RecorderError::Zenoh { what: what.into(), reason: e.to_string() };
+        let mut zenoh_config = zenoh_config;
+        let access_control = access::enable_counters(&mut zenoh_config).map_err(|reason| RecorderError::Zenoh {
+            what: "admin space for the access-control counts".into(),
+            reason,
+        })?;
         let session = zenoh::open(zenoh_config).wait().map_err(|e| zerr("open session", e))?;
+        shared.status().access_control = access_control;
         let mut subscribers = Vec::new();
         for ke in shared.cfg.subscriptions() {
             let sh = Arc::clone(&shared);
@@ -144,6 +151,7 @@ impl Recorder {
         let status_thread = if shared.cfg.status_interval_ms > 0 {
             let sh = Arc::clone(&shared);
             let stop = Arc::clone(&stop_status);
+            let own = session.clone();
             let publisher = session
                 .declare_publisher(status_key.clone())
                 .encoding("application/json")
@@ -152,7 +160,7 @@ impl Recorder {
             Some(
                 std::thread::Builder::new()
                     .name("recorder-status".into())
-                    .spawn(move || status_loop(&sh, &stop, &publisher))
+                    .spawn(move || status_loop(&sh, &stop, &publisher, &own))
                     .map_err(|e| RecorderError::WriterGone { reason: e.to_string() })?,
             )
         } else {
@@ -249,6 +257,7 @@ impl Recorder {
         if let Some(l) = self.live.take() {
             l.stop();
         }
+        self.shared.count_denied(&self.session);
         let _ = self.session.close().wait();
         self.shared.snapshot()
     }

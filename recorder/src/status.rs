@@ -91,6 +91,12 @@ pub struct Status {
     /// The live view, when it is on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub live: Option<crate::live::LiveStatus>,
+    /// The zenoh config's access control is on.
+    pub access_control: bool,
+    /// Messages the access-control policy dropped on their way in since
+    /// start: by the sender's certificate common name (`zid:<id>` without
+    /// one), then by kind (`put`, `query`, `declare`, …).
+    pub access_denied: BTreeMap<String, BTreeMap<String, u64>>,
 }
 
 impl Status {

@@ -39,7 +39,12 @@ pub(super) fn handle_control(sh: &Shared, body: &[u8]) -> serde_json::Value {
     r.unwrap_or_else(|e| serde_json::json!({"ok": false, "error": e}))
 }
 
-pub(super) fn status_loop(sh: &Shared, stop: &AtomicBool, publisher: &zenoh::pubsub::Publisher<'_>) {
+pub(super) fn status_loop(
+    sh: &Shared,
+    stop: &AtomicBool,
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    session: &zenoh::Session,
+) {
     let interval = Duration::from_millis(sh.cfg.status_interval_ms);
     let mut last = (Instant::now(), 0u64, 0u64);
     while !stop.load(Ordering::SeqCst) {
@@ -47,6 +52,7 @@ pub(super) fn status_loop(sh: &Shared, stop: &AtomicBool, publisher: &zenoh::pub
         if last.0.elapsed() < interval {
             continue;
         }
+        sh.count_denied(session);
         let mut s = sh.snapshot();
         let (n, b) = (s.total(|t| t.recorded), s.total(|t| t.bytes));
         let dt = last.0.elapsed().as_secs_f64();

@@ -80,6 +80,15 @@ impl Shared {
         self.status.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
+    /// Read the access-control policy's drop counts into the status (when the policy is on).
+    pub(super) fn count_denied(&self, session: &zenoh::Session) {
+        if self.status().access_control {
+            if let Some(denied) = super::access::denied(session) {
+                self.status().access_denied = denied;
+            }
+        }
+    }
+
     pub(super) fn snapshot(&self) -> Status {
         let mut s = self.status().clone();
         let (items, bytes, peak) = self.queue.depth();

@@ -50,7 +50,8 @@ const STATUS_SCHEMA: &str = r#"{"type":"object","title":"donkit.RecorderStatus",
 "scene":{"type":["object","null"]},"topics":{"type":"object"},"queue":{"type":"object"},
 "files":{"type":"array","items":{"type":"string"}},"recovered":{"type":"array","items":{"type":"string"}},
 "last_error":{"type":["string","null"]},"errors":{"type":"integer"},"messages_per_s":{"type":"number"},
-"mb_per_s":{"type":"number"},"live":{"type":"object"}}}"#;
+"mb_per_s":{"type":"number"},"live":{"type":"object"},"access_control":{"type":"boolean"},
+"access_denied":{"type":"object"}}}"#;
 
 /// A running live view.
 pub struct LiveServer {
