@@ -260,3 +260,40 @@ fn only_the_cells_identities_get_in_and_each_only_to_its_own_keys() {
     }
     assert_eq!(content(&clean.1), content(&attacked.1), "the attacks changed the recording");
 }
+
+#[test]
+fn the_shipped_certificate_script_makes_identities_the_policy_knows() {
+    let dir = tempfile::tempdir().unwrap();
+    let certs = dir.path().join("certs");
+    let script = security_file("make-certs.sh");
+    let make = |args: &[&str]| {
+        let out = std::process::Command::new("bash").arg(&script).arg(&certs).args(args).output().unwrap();
+        assert!(out.status.success(), "make-certs.sh {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    make(&["ca", "script CA"]);
+    make(&["recorder", "DNS:localhost", "IP:127.0.0.1"]);
+    make(&["cell-controller"]);
+    make(&["intruder"]);
+    // A second CA over the first is refused (it would orphan every identity).
+    let again = std::process::Command::new("bash").arg(&script).arg(&certs).arg("ca").output().unwrap();
+    assert!(!again.status.success());
+    let port = free_port();
+    let cfg = RecorderConfig {
+        name: NAME.into(),
+        output_dir: dir.path().join("rec"),
+        status_interval_ms: 0,
+        ..RecorderConfig::default()
+    };
+    let rec =
+        donkit_recorder::daemon::Recorder::start(cfg, recorder_config(port, &TlsFiles::in_dir(&certs, "recorder")))
+            .unwrap();
+    let controller = zenoh::open(node_config(port, &TlsFiles::in_dir(&certs, "cell-controller"))).wait().unwrap();
+    let r = control(&controller, &serde_json::json!({"cmd": "status"}));
+    assert_eq!(r["status"]["name"], NAME, "{r}");
+    let intruder = zenoh::open(node_config(port, &TlsFiles::in_dir(&certs, "intruder"))).wait().unwrap();
+    assert_eq!(ask(&intruder, &serde_json::json!({"cmd": "status"}), Duration::from_secs(1)), None);
+    controller.close().wait().unwrap();
+    intruder.close().wait().unwrap();
+    let status = rec.shutdown();
+    assert_eq!(status.access_denied["intruder"]["query"], 1, "{:?}", status.access_denied);
+}

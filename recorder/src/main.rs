@@ -294,7 +294,11 @@ fn run() -> anyhow::Result<ExitCode> {
                 }
             }
             let _ = session.close().wait();
-            anyhow::ensure!(got, "no recorder named `{name}` answered on {key}");
+            anyhow::ensure!(
+                got,
+                "no recorder named `{name}` answered on {key} within 5 s: it is not running, not reachable from \
+                 this node, or the cell's access-control policy does not let this node's identity use the control key"
+            );
             Ok(ExitCode::SUCCESS)
         }
     }

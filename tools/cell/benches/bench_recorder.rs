@@ -8,7 +8,10 @@
 //! offered message and dropped none. `--payload rmw-zenoh|bridge` offers the
 //! same images as ROS 2 CDR the way those middlewares publish them.
 //! `--live-clients 0,2` runs every level without and with two clients of
-//! the live view reading everything, in turn.
+//! the live view reading everything, in turn. `--transport tcp,mtls` runs
+//! every level over plain TCP and over mutual TLS with the shipped access-
+//! control policy (`recorder/dist/security/`, certificates made by the
+//! bench), in turn.
 
 #![allow(
     clippy::cast_precision_loss,
@@ -20,7 +23,7 @@
 use anyhow::Context;
 use clap::Parser;
 use donkit_cell_tools::live_client::{Event, LiveClient};
-use donkit_recorder::zconf::{free_port, SessionSpec};
+use donkit_recorder::zconf::{free_port, SessionSpec, TlsFiles};
 use donkit_schemas::msg::{self, MessageKind, RawImage};
 use donkit_sim::cell::{CellSettings, SceneSpec, SimScene};
 use donkit_sim::motion::PathKind;
@@ -68,6 +71,11 @@ struct Cli {
     /// subscribe to every channel and read all the time.
     #[arg(long, default_value = "0")]
     live_clients: String,
+    /// Zenoh transports, comma-separated, each level run once per value in
+    /// turn: `tcp`, or `mtls` (the recorder with `recorder/dist/security/recorder.json5`,
+    /// the cameras as `wrist-camera` with `node.json5`, the status read as `monitor`).
+    #[arg(long, default_value = "tcp")]
+    transport: String,
 }
 
 /// How the benchmark's cameras publish.
@@ -154,7 +162,9 @@ impl CamPub {
             };
             put.attachment(a.to_bytes())
         } else {
-            put
+            // Our convention's sequence numbers, as the simulated cell sends
+            // them: a message lost on the way shows as `upstream_missed`.
+            put.attachment(msg::seq_attachment(u64::try_from(self.seq).unwrap_or(0)).to_vec())
         };
         put.wait().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(n)
@@ -196,6 +206,17 @@ fn rss_peak_kb(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
+/// CPU seconds (user + system) the process has used, from `/proc/<pid>/stat`
+/// (clock ticks of 1/100 s, the Linux default).
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name, which is in parentheses and may hold spaces.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<u64> = rest.split_whitespace().filter_map(|v| v.parse().ok()).collect();
+    // utime and stime are fields 14 and 15 of the line, 12 and 13 after the state.
+    f.get(10).zip(f.get(11)).map_or(0.0, |(u, s)| (u + s) as f64 / 100.0)
+}
+
 /// Frames to cycle through per camera: (colour, depth) payload templates.
 fn frames(width: u32, height: u32, cam: u32) -> Vec<(RawImage, RawImage)> {
     let mut s = CellSettings::default();
@@ -233,6 +254,7 @@ fn frames(width: u32, height: u32, cam: u32) -> Vec<(RawImage, RawImage)> {
 }
 
 struct Outcome {
+    transport: &'static str,
     live_clients: usize,
     /// Messages and bytes the live clients received, in all.
     live_received: (u64, u64),
@@ -245,8 +267,19 @@ struct Outcome {
     offered: u64,
     recorded: u64,
     dropped: u64,
+    /// Gaps in the publishers' sequence numbers the recorder saw (lost before it).
+    missed: u64,
     peak_queue_mb: f64,
     rss_mb: f64,
+    /// The recorder's CPU seconds over the window (offering and draining).
+    cpu_s: f64,
+}
+
+/// Messages recorded or dropped, over every topic of a status.
+fn done_of(st: &serde_json::Value) -> u64 {
+    st["topics"].as_object().map_or(0, |m| {
+        m.values().map(|t| t["recorded"].as_u64().unwrap_or(0) + t["dropped"].as_u64().unwrap_or(0)).sum()
+    })
 }
 
 fn status_of(session: &zenoh::Session, name: &str) -> anyhow::Result<serde_json::Value> {
@@ -309,7 +342,59 @@ impl LiveReaders {
     }
 }
 
-fn run_level(cli: &Cli, level: &Level, recorder: &Path, live_clients: usize) -> anyhow::Result<Outcome> {
+/// How the cameras reach the recorder.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Transport {
+    /// Peers over plain TCP.
+    Tcp,
+    /// The cameras as clients of the recorder over plain TCP (the topology of `mtls`).
+    TcpClient,
+    /// Clients over mutual TLS with the shipped access-control policy.
+    Mtls,
+}
+
+/// The mutual-TLS identities of a run: the recorder's, the cameras', the monitor's.
+struct Mtls {
+    recorder: TlsFiles,
+    camera: TlsFiles,
+    monitor: TlsFiles,
+}
+
+impl Mtls {
+    fn new(dir: &Path) -> anyhow::Result<Self> {
+        let ca = donkit_cell_tools::pki::CellCa::new(&dir.join("certs"), "bench cell CA")?;
+        Ok(Self { recorder: ca.issue("recorder")?, camera: ca.issue("wrist-camera")?, monitor: ca.issue("monitor")? })
+    }
+}
+
+fn security_file(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recorder/dist/security").join(name)
+}
+
+fn node_session(port: u16, mtls: Option<&TlsFiles>, client: bool) -> anyhow::Result<zenoh::Session> {
+    let config = match mtls {
+        None if client => SessionSpec::loopback_client(port).build(None)?,
+        None => SessionSpec::loopback_peer(None, &[port]).build(None)?,
+        Some(id) => SessionSpec {
+            mode: Some("client".into()),
+            connect: vec![format!("tls/127.0.0.1:{port}")],
+            no_multicast: true,
+            ..SessionSpec::default()
+        }
+        .with_tls(id.clone())
+        .build(Some(&security_file("node.json5")))?,
+    };
+    zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+fn run_level(
+    cli: &Cli,
+    level: &Level,
+    recorder: &Path,
+    live_clients: usize,
+    mtls: Option<&Mtls>,
+    client: bool,
+) -> anyhow::Result<Outcome> {
     let port = free_port();
     let live_port = free_port();
     let out_dir = cli.dir.join(format!("{}x{}", level.cameras, level.width));
@@ -328,16 +413,48 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path, live_clients: usize) -> 
         .arg(&cfg_path)
         .arg("--output")
         .arg(&out_dir)
-        .args(["--mode", "peer", "--no-multicast", "--listen", &format!("tcp/127.0.0.1:{port}")])
+        .args(match mtls {
+            None => vec![
+                "--mode".into(),
+                "peer".into(),
+                "--no-multicast".into(),
+                "--listen".into(),
+                format!("tcp/127.0.0.1:{port}"),
+            ],
+            Some(m) => vec![
+                "--zenoh-config".into(),
+                security_file("recorder.json5").display().to_string(),
+                "--listen".into(),
+                format!("tls/127.0.0.1:{port}"),
+                "--tls-ca".into(),
+                m.recorder.ca.display().to_string(),
+                "--tls-cert".into(),
+                m.recorder.cert.display().to_string(),
+                "--tls-key".into(),
+                m.recorder.key.display().to_string(),
+            ],
+        })
         .args(if live_clients > 0 { vec!["--live".to_owned(), format!("127.0.0.1:{live_port}")] } else { vec![] })
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        // Kept for a run that does not hold: the recorder's own account (links, refusals).
+        .stderr(std::fs::File::create(cli.dir.join("recorder.log"))?)
         .spawn()
         .with_context(|| format!("starting {}", recorder.display()))?;
     let pid = child.id();
-    let session = zenoh::open(SessionSpec::loopback_peer(None, &[port]).build(None)?)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // The recorder's TLS listener comes up after its process starts: retry for a while.
+    let t0 = Instant::now();
+    let session = loop {
+        match node_session(port, mtls.map(|m| &m.camera), client) {
+            Ok(s) => break s,
+            Err(e) if t0.elapsed() > Duration::from_secs(20) => return Err(e.context("connecting to the recorder")),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    };
+    // The status is read by the monitor's identity under mutual TLS (the cameras may not).
+    let monitor = match mtls {
+        Some(m) => Some(node_session(port, Some(&m.monitor), true)?),
+        None => None,
+    };
     let kind = parse_payload(&cli.payload)?;
     let mut pubs = Vec::new();
     for c in 0..level.cameras {
@@ -363,6 +480,7 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path, live_clients: usize) -> 
     // Payload templates are made ahead of time; each put encodes one message
     // (protobuf or CDR) with its own stamp, as a driver does.
     let period = Duration::from_secs_f64(1.0 / level.fps);
+    let cpu0 = cpu_s(pid);
     let mut offered_bytes = 0u64;
     let mut offered = 0u64;
     let t0 = Instant::now();
@@ -388,31 +506,40 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path, live_clients: usize) -> 
     let t1 = Instant::now();
     let mut st;
     loop {
-        st = status_of(&session, "bench")?;
-        let done: u64 = st["topics"].as_object().map_or(0, |m| {
-            m.values().map(|t| t["recorded"].as_u64().unwrap_or(0) + t["dropped"].as_u64().unwrap_or(0)).sum()
-        });
-        if done >= offered || t1.elapsed() > Duration::from_secs(30) {
+        st = status_of(monitor.as_ref().unwrap_or(&session), "bench")?;
+        if done_of(&st) >= offered || t1.elapsed() > Duration::from_secs(30) {
             break;
         }
         std::thread::sleep(Duration::from_millis(100));
     }
     let drain = t1.elapsed().as_secs_f64();
+    if done_of(&st) < offered {
+        eprintln!("not every offered message was counted; the recorder's topics: {}", st["topics"]);
+    }
     let live_received = live.map_or((0, 0), LiveReaders::finish);
     let live_count = |f: &str| st["live"][f].as_u64().unwrap_or(0);
     let rss_mb = rss_peak_kb(pid) as f64 / 1024.0;
+    let cpu = cpu_s(pid) - cpu0;
     let sum = |f: &str| -> u64 {
         st["topics"].as_object().map_or(0, |m| m.values().map(|t| t[f].as_u64().unwrap_or(0)).sum())
     };
-    let (recorded, dropped) = (sum("recorded"), sum("dropped"));
+    let (recorded, dropped, missed) = (sum("recorded"), sum("dropped"), sum("upstream_missed"));
     let written: u64 = sum("bytes");
     let peak_queue_mb = st["queue"]["peak_bytes"].as_u64().unwrap_or(0) as f64 / 1e6;
     unsafe_free_sigterm(pid);
     let _ = child.wait();
     drop(pubs);
     let _ = session.close().wait();
+    if let Some(m) = monitor {
+        let _ = m.close().wait();
+    }
     let _ = std::fs::remove_dir_all(&out_dir);
     Ok(Outcome {
+        transport: match (mtls.is_some(), client) {
+            (true, _) => "mtls",
+            (false, true) => "tcp-client",
+            (false, false) => "tcp",
+        },
         live_clients,
         live_received,
         live_sent: live_count("sent"),
@@ -423,8 +550,10 @@ fn run_level(cli: &Cli, level: &Level, recorder: &Path, live_clients: usize) -> 
         offered,
         recorded,
         dropped,
+        missed,
         peak_queue_mb,
         rss_mb,
+        cpu_s: cpu,
     })
 }
 
@@ -482,31 +611,54 @@ fn run() -> anyhow::Result<ExitCode> {
         .map(|c| c.trim().parse().with_context(|| format!("--live-clients `{c}`: expected a count")))
         .collect::<anyhow::Result<_>>()?;
     println!(
-        "| load | live clients | offered MB/s | written MB/s | offered msgs | recorded | dropped | peak queue MB | peak RSS MB | dd MB/s | recorder/dd | live msgs received (all clients) | live MB received | live sent / dropped / cut off |"
+        "| load | transport | live clients | offered MB/s | written MB/s | offered msgs | recorded | dropped | lost upstream | peak queue MB | peak RSS MB | recorder CPU s | dd MB/s | recorder/dd | live msgs received (all clients) | live MB received | live sent / dropped / cut off |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let transports: Vec<Transport> = cli
+        .transport
+        .split(',')
+        .map(|t| match t.trim() {
+            "tcp" => Ok(Transport::Tcp),
+            "tcp-client" => Ok(Transport::TcpClient),
+            "mtls" => Ok(Transport::Mtls),
+            other => anyhow::bail!("--transport `{other}`: expected tcp, tcp-client or mtls"),
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let mtls = if transports.contains(&Transport::Mtls) { Some(Mtls::new(&cli.dir)?) } else { None };
     let mut best = 0.0f64;
-    for (l, n) in levels.iter().flat_map(|l| clients.iter().map(move |n| (l, *n))) {
-        let o = run_level(&cli, l, &recorder, n)?;
+    let mut runs = Vec::new();
+    for l in &levels {
+        for n in &clients {
+            for t in &transports {
+                runs.push((l, *n, *t));
+            }
+        }
+    }
+    for (l, n, t) in runs {
+        let m = if t == Transport::Mtls { mtls.as_ref() } else { None };
+        let o = run_level(&cli, l, &recorder, n, m, t == Transport::TcpClient)?;
         let dd = dd_rate(&cli.dir, (o.offered_mb_s * cli.seconds).max(64.0) as u64)?;
         let holds = o.dropped == 0 && o.recorded == o.offered;
         if holds {
             best = best.max(o.offered_mb_s);
         }
         println!(
-            "| {}x {}x{} @{} Hz | {} | {:.0} | {:.0} | {} | {} | {} | {:.1} | {:.0} | {:.0} | {:.2} | {} | {:.1} | {} / {} / {} |{}",
+            "| {}x {}x{} @{} Hz | {} | {} | {:.0} | {:.0} | {} | {} | {} | {} | {:.1} | {:.0} | {:.1} | {:.0} | {:.2} | {} | {:.1} | {} / {} / {} |{}",
             l.cameras,
             l.width,
             l.height,
             l.fps,
+            o.transport,
             o.live_clients,
             o.offered_mb_s,
             o.written_mb_s,
             o.offered,
             o.recorded,
             o.dropped,
+            o.missed,
             o.peak_queue_mb,
             o.rss_mb,
+            o.cpu_s,
             dd,
             o.written_mb_s / dd,
             o.live_received.0,
