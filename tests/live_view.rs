@@ -8,7 +8,7 @@
 //! what is recorded: every published message is in the file exactly once,
 //! none dropped.
 
-use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
+use donkit_cell_tools::cell::{CellPublisher, PublishOptions, Published};
 use donkit_cell_tools::live_client::{Event, LiveClient};
 use donkit_recorder::config::{OverflowPolicy, RecorderConfig};
 use donkit_recorder::daemon::{Recorder, SceneRequest};
@@ -83,6 +83,52 @@ fn wait_until(what: &str, limit: Duration, mut f: impl FnMut() -> bool) {
 /// measure latency.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// The simulated cell publishing `sim` in real time on a thread of its own
+/// (static transforms and calibrations once only: a later client gets them
+/// from the live view's latch).
+fn publish_live(port: u16, sim: SimScene, style: Option<Ros2Style>) -> std::thread::JoinHandle<Published> {
+    std::thread::spawn(move || {
+        let z = SessionSpec::loopback_peer(None, &[port]).build(None).unwrap();
+        let mut cell = match style {
+            Some(s) => CellPublisher::open_ros2(z, "cell", s).unwrap(),
+            None => CellPublisher::open(z, "cell").unwrap(),
+        };
+        let opts = PublishOptions {
+            speed: 1.0,
+            live_clock: true,
+            latch_period: Duration::from_hours(1),
+            ..PublishOptions::default()
+        };
+        let p = cell.publish_scene(&sim, opts).unwrap();
+        cell.close();
+        p
+    })
+}
+
+/// The independent Python client on `url` for `seconds` (trusting `ca` for
+/// `wss://`), started; [`python_report`] reads what it saw.
+fn python_live(url: &str, seconds: f64, ca: Option<&Path>) -> std::process::Child {
+    Command::new(python())
+        .arg(workspace_root().join("tests/python/live_client.py"))
+        .args([url.to_owned(), seconds.to_string()])
+        .args(ca)
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Wait for the Python client's `ready`, then its report.
+fn python_report(mut client: std::process::Child) -> serde_json::Value {
+    let mut out = BufReader::new(client.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    assert_eq!(line.trim(), "ready");
+    line.clear();
+    out.read_line(&mut line).unwrap();
+    assert!(client.wait().unwrap().success());
+    serde_json::from_str(&line).unwrap()
+}
+
 fn hex(s: &str) -> Vec<u8> {
     (0..s.len()).step_by(2).map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap()).collect()
 }
@@ -128,41 +174,11 @@ fn live_run(style: Option<Ros2Style>, topics: &Topics) {
     let settings = cell_settings(160, 120);
     let sim = SimScene::new(&settings, &SceneSpec::sequence("live-seq", PathKind::Orbit, 90, 5));
     rec.start_scene(&SceneRequest::new("live-seq", SceneKind::Sequence)).unwrap();
-    let publisher = std::thread::spawn(move || {
-        let z = SessionSpec::loopback_peer(None, &[port]).build(None).unwrap();
-        let mut cell = match style {
-            Some(s) => CellPublisher::open_ros2(z, "cell", s).unwrap(),
-            None => CellPublisher::open(z, "cell").unwrap(),
-        };
-        // Real time, wall-clock stamps, static transforms and calibrations once only:
-        // the Python client, which comes later, gets them from the live view's latch.
-        let opts = PublishOptions {
-            speed: 1.0,
-            live_clock: true,
-            latch_period: Duration::from_hours(1),
-            ..PublishOptions::default()
-        };
-        let p = cell.publish_scene(&sim, opts).unwrap();
-        cell.close();
-        p
-    });
+    let publisher = publish_live(port, sim, style);
     // This client subscribes to everything and never reads again.
     let stalled = subscribed(addr, &[topics.colour, topics.depth, "/tf"]);
     std::thread::sleep(Duration::from_millis(300));
-    let mut client = Command::new(python())
-        .arg(workspace_root().join("tests/python/live_client.py"))
-        .args([addr.to_string(), "2.0".into()])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(client.stdout.take().unwrap());
-    let mut line = String::new();
-    out.read_line(&mut line).unwrap();
-    assert_eq!(line.trim(), "ready");
-    line.clear();
-    out.read_line(&mut line).unwrap();
-    assert!(client.wait().unwrap().success());
-    let report: serde_json::Value = serde_json::from_str(&line).unwrap();
+    let report = python_report(python_live(&addr.to_string(), 2.0, None));
     let published = publisher.join().unwrap();
 
     let expected = published.messages.len() as u64;
@@ -398,28 +414,11 @@ fn a_live_view_with_tls_and_a_token_lets_only_the_token_in() {
     // The right token over wss://: images, with our client and with Python's `websockets`.
     let sim = SimScene::new(&cell_settings(160, 120), &SceneSpec::sequence("tls-seq", PathKind::Orbit, 60, 5));
     rec.start_scene(&SceneRequest::new("tls-seq", SceneKind::Sequence)).unwrap();
-    let publisher = std::thread::spawn(move || {
-        let mut cell =
-            CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None).unwrap(), "cell").unwrap();
-        let opts = PublishOptions {
-            speed: 1.0,
-            live_clock: true,
-            latch_period: Duration::from_hours(1),
-            ..PublishOptions::default()
-        };
-        let p = cell.publish_scene(&sim, opts).unwrap();
-        cell.close();
-        p
-    });
+    let publisher = publish_live(port, sim, None);
     let mut client = LiveClient::connect_to(addr, t, &wss(&format!("/?token={token}"))).unwrap();
     client.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    let mut python_client = Command::new(python())
-        .arg(workspace_root().join("tests/python/live_client.py"))
-        .args([format!("wss://localhost:{}/?token={token}", addr.port()), "1.5".into()])
-        .arg(&server_id.ca)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let python_client =
+        python_live(&format!("wss://localhost:{}/?token={token}", addr.port()), 1.5, Some(&server_id.ca));
     let mut images = 0;
     let t0 = Instant::now();
     while images < 3 {
@@ -430,14 +429,7 @@ fn a_live_view_with_tls_and_a_token_lets_only_the_token_in() {
             }
         }
     }
-    let mut out_py = BufReader::new(python_client.stdout.take().unwrap());
-    let mut line = String::new();
-    out_py.read_line(&mut line).unwrap();
-    assert_eq!(line.trim(), "ready");
-    line.clear();
-    out_py.read_line(&mut line).unwrap();
-    assert!(python_client.wait().unwrap().success());
-    let report: serde_json::Value = serde_json::from_str(&line).unwrap();
+    let report = python_report(python_client);
     assert_eq!(report["errors"], serde_json::json!([]), "{report}");
     let colour = &report["topics"]["/wrist_camera/color/image"];
     assert!(colour["decoded"].as_u64().unwrap_or(0) > 0, "Python got no images over wss://: {report}");
