@@ -8,8 +8,8 @@
 //! When the config turns access control on, the recorder turns its admin
 //! space on too (readable; the policy's default `deny` keeps it from other
 //! nodes) and reads those counters from its own session at every status
-//! tick: ingress drops by message kind (`put`, `request` for queries,
-//! `declare`, …). A refusal at the link (no certificate, another CA's) never
+//! tick: ingress drops by the sender's certificate name and message kind
+//! (`put`, `query`, …). A refusal at the link (no certificate, another CA's) never
 //! becomes a transport and is not counted here: zenoh logs it.
 
 use std::collections::BTreeMap;

@@ -353,6 +353,16 @@ enum Transport {
     Mtls,
 }
 
+impl Transport {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Tcp => "tcp",
+            Self::TcpClient => "tcp-client",
+            Self::Mtls => "mtls",
+        }
+    }
+}
+
 /// The mutual-TLS identities of a run: the recorder's, the cameras', the monitor's.
 struct Mtls {
     recorder: TlsFiles,
@@ -392,9 +402,11 @@ fn run_level(
     level: &Level,
     recorder: &Path,
     live_clients: usize,
-    mtls: Option<&Mtls>,
-    client: bool,
+    transport: Transport,
+    ids: Option<&Mtls>,
 ) -> anyhow::Result<Outcome> {
+    let mtls = ids.filter(|_| transport == Transport::Mtls);
+    let client = transport == Transport::TcpClient;
     let port = free_port();
     let live_port = free_port();
     let out_dir = cli.dir.join(format!("{}x{}", level.cameras, level.width));
@@ -535,11 +547,7 @@ fn run_level(
     }
     let _ = std::fs::remove_dir_all(&out_dir);
     Ok(Outcome {
-        transport: match (mtls.is_some(), client) {
-            (true, _) => "mtls",
-            (false, true) => "tcp-client",
-            (false, false) => "tcp",
-        },
+        transport: transport.name(),
         live_clients,
         live_received,
         live_sent: live_count("sent"),
@@ -624,7 +632,7 @@ fn run() -> anyhow::Result<ExitCode> {
             other => anyhow::bail!("--transport `{other}`: expected tcp, tcp-client or mtls"),
         })
         .collect::<anyhow::Result<_>>()?;
-    let mtls = if transports.contains(&Transport::Mtls) { Some(Mtls::new(&cli.dir)?) } else { None };
+    let ids = if transports.contains(&Transport::Mtls) { Some(Mtls::new(&cli.dir)?) } else { None };
     let mut best = 0.0f64;
     let mut runs = Vec::new();
     for l in &levels {
@@ -635,8 +643,7 @@ fn run() -> anyhow::Result<ExitCode> {
         }
     }
     for (l, n, t) in runs {
-        let m = if t == Transport::Mtls { mtls.as_ref() } else { None };
-        let o = run_level(&cli, l, &recorder, n, m, t == Transport::TcpClient)?;
+        let o = run_level(&cli, l, &recorder, n, t, ids.as_ref())?;
         let dd = dd_rate(&cli.dir, (o.offered_mb_s * cli.seconds).max(64.0) as u64)?;
         let holds = o.dropped == 0 && o.recorded == o.offered;
         if holds {
