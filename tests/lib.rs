@@ -637,3 +637,68 @@ pub fn rosbags_convert(src: &Path, dst: &Path) {
         .unwrap();
     assert!(st.success(), "rosbags-convert {}", src.display());
 }
+
+/// A Garage server on loopback with one bucket and a key that may read and
+/// write it: the object-store tests' fixture.
+pub mod s3 {
+    use donkit_cell_tools::s3server::{garage_binary, AccessKey, S3Server};
+    use std::collections::BTreeMap;
+    use std::path::Path;
+
+    /// The running server, its bucket and key.
+    pub struct Bucket {
+        /// The server (killed when dropped).
+        pub server: S3Server,
+        /// The bucket's name.
+        pub name: String,
+        /// A key with read and write access to it.
+        pub key: AccessKey,
+    }
+
+    impl Bucket {
+        /// Start a server with its data under `dir`, a bucket `name` and a
+        /// read-write key.
+        ///
+        /// # Panics
+        /// If the server cannot be installed or started.
+        #[must_use]
+        pub fn start(dir: &Path, name: &str) -> Self {
+            let bin = garage_binary(&super::workspace_root());
+            let server = S3Server::start(&bin, dir).expect("starting garage");
+            server.create_bucket(name).expect("bucket create");
+            let key = server.create_key("donkit-tests").expect("key create");
+            server.allow(name, &key, true).expect("bucket allow");
+            Self { server, name: name.to_owned(), key }
+        }
+
+        /// `s3://NAME/rel`.
+        #[must_use]
+        pub fn url(&self, rel: &str) -> String {
+            format!("s3://{}/{}", self.name, rel.trim_start_matches('/'))
+        }
+
+        /// The store settings of the read-write key.
+        #[must_use]
+        pub fn options(&self) -> BTreeMap<String, String> {
+            self.server.options(&self.key)
+        }
+
+        /// The remote of `rel` with the read-write key.
+        ///
+        /// # Panics
+        /// If the URL does not parse.
+        #[must_use]
+        pub fn remote(&self, rel: &str) -> donkit_storage::Remote {
+            match donkit_storage::Location::parse_with(&self.url(rel), &self.options()).expect("an s3 URL") {
+                donkit_storage::Location::Remote(r) => r,
+                donkit_storage::Location::Local(_) => unreachable!("s3:// is remote"),
+            }
+        }
+
+        /// Set the read-write key's environment on `cmd` (and clear any
+        /// AWS profile of the machine's).
+        pub fn env<'c>(&self, cmd: &'c mut std::process::Command) -> &'c mut std::process::Command {
+            cmd.env_remove("AWS_PROFILE").envs(self.server.env(&self.key))
+        }
+    }
+}

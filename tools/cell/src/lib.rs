@@ -2,8 +2,9 @@
 //! simulated scenes on Zenoh, in our conventions ([`cell`]) and in the two
 //! ROS 2 styles ([`ros2cell`]), the `simcell` command line ([`simcli`]),
 //! a Foxglove WebSocket client for the recorder's live view
-//! ([`live_client`]), and the end-to-end demo and recorder benchmark built
-//! on them.
+//! ([`live_client`]), a real S3-compatible server for tests and benchmarks
+//! ([`s3server`]: Garage on loopback), and the end-to-end demo and recorder
+//! benchmark built on them.
 //!
 //! This crate links zenoh and belongs to the cell and to development
 //! machines. What runs on a training machine lives in
@@ -20,4 +21,5 @@ pub mod cell;
 pub mod live_client;
 pub mod pki;
 pub mod ros2cell;
+pub mod s3server;
 pub mod simcli;

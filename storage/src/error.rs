@@ -1,0 +1,114 @@
+//! The one error type of the crate: what failed, on which URL or path.
+
+use std::path::PathBuf;
+use thiserror::Error;
+
+/// A storage operation that failed, with the URL (or local path) it was on.
+#[derive(Debug, Error)]
+pub enum StorageError {
+    /// The string is neither a local path nor a URL this crate serves.
+    #[error("{url}: not a storage location: {reason}")]
+    BadUrl {
+        /// The string given.
+        url: String,
+        /// Why it was refused.
+        reason: String,
+    },
+    /// The store could not be set up from the URL and the environment.
+    #[error("{url}: cannot set up the object store")]
+    Config {
+        /// The URL.
+        url: String,
+        /// What the client said.
+        #[source]
+        source: object_store::Error,
+    },
+    /// No object under this name.
+    #[error("{url}: no such object")]
+    NotFound {
+        /// The object's URL.
+        url: String,
+    },
+    /// The store refused the credentials or the operation (wrong keys, a
+    /// bucket that refuses writes, a policy).
+    #[error("{url}: {op} refused by the store (check the credentials and the bucket's permissions)")]
+    Denied {
+        /// The object's URL.
+        url: String,
+        /// The operation (get, put, list, delete).
+        op: &'static str,
+        /// What the store said.
+        #[source]
+        source: object_store::Error,
+    },
+    /// The object changed (or was deleted and written again) while it was
+    /// being read: its ETag is not the one the read started with.
+    #[error("{url}: the object changed while it was read (ETag was {etag})")]
+    Changed {
+        /// The object's URL.
+        url: String,
+        /// The ETag the read started with.
+        etag: String,
+    },
+    /// Any other failure of a request, after the client's retries.
+    #[error("{url}: {op} failed")]
+    Request {
+        /// The object's (or prefix's) URL.
+        url: String,
+        /// The operation.
+        op: &'static str,
+        /// What the client said.
+        #[source]
+        source: object_store::Error,
+    },
+    /// The object's bytes are not what was sent or expected.
+    #[error("{url}: {what}")]
+    Mismatch {
+        /// The object's URL.
+        url: String,
+        /// What differs.
+        what: String,
+    },
+    /// A range outside the object.
+    #[error("{url}: {len} bytes asked at {offset}, past the end of the {size}-byte object")]
+    OutOfRange {
+        /// The object's URL.
+        url: String,
+        /// First byte asked.
+        offset: u64,
+        /// Bytes asked.
+        len: u64,
+        /// The object's size.
+        size: u64,
+    },
+    /// A local file of a transfer.
+    #[error("{path}: {op}")]
+    Local {
+        /// The local path.
+        path: PathBuf,
+        /// What was being done.
+        op: &'static str,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl StorageError {
+    /// Map a client error of `op` on `url` to its kind.
+    pub(crate) fn from_store(url: String, op: &'static str, source: object_store::Error) -> Self {
+        match source {
+            object_store::Error::NotFound { .. } => Self::NotFound { url },
+            object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. } => {
+                Self::Denied { url, op, source }
+            }
+            source => Self::Request { url, op, source },
+        }
+    }
+
+    /// True for a missing object.
+    #[must_use]
+    pub fn is_not_found(&self) -> bool {
+        matches!(self, Self::NotFound { .. })
+    }
+}
