@@ -668,7 +668,10 @@ pub mod s3 {
             server.create_bucket(name).expect("bucket create");
             let key = server.create_key("donkit-tests").expect("key create");
             server.allow(name, &key, true).expect("bucket allow");
-            Self { server, name: name.to_owned(), key }
+            let me = Self { server, name: name.to_owned(), key };
+            // Every later URL of the bucket in this process reaches this server.
+            donkit_storage::configure_bucket(&me.url(""), me.options());
+            me
         }
 
         /// `s3://NAME/rel`.

@@ -16,9 +16,9 @@
 
 use crate::error::InputError;
 use crate::mcapread::{read_at, ChannelInfo, Msg, MAX_CHUNK_BYTES};
+use crate::source::Source;
 use bytes::Bytes;
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::fs::File;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
@@ -67,7 +67,7 @@ pub struct BagChunk {
 pub struct BagFile {
     /// The path.
     pub path: PathBuf,
-    file: File,
+    src: Source,
     /// File length.
     pub len: u64,
     /// Channels by connection id (message encoding `ros1`, schema = type).
@@ -196,16 +196,19 @@ fn connection(rec: &RawRecord<'_>) -> Result<(u16, Connection), String> {
 impl BagFile {
     /// Open a bag and read its index (or walk it when it has none).
     pub fn open(path: &Path) -> Result<Self, InputError> {
-        let io = |source| InputError::Io { path: path.to_owned(), source };
-        let mut file = File::open(path).map_err(io)?;
-        let len = file.metadata().map_err(io)?.len();
+        let (file, len) = Source::open(path)?;
+        Self::from_source(path, file, len)
+    }
+
+    /// Read the index of an opened source (see [`open`](Self::open)).
+    pub fn from_source(path: &Path, file: Source, len: u64) -> Result<Self, InputError> {
         let corrupt = |offset, reason: String| InputError::Corrupt { path: path.to_owned(), offset, reason };
-        if len < MAGIC.len() as u64 || read_at(&mut file, path, len, 0, MAGIC.len() as u64)? != MAGIC {
+        if len < MAGIC.len() as u64 || read_at(&file, path, len, 0, MAGIC.len() as u64)? != MAGIC {
             return Err(corrupt(0, "not a ROS 1 bag: no `#ROSBAG V2.0` line at the start".into()));
         }
         let mut f = Self {
             path: path.to_owned(),
-            file,
+            src: file,
             len,
             channels: HashMap::new(),
             connections: BTreeMap::new(),
@@ -240,18 +243,18 @@ impl BagFile {
     /// The whole record at `at` (header and data) and its length.
     fn read_record_at(&mut self, at: u64) -> Result<(Bytes, u64), InputError> {
         let corrupt = |reason: String| InputError::Corrupt { path: self.path.clone(), offset: at, reason };
-        let head = read_at(&mut self.file, &self.path, self.len, at, 4)?;
+        let head = read_at(&self.src, &self.path, self.len, at, 4)?;
         let hlen = u64::from(u32::from_le_bytes(head[..4].try_into().expect("4 bytes")));
         if hlen > MAX_HEADER_BYTES {
             return Err(corrupt(format!("record header of {hlen} bytes (this reader trusts {MAX_HEADER_BYTES})")));
         }
-        let dl = read_at(&mut self.file, &self.path, self.len, at + 4 + hlen, 4)?;
+        let dl = read_at(&self.src, &self.path, self.len, at + 4 + hlen, 4)?;
         let dlen = u64::from(u32::from_le_bytes(dl[..4].try_into().expect("4 bytes")));
         if dlen > MAX_CHUNK_BYTES {
             return Err(corrupt(format!("record data of {dlen} bytes (this reader's limit is {MAX_CHUNK_BYTES})")));
         }
         let total = 8 + hlen + dlen;
-        Ok((Bytes::from(read_at(&mut self.file, &self.path, self.len, at, total)?), total))
+        Ok((Bytes::from(read_at(&self.src, &self.path, self.len, at, total)?), total))
     }
 
     /// The index at `index_pos`: `conn_count` connection records, then
@@ -262,7 +265,7 @@ impl BagFile {
         if size > MAX_INDEX_BYTES {
             return Err(corrupt(index_pos, format!("index of {size} bytes (this reader trusts {MAX_INDEX_BYTES})")));
         }
-        let buf = read_at(&mut self.file, &self.path, self.len, index_pos, size)?;
+        let buf = read_at(&self.src, &self.path, self.len, index_pos, size)?;
         let mut at = 0usize;
         let (mut conns, mut chunks) = (0u32, 0u32);
         while at < buf.len() {

@@ -62,6 +62,10 @@ pub enum InputError {
         /// What is wrong.
         reason: String,
     },
+    /// An input in an object store that could not be listed or read (the
+    /// error names its URL).
+    #[error(transparent)]
+    Storage(#[from] donkit_storage::StorageError),
 }
 
 /// A failure of the preprocessing run.
@@ -95,6 +99,9 @@ pub enum PreprocessError {
     /// Settings out of range.
     #[error("settings: {0}")]
     InvalidSettings(#[from] donkit_format::settings::SettingsError),
+    /// The object store of `--output` (or of a reuse) failed.
+    #[error(transparent)]
+    Storage(donkit_storage::StorageError),
     /// Merging partitions failed.
     #[error("merge: {path}: {reason}")]
     Merge {

@@ -49,6 +49,7 @@ pub mod scan;
 pub mod scanned;
 pub mod scene;
 pub mod settings;
+pub mod source;
 pub mod streams;
 pub mod support;
 pub mod tables;

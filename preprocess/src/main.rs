@@ -2,6 +2,9 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use donkit_preprocess::dataset::publish::{
+    merge_in_bucket, partition_to_bucket, run_to_bucket, PublishReport, WorkDir,
+};
 use donkit_preprocess::dataset::{merge, run as run_shard, run_partition, Manifest, Partition, RunOptions};
 use donkit_preprocess::settings::{Pairs, ShardSettings};
 use std::io::IsTerminal;
@@ -47,9 +50,12 @@ enum Cmd {
     },
     /// Merge the partitions of a `shard --partition I/N` run: writes the index, folds and manifest.
     Merge {
-        /// The output directory the partitions wrote to.
+        /// The output directory (or object-store URL) the partitions wrote to.
         #[arg(long)]
         output: PathBuf,
+        /// The local work directory of an object-store `--output` (default: a temporary one).
+        #[arg(long, value_name = "DIR")]
+        work: Option<PathBuf>,
         /// Print the summary as JSON.
         #[arg(long)]
         json: bool,
@@ -82,12 +88,18 @@ enum Cmd {
 #[derive(clap::Args)]
 #[allow(clippy::struct_excessive_bools, reason = "command-line flags")]
 struct ShardArgs {
-    /// Recordings: files or directories (repeatable).
+    /// Recordings: files or directories, or object-store URLs (`s3://bucket/prefix`, `gs://`,
+    /// `az://`, `file://`) of files or prefixes (repeatable).
     #[arg(long, required = true)]
     input: Vec<PathBuf>,
-    /// Output directory.
+    /// Output directory, or an object-store URL (`s3://bucket/prefix`): the dataset is written in a
+    /// work directory, then sent, its manifest last.
     #[arg(long)]
     output: PathBuf,
+    /// The local work directory of an object-store `--output` (kept, so that the next run reuses it
+    /// without fetching; default: a temporary directory, removed after).
+    #[arg(long, value_name = "DIR")]
+    work: Option<PathBuf>,
     /// Settings as JSON (any subset of the manifest's `settings`); flags override it.
     #[arg(long)]
     settings: Option<PathBuf>,
@@ -395,15 +407,26 @@ fn run() -> anyhow::Result<ExitCode> {
             if let Some(t) = a.threads {
                 rayon::ThreadPoolBuilder::new().num_threads(t).build_global().context("thread pool")?;
             }
+            let bucket = remote_of(&a.output)?;
+            let work = bucket.as_ref().map(|_| WorkDir::new(a.work.as_deref())).transpose()?;
             let opts = RunOptions {
                 inputs: a.input.clone(),
-                output: a.output.clone(),
+                output: work.as_ref().map_or_else(|| local_of(&a.output), |w| w.path().to_owned()),
                 settings: settings(&a)?,
                 progress: !a.quiet && std::io::stderr().is_terminal(),
             };
             let t0 = std::time::Instant::now();
             if let Some(part) = a.partition {
-                let r = run_partition(&opts, part)?;
+                let (r, sent) = match &bucket {
+                    Some(remote) => {
+                        let (r, sent) = partition_to_bucket(&opts, part, remote)?;
+                        (r, Some(sent))
+                    }
+                    None => (run_partition(&opts, part)?, None),
+                };
+                if let Some(sent) = &sent {
+                    eprintln!("{}", sent_line(sent, &a.output));
+                }
                 let line = serde_json::json!({
                     "partition": format!("{}/{}", part.index, part.count),
                     "units_total": r.units_total, "units_owned": r.units_owned, "units_reused": r.units_reused,
@@ -420,13 +443,28 @@ fn run() -> anyhow::Result<ExitCode> {
                 }
                 return Ok(ExitCode::SUCCESS);
             }
-            let m = run_shard(&opts)?;
+            let m = match &bucket {
+                Some(remote) => {
+                    let (m, sent) = run_to_bucket(&opts, remote)?;
+                    eprintln!("{}", sent_line(&sent, &a.output));
+                    m
+                }
+                None => run_shard(&opts)?,
+            };
             summary(&m, &a.output, a.json, t0)?;
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Merge { output, json } => {
+        Cmd::Merge { output, work, json } => {
             let t0 = std::time::Instant::now();
-            let m = merge(&output)?;
+            let m = match remote_of(&output)? {
+                Some(remote) => {
+                    let work = WorkDir::new(work.as_deref())?;
+                    let (m, sent) = merge_in_bucket(work.path(), &remote)?;
+                    eprintln!("{}", sent_line(&sent, &output));
+                    m
+                }
+                None => merge(&local_of(&output))?,
+            };
             summary(&m, &output, json, t0)?;
             Ok(ExitCode::SUCCESS)
         }
@@ -483,6 +521,31 @@ fn summary(m: &Manifest, output: &std::path::Path, json: bool, t0: std::time::In
         );
     }
     Ok(())
+}
+
+/// The bucket of an object-store URL (`None` for a local path).
+fn remote_of(p: &std::path::Path) -> anyhow::Result<Option<donkit_storage::Remote>> {
+    let Some(url) = p.to_str().filter(|s| donkit_storage::is_url(s)) else { return Ok(None) };
+    Ok(donkit_storage::Location::parse(url)?.remote().cloned())
+}
+
+/// A local path, with `file://` taken off.
+fn local_of(p: &std::path::Path) -> PathBuf {
+    match p.to_str().filter(|s| donkit_storage::is_url(s)).map(donkit_storage::Location::parse) {
+        Some(Ok(donkit_storage::Location::Local(l))) => l,
+        _ => p.to_owned(),
+    }
+}
+
+fn sent_line(r: &PublishReport, to: &std::path::Path) -> String {
+    format!(
+        "sent {} files ({} MB) to {}; {} already there; {} removed",
+        r.uploaded,
+        r.uploaded_bytes.div_ceil(1_000_000),
+        to.display(),
+        r.unchanged,
+        r.removed
+    )
 }
 
 fn table_pairs(e: &donkit_preprocess::dataset::SceneEntry, which: &str) -> Option<u64> {

@@ -1,15 +1,16 @@
-//! Streaming, indexed reading of MCAP files from disk: the summary is read
-//! from the end of the file, then chunks are read one at a time by offset,
-//! so memory is bounded by the largest chunk whatever the file size. Files
-//! without a summary are read linearly (still chunk by chunk).
+//! Streaming, indexed reading of MCAP files, from disk or from an object
+//! store ([`Source`]): the summary is read from the end of the file, then
+//! chunks are read one at a time by offset, so memory is bounded by the
+//! largest chunk whatever the file size. Files without a summary are read
+//! linearly (still chunk by chunk).
 
 use crate::error::InputError;
+use crate::source::Source;
 use bytes::Bytes;
 use mcap::records::{ChunkIndex, Record};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::{Read, Seek, SeekFrom};
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
 /// A channel of a file.
@@ -45,7 +46,7 @@ pub struct Msg {
 pub struct McapFile {
     /// The path.
     pub path: PathBuf,
-    file: File,
+    src: Source,
     /// File length.
     pub len: u64,
     /// Channels by id.
@@ -179,13 +180,7 @@ fn payload(src: Option<&Bytes>, data: &[u8]) -> Bytes {
 
 /// Read `len` bytes at `offset` of a file of `file_len` bytes: a range
 /// past the end is an error before anything is allocated.
-pub(crate) fn read_at(
-    file: &mut File,
-    path: &Path,
-    file_len: u64,
-    offset: u64,
-    len: u64,
-) -> Result<Vec<u8>, InputError> {
+pub(crate) fn read_at(file: &Source, path: &Path, file_len: u64, offset: u64, len: u64) -> Result<Vec<u8>, InputError> {
     let mut buf = Vec::new();
     read_into(file, path, file_len, offset, len, &mut buf)?;
     Ok(buf)
@@ -193,14 +188,13 @@ pub(crate) fn read_at(
 
 /// [`read_at`] into `buf` (cut or grown to `len`; only the growth is zeroed).
 fn read_into(
-    file: &mut File,
+    file: &Source,
     path: &Path,
     file_len: u64,
     offset: u64,
     len: u64,
     buf: &mut Vec<u8>,
 ) -> Result<(), InputError> {
-    let io = |source| InputError::Io { path: path.to_owned(), source };
     if offset.checked_add(len).is_none_or(|end| end > file_len) {
         return Err(InputError::Corrupt {
             path: path.to_owned(),
@@ -208,7 +202,6 @@ fn read_into(
             reason: format!("{len} bytes asked at {offset}, past the end of the {file_len}-byte file"),
         });
     }
-    file.seek(SeekFrom::Start(offset)).map_err(io)?;
     buf.resize(
         usize::try_from(len).map_err(|_| InputError::Corrupt {
             path: path.to_owned(),
@@ -217,17 +210,7 @@ fn read_into(
         })?,
         0,
     );
-    file.read_exact(buf).map_err(|e| {
-        if e.kind() == std::io::ErrorKind::UnexpectedEof {
-            InputError::Corrupt {
-                path: path.to_owned(),
-                offset,
-                reason: format!("truncated: {len} bytes expected here"),
-            }
-        } else {
-            InputError::Io { path: path.to_owned(), source: e }
-        }
-    })
+    file.read_exact_at(path, offset, buf)
 }
 
 /// Parse the records of a byte range (opcode, u64 length, body)*.
@@ -261,21 +244,24 @@ impl McapFile {
     /// Open and read the summary (or scan the file for its channels and
     /// metadata when it has none).
     pub fn open(path: &Path) -> Result<Self, InputError> {
-        let io = |source| InputError::Io { path: path.to_owned(), source };
-        let mut file = File::open(path).map_err(io)?;
-        let len = file.metadata().map_err(io)?.len();
+        let (src, len) = Source::open(path)?;
+        Self::from_source(path, src, len)
+    }
+
+    /// Read the summary of an opened source (see [`open`](Self::open)).
+    pub fn from_source(path: &Path, src: Source, len: u64) -> Result<Self, InputError> {
         let corrupt =
             |offset, reason: &str| InputError::Corrupt { path: path.to_owned(), offset, reason: reason.to_owned() };
         if len < 8 {
             return Err(corrupt(0, "too short to be an MCAP file"));
         }
-        let head = read_at(&mut file, path, len, 0, 8)?;
+        let head = read_at(&src, path, len, 0, 8)?;
         if head != MAGIC {
             return Err(corrupt(0, "no MCAP magic at the start"));
         }
         let mut f = Self {
             path: path.to_owned(),
-            file,
+            src,
             len,
             channels: HashMap::new(),
             chunks: Vec::new(),
@@ -286,7 +272,7 @@ impl McapFile {
         };
         // Footer: [op 0x02][len 20][summary_start u64][summary_offset_start u64][crc u32], then magic.
         let tail_ok = len >= 8 + 37 && {
-            let tail = read_at(&mut f.file, path, len, len - 8, 8)?;
+            let tail = read_at(&f.src, path, len, len - 8, 8)?;
             tail == MAGIC
         };
         if !tail_ok {
@@ -295,7 +281,7 @@ impl McapFile {
                 "no MCAP magic at the end: the file is truncated or unfinished (run `recorder recover` on it)",
             ));
         }
-        let footer = read_at(&mut f.file, path, len, len - 37, 29)?;
+        let footer = read_at(&f.src, path, len, len - 37, 29)?;
         if footer[0] != 0x02 {
             return Err(corrupt(len - 37, "no footer record before the end magic"));
         }
@@ -314,7 +300,7 @@ impl McapFile {
         // so a damaged index loses nothing that the data section still has.
         let summary = if summary_start > 0 && summary_start < len - 37 && len - 37 - summary_start <= MAX_SUMMARY_BYTES
         {
-            let buf = read_at(&mut f.file, path, len, summary_start, len - 37 - summary_start)?;
+            let buf = read_at(&f.src, path, len, summary_start, len - 37 - summary_start)?;
             let mut crc = crc32fast::Hasher::new();
             crc.update(&buf);
             crc.update(&footer[..25]);
@@ -341,7 +327,7 @@ impl McapFile {
                     if mi.length > MAX_SUMMARY_BYTES {
                         return Err(corrupt(mi.offset, "metadata record larger than any this reader trusts"));
                     }
-                    let buf = read_at(&mut f.file, path, len, mi.offset, mi.length)?;
+                    let buf = read_at(&f.src, path, len, mi.offset, mi.length)?;
                     for (_, rec) in records_in(&buf, path, mi.offset)? {
                         if let Record::Metadata(m) = rec {
                             f.metadata.entry(m.name).or_insert(m.metadata);
@@ -394,7 +380,6 @@ impl McapFile {
         mut each: impl FnMut(&Record<'_>, Option<&Bytes>) -> Result<(), InputError>,
     ) -> Result<(), InputError> {
         let path = self.path.clone();
-        self.file.seek(SeekFrom::Start(0)).map_err(|source| InputError::Io { path: path.clone(), source })?;
         // Bounded: no record or chunk larger than the limit is buffered or
         // decompressed, and a chunk's CRC is checked before its messages.
         let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
@@ -414,8 +399,10 @@ impl McapFile {
                             reason: format!("a record needs {n} more bytes but the file has {left} left"),
                         });
                     }
-                    let buf = reader.insert(n.max(1 << 16));
-                    let got = self.file.read(buf).map_err(|source| InputError::Io { path: path.clone(), source })?;
+                    let want = u64::try_from(n.max(self.src.stream_block())).unwrap_or(u64::MAX).min(left);
+                    let buf = reader.insert(usize::try_from(want).unwrap_or(usize::MAX));
+                    self.src.read_exact_at(&path, pos, buf)?;
+                    let got = buf.len();
                     pos += got as u64;
                     reader.notify_read(got);
                 }
@@ -475,7 +462,7 @@ impl McapFile {
             )));
         }
         let mut raw = reclaim(self.spare_read.take()).unwrap_or_default();
-        read_into(&mut self.file, &path, self.len, ci.chunk_start_offset, ci.chunk_length, &mut raw)?;
+        read_into(&self.src, &path, self.len, ci.chunk_start_offset, ci.chunk_length, &mut raw)?;
         let buf = Bytes::from(raw);
         if buf.len() < 9 || buf[0] != 0x06 {
             return Err(corrupt("the chunk index points at something that is not a chunk".into()));
@@ -652,21 +639,12 @@ impl McapFile {
     }
 }
 
-/// blake3 and size of a file, streamed.
-pub fn hash_file(path: &Path) -> Result<(u64, String), InputError> {
-    // One hasher for inputs and outputs: the format crate's.
-    donkit_format::read::hash_file(path).map_err(|e| match e {
-        donkit_format::read::ReadError::Io { path, source } => InputError::Io { path, source },
-        other => InputError::Io { path: path.to_owned(), source: std::io::Error::other(other.to_string()) },
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn write(path: &Path, chunked: bool) {
-        let f = std::io::BufWriter::new(File::create(path).unwrap());
+        let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
         let mut w = mcap::WriteOptions::new().use_chunks(chunked).create(f).unwrap();
         let mut meta = BTreeMap::new();
         meta.insert("id".to_owned(), "s".to_owned());

@@ -7,6 +7,7 @@
 use crate::bag1::BagFile;
 use crate::error::InputError;
 use crate::mcapread::{ChannelInfo, McapFile, Msg};
+use crate::source::Source;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -25,14 +26,13 @@ impl Recording {
     /// Open `path`: a ROS 1 bag when it starts with `#ROSBAG`, else MCAP
     /// (whose reader names what is wrong with anything else).
     pub fn open(path: &Path) -> Result<Self, InputError> {
+        let (src, len) = Source::open(path)?;
         let mut head = [0u8; 7];
-        let is_bag = std::fs::File::open(path)
-            .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut head))
-            .is_ok_and(|()| &head == b"#ROSBAG");
+        let is_bag = len >= 7 && src.read_exact_at(path, 0, &mut head).is_ok() && &head == b"#ROSBAG";
         if is_bag || path.extension().is_some_and(|e| e == BAG_EXTENSION) {
-            Ok(Self::Bag(BagFile::open(path)?))
+            Ok(Self::Bag(BagFile::from_source(path, src, len)?))
         } else {
-            Ok(Self::Mcap(McapFile::open(path)?))
+            Ok(Self::Mcap(McapFile::from_source(path, src, len)?))
         }
     }
 

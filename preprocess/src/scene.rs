@@ -10,8 +10,8 @@
 //! zivid-ros one: a sequence; otherwise stills) and the role is `fold`; a scene map (`--scenes FILE`) overrides id, kind and role per input.
 
 use crate::error::{InputError, PreprocessError};
-use crate::mcapread::hash_file;
 use crate::recording::{Recording, BAG_EXTENSION};
+use crate::source::hash_input;
 use crate::streams::{StreamMap, TopicSettings};
 use donkit_schemas::meta::{SceneId, SceneKind, SceneRecord, SceneRole, MCAP_EXTENSION, PARTIAL_SUFFIX, SCENE_RECORD};
 use std::collections::{BTreeMap, BTreeSet};
@@ -78,11 +78,11 @@ struct Found {
     bag: Option<(String, u32)>,
 }
 
-/// The `.mcap` files of a bag directory, in `relative_file_paths` order.
-fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
-    let meta = dir.join(BAG_METADATA);
-    let text = std::fs::read_to_string(&meta).map_err(|source| InputError::Io { path: meta.clone(), source })?;
-    let bag_err = |reason: String| InputError::Bag { path: meta.clone(), reason };
+/// The file names a bag's `metadata.yaml` lists under
+/// `relative_file_paths` (empty when it lists none), after checking its
+/// storage and compression; `meta` names the file in errors.
+fn bag_listed_files(text: &str, meta: &Path) -> Result<Vec<String>, InputError> {
+    let bag_err = |reason: String| InputError::Bag { path: meta.to_owned(), reason };
     // The few keys we need, without a YAML library: `storage_identifier: X`
     // and the list under `relative_file_paths:`.
     let mut storage = None;
@@ -128,36 +128,56 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
             compression.0, compression.1
         )));
     }
-    let mut paths = Vec::with_capacity(files.len());
-    for f in &files {
-        paths.push(inside(dir, f).map_err(bag_err)?);
-    }
-    if paths.is_empty() {
-        let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
-            .map_err(|source| InputError::Io { path: dir.to_owned(), source })?
-            .filter_map(Result::ok)
-            .map(|e| e.path())
-            .filter(|p| p.extension().and_then(|e| e.to_str()) == Some(MCAP_EXTENSION))
-            .collect();
-        // `<name>_0.mcap`, `<name>_1.mcap`, …, `<name>_10.mcap` in number order.
-        found.sort_by_key(|p| {
-            let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            let n = stem.rsplit_once('_').and_then(|(_, n)| n.parse::<u64>().ok()).unwrap_or(0);
-            (n, stem)
-        });
-        paths = found;
-    }
-    for p in &paths {
+    Ok(files)
+}
+
+/// `<name>_0.mcap`, `<name>_1.mcap`, …, `<name>_10.mcap` in number order:
+/// the parts of a bag whose metadata lists none.
+fn sort_bag_parts(found: &mut [PathBuf]) {
+    found.sort_by_key(|p| {
+        let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let n = stem.rsplit_once('_').and_then(|(_, n)| n.parse::<u64>().ok()).unwrap_or(0);
+        (n, stem)
+    });
+}
+
+/// The parts of a bag checked: MCAP files, present (`exists`), at least one.
+fn check_bag_parts(paths: &[PathBuf], meta: &Path, exists: impl Fn(&Path) -> bool) -> Result<(), InputError> {
+    let bag_err = |reason: String| InputError::Bag { path: meta.to_owned(), reason };
+    for p in paths {
         if p.extension().and_then(|e| e.to_str()) != Some(MCAP_EXTENSION) {
             return Err(bag_err(format!("file `{}` is not an MCAP file", p.display())));
         }
-        if !p.is_file() {
+        if !exists(p) {
             return Err(bag_err(format!("file `{}` listed in the metadata is missing", p.display())));
         }
     }
     if paths.is_empty() {
         return Err(bag_err("the bag has no .mcap file".into()));
     }
+    Ok(())
+}
+
+/// The `.mcap` files of a bag directory, in `relative_file_paths` order.
+fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
+    let meta = dir.join(BAG_METADATA);
+    let text = std::fs::read_to_string(&meta).map_err(|source| InputError::Io { path: meta.clone(), source })?;
+    let files = bag_listed_files(&text, &meta)?;
+    let bag_err = |reason: String| InputError::Bag { path: meta.clone(), reason };
+    let mut paths = Vec::with_capacity(files.len());
+    for f in &files {
+        paths.push(inside(dir, f).map_err(bag_err)?);
+    }
+    if paths.is_empty() {
+        paths = std::fs::read_dir(dir)
+            .map_err(|source| InputError::Io { path: dir.to_owned(), source })?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.extension().and_then(|e| e.to_str()) == Some(MCAP_EXTENSION))
+            .collect();
+        sort_bag_parts(&mut paths);
+    }
+    check_bag_parts(&paths, &meta, Path::is_file)?;
     Ok(paths)
 }
 
@@ -165,15 +185,7 @@ fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, InputError> {
 /// leave the bag's directory: an absolute path, a `..` component, or a
 /// symbolic link that resolves outside (a bag is untrusted input).
 fn inside(dir: &Path, name: &str) -> Result<PathBuf, String> {
-    use std::path::Component;
-    let rel = Path::new(name);
-    let plain = rel.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
-    if name.is_empty() || !plain {
-        return Err(format!(
-            "relative_file_paths entry `{}` is not a path inside the bag's directory",
-            name.escape_default()
-        ));
-    }
+    let rel = plain_relative(name)?;
     let path = dir.join(rel);
     // Where the file exists, its real location must be inside the real directory too.
     if let (Ok(real), Ok(real_dir)) = (path.canonicalize(), dir.canonicalize()) {
@@ -185,6 +197,20 @@ fn inside(dir: &Path, name: &str) -> Result<PathBuf, String> {
         }
     }
     Ok(path)
+}
+
+/// `name` as a relative path of plain components only (no root, no `..`).
+fn plain_relative(name: &str) -> Result<&Path, String> {
+    use std::path::Component;
+    let rel = Path::new(name);
+    let plain = rel.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    if name.is_empty() || !plain {
+        return Err(format!(
+            "relative_file_paths entry `{}` is not a path inside the bag's directory",
+            name.escape_default()
+        ));
+    }
+    Ok(rel)
 }
 
 fn rel_of(root: &Path, p: &Path) -> String {
@@ -240,6 +266,133 @@ fn walk(root: &Path, dir: &Path, out: &mut Vec<Found>, warnings: &mut Vec<Warnin
     Ok(())
 }
 
+/// The objects under a store's prefix as the directory tree they name
+/// (`a/b.mcap` is the file `b.mcap` of the directory `a`), walked with the
+/// rules of a local directory: bags where a `metadata.yaml` is, files in
+/// name order, `.part` files skipped with a warning.
+struct Listing {
+    remote: donkit_storage::Remote,
+    /// Every object name under the prefix.
+    names: BTreeSet<String>,
+}
+
+impl Listing {
+    fn path(&self, rel: &str) -> PathBuf {
+        PathBuf::from(self.remote.url(rel))
+    }
+
+    /// The entries of the directory `dir` (`""`: the root): name → is a directory.
+    fn entries(&self, dir: &str) -> BTreeMap<String, bool> {
+        let base = if dir.is_empty() { String::new() } else { format!("{dir}/") };
+        let mut out = BTreeMap::new();
+        for n in self.names.range(base.clone()..).take_while(|n| n.starts_with(&base)) {
+            match n[base.len()..].split_once('/') {
+                Some((sub, _)) => {
+                    out.insert(sub.to_owned(), true);
+                }
+                None => {
+                    out.entry(n[base.len()..].to_owned()).or_insert(false);
+                }
+            }
+        }
+        out
+    }
+
+    fn join(dir: &str, name: &str) -> String {
+        if dir.is_empty() {
+            name.to_owned()
+        } else {
+            format!("{dir}/{name}")
+        }
+    }
+
+    fn walk(
+        &self,
+        dir: &str,
+        root_name: &str,
+        out: &mut Vec<Found>,
+        warnings: &mut Vec<Warning>,
+    ) -> Result<(), InputError> {
+        let meta = Self::join(dir, BAG_METADATA);
+        if self.names.contains(&meta) {
+            return self.add_bag(dir, root_name, out);
+        }
+        for (name, is_dir) in self.entries(dir) {
+            let rel = Self::join(dir, &name);
+            if is_dir {
+                self.walk(&rel, root_name, out, warnings)?;
+            } else if name.ends_with(PARTIAL_SUFFIX) {
+                warnings.push(Warning {
+                    file: rel,
+                    message: "unfinished recording skipped (run `recorder recover` on it)".into(),
+                });
+            } else if matches!(Path::new(&name).extension().and_then(|e| e.to_str()), Some(e) if e == MCAP_EXTENSION || e == BAG_EXTENSION)
+            {
+                out.push(Found { path: self.path(&rel), rel, bag: None });
+            }
+        }
+        Ok(())
+    }
+
+    fn add_bag(&self, dir: &str, root_name: &str, out: &mut Vec<Found>) -> Result<(), InputError> {
+        let meta_rel = Self::join(dir, BAG_METADATA);
+        let meta = self.path(&meta_rel);
+        let text = self.remote.get(&meta_rel)?;
+        let text = String::from_utf8_lossy(&text);
+        let bag_err = |reason: String| InputError::Bag { path: meta.clone(), reason };
+        let mut rels = Vec::new();
+        for f in bag_listed_files(&text, &meta)? {
+            let rel = plain_relative(&f).map_err(bag_err)?;
+            rels.push(Self::join(dir, &rel.to_string_lossy()));
+        }
+        if rels.is_empty() {
+            let mut found: Vec<PathBuf> = self
+                .entries(dir)
+                .into_iter()
+                .filter(|(n, is_dir)| {
+                    !is_dir && Path::new(n).extension().and_then(|e| e.to_str()) == Some(MCAP_EXTENSION)
+                })
+                .map(|(n, _)| PathBuf::from(Self::join(dir, &n)))
+                .collect();
+            sort_bag_parts(&mut found);
+            rels = found.into_iter().map(|p| p.to_string_lossy().into_owned()).collect();
+        }
+        let as_paths: Vec<PathBuf> = rels.iter().map(PathBuf::from).collect();
+        check_bag_parts(&as_paths, &meta, |p| self.names.contains(&*p.to_string_lossy()))?;
+        let name = if dir.is_empty() { root_name.to_owned() } else { dir.rsplit('/').next().unwrap_or(dir).to_owned() };
+        for (i, rel) in rels.into_iter().enumerate() {
+            let file = rel.rsplit('/').next().unwrap_or(&rel).to_owned();
+            let shown = if dir.is_empty() { format!("{name}/{file}") } else { rel.clone() };
+            out.push(Found {
+                path: self.path(&rel),
+                rel: shown,
+                bag: Some((name.clone(), u32::try_from(i).unwrap_or(u32::MAX))),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The recordings under a store URL: the objects under its prefix, or the
+/// one object it names.
+fn walk_remote(url: &str, out: &mut Vec<Found>, warnings: &mut Vec<Warning>) -> Result<(), InputError> {
+    let donkit_storage::Location::Remote(remote) = donkit_storage::Location::parse(url)? else {
+        unreachable!("walk_remote is given URLs of stores")
+    };
+    let names: BTreeSet<String> = remote.list("")?.into_iter().map(|o| o.rel).collect();
+    let root_name = url.trim_end_matches('/').rsplit('/').next().unwrap_or_default().to_owned();
+    if names.is_empty() {
+        // Not a prefix: an object, or nothing (the caller's "no input").
+        match remote.head("") {
+            Ok(_) => out.push(Found { path: PathBuf::from(remote.url("")), rel: root_name, bag: None }),
+            Err(e) if e.is_not_found() => {}
+            Err(e) => return Err(e.into()),
+        }
+        return Ok(());
+    }
+    Listing { remote, names }.walk("", &root_name, out, warnings)
+}
+
 fn stem(p: &Path) -> String {
     p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
 }
@@ -256,7 +409,15 @@ pub fn discover(
     let mut found = Vec::new();
     for (ri, root) in inputs.iter().enumerate() {
         let mut here = Vec::new();
-        if root.is_dir() {
+        let location =
+            crate::source::url_of(root).map(donkit_storage::Location::parse).transpose().map_err(InputError::from)?;
+        let root = match &location {
+            Some(donkit_storage::Location::Local(p)) => p,
+            _ => root,
+        };
+        if let Some(donkit_storage::Location::Remote(remote)) = &location {
+            walk_remote(&remote.url(""), &mut here, &mut warnings)?;
+        } else if root.is_dir() {
             walk(root, root, &mut here, &mut warnings)?;
         } else {
             here.push(Found { path: root.clone(), rel: rel_of(root, root), bag: None });
@@ -279,7 +440,7 @@ pub fn discover(
     let mut overrides: BTreeMap<SceneId, &SceneMapEntry> = BTreeMap::new();
     for Found { path, rel, bag } in found {
         let f = Recording::open(&path)?;
-        let (size, blake3) = hash_file(&path)?;
+        let (size, blake3) = hash_input(&path)?;
         let topic_types: BTreeMap<String, String> =
             f.channels().values().map(|c| (c.topic.clone(), crate::msgs::describe(c))).collect();
         let names: Vec<String> = match &bag {

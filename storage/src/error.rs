@@ -21,7 +21,7 @@ pub enum StorageError {
         url: String,
         /// What the client said.
         #[source]
-        source: object_store::Error,
+        source: Box<object_store::Error>,
     },
     /// No object under this name.
     #[error("{url}: no such object")]
@@ -39,7 +39,7 @@ pub enum StorageError {
         op: &'static str,
         /// What the store said.
         #[source]
-        source: object_store::Error,
+        source: Box<object_store::Error>,
     },
     /// The object changed (or was deleted and written again) while it was
     /// being read: its ETag is not the one the read started with.
@@ -59,7 +59,7 @@ pub enum StorageError {
         op: &'static str,
         /// What the client said.
         #[source]
-        source: object_store::Error,
+        source: Box<object_store::Error>,
     },
     /// The object's bytes are not what was sent or expected.
     #[error("{url}: {what}")]
@@ -94,15 +94,31 @@ pub enum StorageError {
     },
 }
 
+/// Whether an error the client did not classify (a listing's, say) carries
+/// an HTTP 401 or 403 somewhere in its chain. The client's status type is
+/// not public, so its message is read: `non-2xx status code: 403 Forbidden`.
+fn refused_status(e: &object_store::Error) -> bool {
+    let mut cur: Option<&dyn std::error::Error> = Some(e);
+    while let Some(err) = cur {
+        let text = err.to_string();
+        if text.contains("status code: 403") || text.contains("status code: 401") {
+            return true;
+        }
+        cur = err.source();
+    }
+    false
+}
+
 impl StorageError {
     /// Map a client error of `op` on `url` to its kind.
     pub(crate) fn from_store(url: String, op: &'static str, source: object_store::Error) -> Self {
         match source {
             object_store::Error::NotFound { .. } => Self::NotFound { url },
             object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. } => {
-                Self::Denied { url, op, source }
+                Self::Denied { url, op, source: Box::new(source) }
             }
-            source => Self::Request { url, op, source },
+            source if refused_status(&source) => Self::Denied { url, op, source: Box::new(source) },
+            source => Self::Request { url, op, source: Box::new(source) },
         }
     }
 

@@ -34,7 +34,7 @@ mod remote;
 mod runtime;
 
 pub use error::StorageError;
-pub use location::{is_url, Location};
+pub use location::{configure_bucket, is_url, Location};
 pub use remote::{
     hash_local, ObjectInfo, ObjectReader, ObjectWriter, Remote, Scheme, Transfer, BLAKE3_METADATA, PART_BYTES,
 };

@@ -31,6 +31,36 @@ fn scheme_of(s: &str) -> Option<&str> {
         .then_some(scheme)
 }
 
+type Settings = std::collections::BTreeMap<String, String>;
+
+/// Settings per bucket (`s3://lab`), given by the program.
+static BUCKETS: std::sync::Mutex<Vec<(String, Settings)>> = std::sync::Mutex::new(Vec::new());
+
+/// `scheme://bucket` of a URL.
+fn bucket_root(url: &str) -> Option<String> {
+    let (scheme, rest) = url.split_once("://")?;
+    let bucket = rest.split('/').next()?;
+    Some(format!("{}://{bucket}", scheme.to_ascii_lowercase()))
+}
+
+/// Give every later URL of the bucket `root` (`s3://lab`) these settings
+/// (object_store's keys: `aws_endpoint_url`, `aws_access_key_id`, …),
+/// over the files and the environment: a program that reads a bucket's
+/// endpoint and keys from its own settings file, and tests with a server
+/// per bucket, use it. Replaces the bucket's earlier settings.
+pub fn configure_bucket(root: &str, settings: Settings) {
+    let Some(root) = bucket_root(root) else { return };
+    let mut b = BUCKETS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    b.retain(|(r, _)| *r != root);
+    b.push((root, settings));
+}
+
+fn configured(url: &str) -> Option<Settings> {
+    let root = bucket_root(url)?;
+    let b = BUCKETS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    b.iter().find(|(r, _)| *r == root).map(|(_, s)| s.clone())
+}
+
 /// True when `s` is a URL (has a `scheme://`), served or not.
 #[must_use]
 pub fn is_url(s: &str) -> bool {
@@ -48,6 +78,8 @@ impl Location {
     /// [`parse`](Self::parse), with settings that override the files and
     /// the environment: `object_store`'s keys (`aws_endpoint_url`,
     /// `aws_access_key_id`, `aws_region`, …), as a settings file gives them.
+    /// The settings of the bucket given with [`configure_bucket`] come
+    /// first, then `options`.
     pub fn parse_with(s: &str, options: &std::collections::BTreeMap<String, String>) -> Result<Self, StorageError> {
         let Some(scheme) = scheme_of(s) else { return Ok(Self::Local(PathBuf::from(s))) };
         let bad = |reason: String| StorageError::BadUrl { url: s.to_owned(), reason };
@@ -63,7 +95,9 @@ impl Location {
                 "the scheme {scheme}:// is not served (s3://, gs://, az://, file:// and local paths are)"
             )));
         };
-        Remote::open(s, kind, options).map(Self::Remote)
+        let mut merged = configured(s).unwrap_or_default();
+        merged.extend(options.iter().map(|(k, v)| (k.clone(), v.clone())));
+        Remote::open(s, kind, &merged).map(Self::Remote)
     }
 
     /// The location as given (a path or a URL), for messages.

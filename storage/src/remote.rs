@@ -86,6 +86,12 @@ fn retry_config() -> RetryConfig {
     r
 }
 
+/// What makes two stores the same: process, kind, bucket, settings.
+type StoreKey = (u32, String, String, std::collections::BTreeMap<String, String>);
+
+/// The stores made in this process (a client each, its connections pooled).
+static STORES: std::sync::Mutex<Vec<(StoreKey, Arc<dyn ObjectStore>)>> = std::sync::Mutex::new(Vec::new());
+
 fn valid_prefix(url: &str, prefix: &str) -> Result<String, StorageError> {
     let prefix = prefix.trim_matches('/');
     if prefix.is_empty() {
@@ -112,13 +118,20 @@ impl Remote {
         }
         let prefix = valid_prefix(url, prefix)?;
         install_crypto_provider();
-        let config = |source| StorageError::Config { url: url.to_owned(), source };
+        let mut settings = if kind == Scheme::S3 { s3_settings() } else { std::collections::BTreeMap::new() };
+        settings.extend(options.iter().map(|(k, v)| (k.to_ascii_lowercase(), v.clone())));
+        // One client per bucket and settings in a process (its connections
+        // are pooled); a forked child makes its own.
+        let cache_key = (std::process::id(), format!("{kind:?}"), bucket.to_owned(), settings.clone());
+        let mut stores = STORES.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some((_, store)) = stores.iter().find(|(k, _)| *k == cache_key) {
+            return Ok(Self { store: Arc::clone(store), root: format!("{scheme}://{bucket}"), prefix });
+        }
+        let config = |source| StorageError::Config { url: url.to_owned(), source: Box::new(source) };
         let store: Arc<dyn ObjectStore> = match kind {
             Scheme::S3 => {
                 let mut b = AmazonS3Builder::new();
                 let mut plain_http = false;
-                let mut settings = s3_settings();
-                settings.extend(options.iter().map(|(k, v)| (k.to_ascii_lowercase(), v.clone())));
                 for (key, value) in settings {
                     if let Ok(k) = key.parse::<AmazonS3ConfigKey>() {
                         if k == AmazonS3ConfigKey::Endpoint {
@@ -153,6 +166,7 @@ impl Remote {
                     .map_err(config)?,
             ),
         };
+        stores.push((cache_key, Arc::clone(&store)));
         Ok(Self { store, root: format!("{scheme}://{bucket}"), prefix })
     }
 

@@ -11,7 +11,8 @@
 //! `shard` and `sample` (a shard unit, one sample), `frames` (the frame
 //! table unit), `spill` and `tables` (the tables unit), `output` (every
 //! file: temporary name, hash, sync, rename), `manifest` (index, folds and
-//! manifest, last) and `partition` (`--partition I/N` and `merge`). The
+//! manifest, last), `partition` (`--partition I/N` and `merge`) and
+//! `publish` (a dataset in an object store, through a work directory). The
 //! imports between them form no cycle (`.ci/import-cycles`). Pass 1 (the
 //! scan of every scene) is `crate::scanned`, the plan `crate::plan`.
 
@@ -20,6 +21,7 @@ mod frames;
 mod manifest;
 mod output;
 mod partition;
+pub mod publish;
 mod reuse;
 mod run;
 mod sample;

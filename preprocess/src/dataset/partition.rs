@@ -100,6 +100,19 @@ pub fn run_partition(opts: &RunOptions, part: Partition) -> Result<PartitionRepo
     Ok(report)
 }
 
+/// The output files of the units partition `part` wrote (from its
+/// partition file under `out`).
+pub fn partition_outputs(
+    out: &Path,
+    part: Partition,
+) -> Result<Vec<donkit_format::manifest::OutputFile>, PreprocessError> {
+    let p = out.join(partition_file(part));
+    let err = |reason: String| PreprocessError::Merge { path: p.clone(), reason };
+    let b = std::fs::read(&p).map_err(|e| err(e.to_string()))?;
+    let d: PartitionDoc = serde_json::from_slice(&b).map_err(|e| err(format!("not a partition file: {e}")))?;
+    Ok(d.done.into_iter().flat_map(|(_, r)| r.outputs).collect())
+}
+
 /// Merge the partitions of a run in `out`: check that all N are there and
 /// agree, then write the index, folds and manifest exactly as a single run
 /// would, and remove the partition files.
