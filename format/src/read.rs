@@ -210,8 +210,13 @@ pub struct Shard {
 impl Shard {
     /// Open the ustar file `path` and index its members.
     pub fn open(path: &Path) -> Result<Self, ReadError> {
+        let file = std::fs::File::open(path).map_err(|source| ReadError::Io { path: path.to_owned(), source })?;
+        Self::from_file(path, file)
+    }
+
+    /// Index the members of `file`, already open (`path` names it in errors).
+    pub fn from_file(path: &Path, mut file: std::fs::File) -> Result<Self, ReadError> {
         let io = |source| ReadError::Io { path: path.to_owned(), source };
-        let mut file = std::fs::File::open(path).map_err(io)?;
         let len = file.metadata().map_err(io)?.len();
         let members =
             tar::members(&mut file, len).map_err(|source| ReadError::Tar { path: path.to_owned(), source })?;

@@ -33,6 +33,16 @@ they come from torch's worker info and from torch.distributed (or the
 ``RANK`` and ``WORLD_SIZE`` variables). No
 thread and no file is opened before a worker starts iterating, so the
 dataset is safe to fork and to pickle (``spawn``).
+
+A dataset may be a bucket's URL (``"s3://bucket/prefix"``, ``gs://``,
+``az://``; credentials and endpoint from ``AWS_*`` and ``~/.aws``, as the
+AWS CLI takes them). The manifest and the small files are fetched when the
+dataset is made; each worker fetches the shards it reads into a local cache
+shared by the workers and ranks of a machine (``cache_dir``, default
+``$DONKIT_CACHE`` or ``~/.cache/donkit``), each file checked against the
+manifest's blake3, at most ``cache_bytes`` of shards kept (least recently
+used go first). The coverage is the same: every item once per epoch. Each
+process makes its own store client (after a fork, a new one).
 """
 
 from __future__ import annotations
@@ -108,8 +118,15 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
         shuffle: bool = True,
         buffer: int = 8,
         aug: Optional[Dict[str, Any]] = None,
+        cache_dir: "Optional[os.PathLike[str] | str]" = None,
+        cache_bytes: Optional[int] = None,
     ) -> None:
-        self.dataset = os.fspath(dataset)
+        # A bucket's URL (s3://, gs://, az://) is kept as it is: each worker
+        # fetches its shards into the local cache (cache_dir, default
+        # $DONKIT_CACHE or ~/.cache/donkit; at most cache_bytes of shards).
+        self.dataset = dataset if isinstance(dataset, str) else os.fspath(dataset)
+        self.cache_dir = None if cache_dir is None else os.fspath(cache_dir)
+        self.cache_bytes = None if cache_bytes is None else int(cache_bytes)
         self.fold = fold
         self.split = split
         self.size = None if size is None else (int(size[0]), int(size[1]))
@@ -151,6 +168,8 @@ class _Pairs(_Base):  # type: ignore[misc,valid-type]
             rank,
             worker,
             self.aug,
+            self.cache_dir,
+            self.cache_bytes,
         )
 
     def __iter__(self) -> Iterator[Dict[str, Any]]:

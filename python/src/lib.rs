@@ -5,7 +5,8 @@
 //! and the evaluation is `donkit-eval`'s (the `evaluate` binary's
 //! figures). It must not depend on the batch pipeline, the simulator, the
 //! dataset tools, mcap, zenoh or the recorder (it runs on training
-//! machines; `.ci/invariants` checks it with `cargo tree`), and it
+//! machines; `.ci/invariants` checks it with `cargo tree`; its one network
+//! client is `donkit-fetch`'s, for datasets given as bucket URLs), and it
 //! starts no thread before a DataLoader forks its workers: a stream is made
 //! in the worker, and the evaluation runs in a pool of its own that ends
 //! with the call.
@@ -30,6 +31,7 @@
 //!     buffer: 8,
 //!     rank: (0, 1),
 //!     worker: (0, 1),
+//!     cache: None,
 //! };
 //! let mut s = Stream::new(std::path::Path::new("out/demo/dataset"), opts)?;
 //! while let Some(item) = s.next_item()? {
@@ -72,6 +74,28 @@ fn stream_error(py: Python<'_>, e: &StreamError) -> PyErr {
     dataset_error(py, e.to_string(), e.path())
 }
 
+fn cache_options(dir: Option<PathBuf>, bytes: Option<u64>) -> Option<donkit_fetch::CacheOptions> {
+    (dir.is_some() || bytes.is_some()).then(|| {
+        let d = donkit_fetch::CacheOptions::default();
+        donkit_fetch::CacheOptions { root: dir.unwrap_or(d.root), budget_bytes: bytes.unwrap_or(d.budget_bytes) }
+    })
+}
+
+/// `dataset` as a local directory: a bucket's URL fetched into the cache
+/// (every listed file when `whole`, else all but the shards).
+fn local_dataset(
+    py: Python<'_>,
+    dataset: &Path,
+    whole: bool,
+    cache: Option<donkit_fetch::CacheOptions>,
+) -> PyResult<PathBuf> {
+    let (root, remote) = py.detach(|| stream::resolve(dataset, cache.as_ref())).map_err(|e| stream_error(py, &e))?;
+    match remote {
+        Some(r) if whole => py.detach(|| r.fetch_all()).map_err(|e| dataset_error(py, stream::chain(&e), dataset)),
+        _ => Ok(root),
+    }
+}
+
 fn array<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
     // `from_vec` hands the vector's memory to numpy: no copy.
     Ok(PyArray1::from_vec(py, v).reshape(shape)?.into_any())
@@ -100,7 +124,7 @@ struct PairStream {
 #[pymethods]
 impl PairStream {
     #[new]
-    #[pyo3(signature = (dataset, kind, fold, split, size, fresh, seed, epoch, shuffle, buffer, rank, worker, aug=None))]
+    #[pyo3(signature = (dataset, kind, fold, split, size, fresh, seed, epoch, shuffle, buffer, rank, worker, aug=None, cache_dir=None, cache_bytes=None))]
     #[allow(clippy::too_many_arguments, reason = "mirrors the Python constructor's keyword arguments")]
     fn new(
         py: Python<'_>,
@@ -117,6 +141,8 @@ impl PairStream {
         rank: (usize, usize),
         worker: (usize, usize),
         aug: Option<String>,
+        cache_dir: Option<PathBuf>,
+        cache_bytes: Option<u64>,
     ) -> PyResult<Self> {
         let (kind, augmented) = match kind {
             "synthetic" => (Kind::Synthetic, false),
@@ -141,6 +167,7 @@ impl PairStream {
             buffer,
             rank,
             worker,
+            cache: cache_options(cache_dir, cache_bytes),
         };
         let s = py.detach(|| Stream::new(&dataset, opts)).map_err(|e| stream_error(py, &e))?;
         Ok(Self { inner: Mutex::new(s) })
@@ -186,14 +213,16 @@ impl PairStream {
 /// dict of arrays: `frame_a`, `frame_b` (M,), `uv_a`, `uv_b` (M, K, 2),
 /// `z_a`, `z_b`, `valid` (M, K), `motion` (M, 3); and its `path`.
 #[pyfunction]
-#[pyo3(signature = (dataset, scene, fold=None, role="test"))]
+#[pyo3(signature = (dataset, scene, fold=None, role="test", cache_dir=None))]
 fn match_table<'py>(
     py: Python<'py>,
     dataset: PathBuf,
     scene: &str,
     fold: Option<u32>,
     role: &str,
+    cache_dir: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let dataset = local_dataset(py, &dataset, false, cache_options(cache_dir, None))?;
     let ds = donkit_format::read::Dataset::open(&dataset).map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
     let folds = ds.folds().map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
     let entry = match (fold, &folds) {
@@ -225,7 +254,7 @@ fn match_table<'py>(
 
 /// The `evaluate` binary's report (its `--json`), as a JSON string.
 #[pyfunction]
-#[pyo3(signature = (dataset, source, path=None, folds=None, val=false, scenes=None, round_truth=false, seed=0, threads=0, set=None))]
+#[pyo3(signature = (dataset, source, path=None, folds=None, val=false, scenes=None, round_truth=false, seed=0, threads=0, set=None, cache_dir=None))]
 #[allow(clippy::too_many_arguments, reason = "mirrors the evaluate binary's options")]
 fn evaluate_json(
     py: Python<'_>,
@@ -239,9 +268,11 @@ fn evaluate_json(
     seed: u64,
     threads: usize,
     set: Option<String>,
+    cache_dir: Option<PathBuf>,
 ) -> PyResult<String> {
     use donkit_eval::sets::EvalSet;
     use donkit_eval::{self as eval, EvalOptions, Role, Selection, Source};
+    let dataset = local_dataset(py, &dataset, true, cache_options(cache_dir, None))?;
     let need_path = |what: &str| {
         path.clone().ok_or_else(|| PyValueError::new_err(format!("source {what:?} needs a directory (path=)")))
     };

@@ -7,6 +7,7 @@
 //! `buffer` decoded frames for geometric pairs.
 
 use crate::plan::{buffer_rng, FrameRef, Kind, Plan, Split, Unit};
+use donkit_fetch::{CacheOptions, FetchError, RemoteDataset};
 use donkit_format::layout::{member, member_name};
 use donkit_format::npy::{parse_npy, Dtype};
 use donkit_format::params::PairParams;
@@ -50,6 +51,9 @@ pub struct StreamOptions {
     pub rank: (usize, usize),
     /// This worker of the rank and the rank's number of workers.
     pub worker: (usize, usize),
+    /// The local cache of a dataset given as a URL (None: the default
+    /// root and budget, `donkit_fetch::CacheOptions::default`).
+    pub cache: Option<CacheOptions>,
 }
 
 /// One item: two images and their correspondences.
@@ -97,6 +101,15 @@ pub enum StreamError {
         /// What is wrong.
         reason: String,
     },
+    /// A dataset given as a URL that cannot be fetched (the URL or the
+    /// cache path in the message, with the store's reason).
+    #[error("{reason}")]
+    Fetch {
+        /// The dataset as given.
+        dataset: PathBuf,
+        /// What failed (told in the message).
+        reason: String,
+    },
     /// Options that contradict the dataset.
     #[error("{}: {reason}", path.display())]
     Options {
@@ -113,7 +126,7 @@ impl StreamError {
     pub fn path(&self) -> &Path {
         match self {
             Self::Read(e) => e.path(),
-            Self::Member { path, .. } | Self::Options { path, .. } => path,
+            Self::Member { path, .. } | Self::Options { path, .. } | Self::Fetch { dataset: path, .. } => path,
         }
     }
 }
@@ -137,6 +150,8 @@ struct Loaded {
 /// One consumer's epoch.
 pub struct Stream {
     ds: Dataset,
+    /// The bucket the dataset is read from, its shards fetched on demand.
+    remote: Option<RemoteDataset>,
     plan: Plan,
     settings: ShardSettings,
     pairs_per_frame: u32,
@@ -171,6 +186,39 @@ fn merged_aug(base: &AugSettings, changes: &str) -> Result<AugSettings, String> 
     Ok(aug)
 }
 
+/// The error chain as one line: the fetch errors keep their causes as sources.
+#[must_use]
+pub fn chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cur = c.source();
+    }
+    s
+}
+
+fn fetch_error(dataset: &Path, e: &FetchError) -> StreamError {
+    StreamError::Fetch { dataset: dataset.to_owned(), reason: chain(e) }
+}
+
+/// The dataset's local directory, and for a bucket's URL the dataset opened
+/// through the cache (manifest and small files fetched now, shards when
+/// read). A path, or a `file://` URL, is read where it is.
+pub fn resolve(dataset: &Path, cache: Option<&CacheOptions>) -> Result<(PathBuf, Option<RemoteDataset>), StreamError> {
+    let Some(s) = dataset.to_str().filter(|s| donkit_storage::is_url(s)) else { return Ok((dataset.to_owned(), None)) };
+    let fail = |e: FetchError| fetch_error(dataset, &e);
+    match donkit_storage::Location::parse(s).map_err(|e| fail(e.into()))? {
+        donkit_storage::Location::Local(p) => Ok((p, None)),
+        donkit_storage::Location::Remote(remote) => {
+            let default = CacheOptions::default();
+            let r = RemoteDataset::open(&remote, cache.unwrap_or(&default)).map_err(fail)?;
+            Ok((r.root(), Some(r)))
+        }
+    }
+}
+
 fn bad_member(shard: &Shard, name: &str, reason: String) -> StreamError {
     StreamError::Member { path: shard.path().to_owned(), member: name.to_owned(), reason }
 }
@@ -179,7 +227,8 @@ impl Stream {
     /// Plan the epoch and take this consumer's slice; nothing is read yet
     /// beyond the manifest, the folds and the frame (and geometric) tables.
     pub fn new(root: &Path, opts: StreamOptions) -> Result<Self, StreamError> {
-        let ds = Dataset::open(root)?;
+        let (root, remote) = resolve(root, opts.cache.as_ref())?;
+        let ds = Dataset::open(&root)?;
         let manifest = ds.manifest()?;
         let options = |reason: String| StreamError::Options { path: ds.path(donkit_format::layout::MANIFEST), reason };
         for (what, (index, count)) in [("rank", opts.rank), ("worker", opts.worker)] {
@@ -230,6 +279,7 @@ impl Stream {
         let rng = buffer_rng(opts.seed, opts.epoch, opts.rank, opts.worker);
         Ok(Self {
             ds,
+            remote,
             plan,
             settings,
             pairs_per_frame: manifest.pairs_per_frame,
@@ -265,7 +315,14 @@ impl Stream {
     fn shard(&mut self, rel: &str) -> Result<&mut Shard, StreamError> {
         let path = self.ds.path(rel);
         if self.shard.as_ref().is_none_or(|s| s.path() != path) {
-            self.shard = Some(Shard::open(&path)?);
+            self.shard = None; // its file handle closed before another is fetched
+            self.shard = Some(match &self.remote {
+                Some(r) => {
+                    let (path, file) = r.file(rel).map_err(|e| fetch_error(&self.ds.path(rel), &e))?;
+                    Shard::from_file(&path, file)?
+                }
+                None => Shard::open(&path)?,
+            });
         }
         Ok(self.shard.as_mut().expect("just opened"))
     }

@@ -380,11 +380,14 @@ impl Remote {
         Ok(())
     }
 
-    /// Download `rel` to the local file `local` (written under
-    /// `local` + `.part`, synced, renamed): size and blake3 of the bytes.
+    /// Download `rel` to the local file `local` (written under a temporary
+    /// name of this process and call, synced, renamed, so that processes
+    /// fetching one file at once never mix bytes): size and blake3.
     pub fn download(&self, rel: &str, local: &Path) -> Result<Transfer, StorageError> {
+        static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let mut tmp = local.as_os_str().to_owned();
-        tmp.push(".part");
+        tmp.push(format!(".{}-{call}.part", std::process::id()));
         let tmp = std::path::PathBuf::from(tmp);
         let lerr = |op, source| StorageError::Local { path: local.to_owned(), op, source };
         if let Some(dir) = local.parent() {

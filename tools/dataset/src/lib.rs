@@ -7,9 +7,11 @@
 //! Every dataset file is read through `donkit-format`, the one typed
 //! definition of the format, and never re-parsed here; views are rendered
 //! by `donkit-views`, the pipeline's own renderer. This crate must not link
-//! the batch pipeline, the simulator, the cell tools, the recorder, zenoh
-//! or tokio (`cargo install --path tools/dataset` on a training
-//! workstation; checked by `cargo tree` in `.ci/invariants`). Its readers
+//! the batch pipeline, the simulator, the cell tools, the recorder or
+//! zenoh, and tokio only inside the object-store client
+//! (`cargo install --path tools/dataset` on a training workstation;
+//! checked by `cargo tree` in `.ci/invariants`). A dataset argument may be
+//! a bucket URL ([`remote`]). Its readers
 //! report damage as errors naming the file and the place in it; they do
 //! not panic.
 //!
@@ -33,4 +35,5 @@
 
 pub mod heatmap;
 pub mod inspect;
+pub mod remote;
 pub mod verify;

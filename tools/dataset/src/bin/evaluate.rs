@@ -42,7 +42,8 @@ give that table for a single source too."
 )]
 #[allow(clippy::struct_excessive_bools, reason = "command-line switches, each independent of the others")]
 struct Cli {
-    /// Dataset root (what `preprocess shard` wrote).
+    /// Dataset root (what `preprocess shard` wrote), or its URL
+    /// (`s3://bucket/prefix`, …: fetched into the cache, `$DONKIT_CACHE`).
     dataset: PathBuf,
     /// Predicted locations: `DIR/[fold<f>/]<scene>.npy`, float32 (M, K, 2).
     #[arg(long, value_name = "DIR")]
@@ -212,7 +213,16 @@ impl Progress for Bar {
 }
 
 fn run() -> anyhow::Result<ExitCode> {
-    let cli = Cli::parse();
+    let mut cli = Cli::parse();
+    let (dataset, note) = donkit_dataset_tools::remote::local_dataset(
+        &cli.dataset,
+        donkit_dataset_tools::remote::Need::Listed,
+        &donkit_fetch::CacheOptions::default(),
+    )?;
+    if let Some(note) = note {
+        eprintln!("{note}");
+    }
+    cli.dataset = dataset;
     let patch = PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() };
     let mut sources = Vec::new();
     if let Some(d) = &cli.pred {

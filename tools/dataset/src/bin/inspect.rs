@@ -5,13 +5,16 @@
 use anyhow::Context;
 use clap::Parser;
 use donkit_dataset_tools::inspect::{inspect, InspectOptions};
+use donkit_dataset_tools::remote::{local_dataset, Need};
+use donkit_fetch::CacheOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(version, about = "Show a dataset's pairs and tables in Foxglove (MCAP) and as a PNG contact sheet")]
 struct Cli {
-    /// The dataset directory (the one holding manifest.json).
+    /// The dataset directory (the one holding manifest.json), or its URL
+    /// (`s3://bucket/prefix`, …: fetched into the cache, `$DONKIT_CACHE`).
     dataset: PathBuf,
     /// Scene id (default: the first scene of the manifest).
     #[arg(long)]
@@ -67,8 +70,12 @@ fn parse_list(s: &str) -> Result<List, String> {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     anyhow::ensure!(cli.mcap.is_some() || cli.sheet.is_some(), "nothing to do: give --mcap FILE and/or --sheet FILE");
+    let (dataset, note) = local_dataset(&cli.dataset, Need::Listed, &CacheOptions::default())?;
+    if let Some(note) = note {
+        eprintln!("{note}");
+    }
     let opts = InspectOptions {
-        dataset: cli.dataset.clone(),
+        dataset,
         scene: cli.scene,
         frames: cli.frames.map(|l| l.0).unwrap_or_default(),
         pairs: cli.pairs.map(|l| l.0).unwrap_or_default(),

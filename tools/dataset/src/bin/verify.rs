@@ -5,13 +5,17 @@
 //! could not run.
 
 use clap::Parser;
+use donkit_dataset_tools::remote::{local_dataset, Need};
+use donkit_fetch::CacheOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(version, about = "Verify a dataset written by `preprocess shard`")]
 struct Cli {
-    /// The dataset directory (the one holding manifest.json).
+    /// The dataset directory (the one holding manifest.json), or its URL
+    /// (`s3://bucket/prefix`, `gs://…`, `az://…`): every object under the
+    /// prefix is fetched into the cache (`$DONKIT_CACHE`) and checked.
     dataset: PathBuf,
     /// Print the report as JSON on stdout.
     #[arg(long)]
@@ -24,17 +28,26 @@ struct Cli {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).build()?;
-    let report = pool.install(|| donkit_dataset_tools::verify::verify(&cli.dataset))?;
+    let (dir, note) = local_dataset(&cli.dataset, Need::Everything, &CacheOptions::default())?;
+    if let Some(note) = &note {
+        eprintln!("{note}");
+    }
+    let report = pool.install(|| donkit_dataset_tools::verify::verify(&dir))?;
+    // A bucket's objects are checked in the cache: name them by their URLs.
+    let named = |line: String| match note {
+        Some(_) => line.replace(&dir.display().to_string(), &cli.dataset.display().to_string()),
+        None => line,
+    };
     if cli.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!("{}", named(serde_json::to_string_pretty(&report)?));
     } else {
         for p in &report.problems {
-            println!("{p}");
+            println!("{}", named(p.to_string()));
         }
         for s in &report.checked.skipped {
             println!("skipped: {s}");
         }
-        println!("{}", report.summary());
+        println!("{}", named(report.summary()));
     }
     Ok(ExitCode::from(report.exit_status()))
 }
