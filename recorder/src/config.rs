@@ -95,6 +95,8 @@ pub struct RecorderConfig {
     pub ros2: crate::ros2::Ros2Settings,
     /// The live view in Foxglove (`--live ADDR`; needs the `live` cargo feature).
     pub live: crate::live::settings::LiveSettings,
+    /// Upload of finished files to object storage.
+    pub upload: crate::upload::settings::UploadSettings,
 }
 
 impl Default for RecorderConfig {
@@ -123,6 +125,7 @@ impl Default for RecorderConfig {
             status_interval_ms: 1000,
             ros2: crate::ros2::Ros2Settings::default(),
             live: crate::live::settings::LiveSettings::default(),
+            upload: crate::upload::settings::UploadSettings::default(),
         }
     }
 }
@@ -181,6 +184,7 @@ impl RecorderConfig {
             return bad("name", "must be [A-Za-z0-9_-]{1,64}");
         }
         self.live.validate().map_err(|(key, reason)| ConfigError::Invalid { key, reason })?;
+        self.upload.validate().map_err(|(key, reason)| ConfigError::Invalid { key, reason })?;
         for s in &self.ros2.source {
             for t in &s.topics {
                 if t != "**" && !t.starts_with('/') {

@@ -65,6 +65,12 @@ impl Recorder {
             return Err(RecorderError::LiveUnavailable);
         }
         let live = cfg.live.enabled.then(|| Arc::new(crate::live::Tap::new(cfg.live.clone())));
+        // After recovery, so that recovered files are uploaded too.
+        let upload = if cfg.upload.enabled() {
+            Some(crate::upload::Uploader::start(&cfg.output_dir, &cfg.upload)?)
+        } else {
+            None
+        };
         let shared = Arc::new(Shared {
             queue: ByteQueue::new(cfg.queue_bytes, cfg.small_reserve_bytes, cfg.small_message_bytes),
             status: Mutex::new(status),
@@ -75,6 +81,7 @@ impl Recorder {
             },
             log_limit: crate::logging::RateLimiter::new(10_000_000_000),
             live,
+            upload,
             cfg,
         });
         #[cfg(feature = "live")]
@@ -256,6 +263,10 @@ impl Recorder {
         #[cfg(feature = "live")]
         if let Some(l) = self.live.take() {
             l.stop();
+        }
+        // The last file is finished: give the uploads their drain time.
+        if let Some(u) = &self.shared.upload {
+            u.stop();
         }
         self.shared.count_denied(&self.session);
         let _ = self.session.close().wait();

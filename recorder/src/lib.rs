@@ -8,7 +8,8 @@
 //! sources over rmw_zenoh and zenoh-bridge-ros2dds ([`ros2`]), the status
 //! ([`status`]), logging that never stalls ingest ([`logging`]), the live
 //! view in Foxglove over its WebSocket protocol ([`live`]; the server needs
-//! the `live` cargo feature) and the daemon that ties them together
+//! the `live` cargo feature), the upload of finished files to object
+//! storage ([`upload`]) and the daemon that ties them together
 //! ([`daemon`]). It
 //! depends on `donkit-schemas` for every convention and must not depend on
 //! `donkit-preprocess` (recording and preprocessing run on different
@@ -38,5 +39,6 @@ pub mod queue;
 pub mod recover;
 pub mod ros2;
 pub mod status;
+pub mod upload;
 pub mod writer;
 pub mod zconf;

@@ -58,6 +58,42 @@ pub struct QueueStatus {
     pub capacity_bytes: u64,
 }
 
+/// The upload of finished files (`[upload]`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct UploadStatus {
+    /// The bucket prefix.
+    pub url: String,
+    /// Files stay on disk after their upload is verified.
+    pub keep_local: bool,
+    /// Finished files not yet uploaded and verified.
+    pub pending_files: usize,
+    /// Their bytes.
+    pub pending_bytes: u64,
+    /// The oldest of them (the next to go).
+    pub oldest_pending: Option<String>,
+    /// The file being uploaded now.
+    pub uploading: Option<String>,
+    /// Its age, seconds since it was finished.
+    pub oldest_pending_age_s: f64,
+    /// Files uploaded and verified since start.
+    pub uploaded_files: u64,
+    /// Their bytes.
+    pub uploaded_bytes: u64,
+    /// The last of them (at most 32).
+    pub uploaded: Vec<String>,
+    /// Seconds spent uploading and reading back (the uploader's rate is
+    /// `uploaded_bytes / busy_s`).
+    pub busy_s: f64,
+    /// Failed attempts since start (each retried).
+    pub failures: u64,
+    /// The last failure, with the store's reason.
+    pub last_error: Option<String>,
+    /// The disk budget for pending files (0: none).
+    pub budget_bytes: u64,
+    /// Pending bytes are at 80 % of the budget or more.
+    pub budget_warning: bool,
+}
+
 /// Everything the recorder reports.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Status {
@@ -91,6 +127,9 @@ pub struct Status {
     /// The live view, when it is on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub live: Option<crate::live::LiveStatus>,
+    /// The upload of finished files, when `[upload]` is on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub upload: Option<UploadStatus>,
     /// The zenoh config's access control is on.
     pub access_control: bool,
     /// Messages the access-control policy dropped on their way in since

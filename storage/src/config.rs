@@ -6,6 +6,11 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+/// The settings key of the client's attempts per request, retries
+/// included (`max_attempts` in `~/.aws/config`, `AWS_MAX_ATTEMPTS`, or a
+/// bucket's settings).
+pub const MAX_ATTEMPTS: &str = "max_attempts";
+
 /// One profile's keys from an INI file of the AWS CLI's: `[name]` (the
 /// credentials file) or `[profile name]` / `[default]` (the config file).
 fn profile_keys(text: &str, profile: &str, config_style: bool) -> BTreeMap<String, String> {
@@ -63,6 +68,7 @@ pub(crate) fn s3_settings() -> BTreeMap<String, String> {
                 "aws_access_key_id" | "aws_secret_access_key" | "aws_session_token" => k,
                 "region" => "aws_region".to_owned(),
                 "endpoint_url" => "aws_endpoint_url".to_owned(),
+                "max_attempts" => MAX_ATTEMPTS.to_owned(),
                 _ => continue,
             };
             out.insert(key, v);
@@ -72,7 +78,8 @@ pub(crate) fn s3_settings() -> BTreeMap<String, String> {
         if k.starts_with("AWS_")
             && !matches!(k.as_str(), "AWS_PROFILE" | "AWS_CONFIG_FILE" | "AWS_SHARED_CREDENTIALS_FILE")
         {
-            out.insert(k.to_ascii_lowercase(), v);
+            let key = if k == "AWS_MAX_ATTEMPTS" { MAX_ATTEMPTS.to_owned() } else { k.to_ascii_lowercase() };
+            out.insert(key, v);
         }
     }
     out

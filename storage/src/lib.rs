@@ -33,6 +33,7 @@ mod location;
 mod remote;
 mod runtime;
 
+pub use config::MAX_ATTEMPTS;
 pub use error::StorageError;
 pub use location::{configure_bucket, is_url, Location};
 pub use remote::{

@@ -75,12 +75,19 @@ impl std::fmt::Debug for Remote {
     }
 }
 
-/// The client's retries: `AWS_MAX_ATTEMPTS` (the AWS tools' setting)
-/// attempts in all, else object_store's default (10 retries with
-/// exponential backoff, for at most three minutes).
-fn retry_config() -> RetryConfig {
+/// The client's retries: `max_attempts` attempts in all (the AWS tools'
+/// setting: a bucket's settings, else `AWS_MAX_ATTEMPTS`, else
+/// `max_attempts` of `~/.aws/config`; for GCS and Azure the bucket's
+/// settings or `AWS_MAX_ATTEMPTS`), else object_store's default (10
+/// retries with exponential backoff, for at most three minutes).
+fn retry_config(settings: &std::collections::BTreeMap<String, String>) -> RetryConfig {
     let mut r = RetryConfig::default();
-    if let Some(n) = std::env::var("AWS_MAX_ATTEMPTS").ok().and_then(|v| v.trim().parse::<usize>().ok()) {
+    let attempts = settings
+        .get(crate::config::MAX_ATTEMPTS)
+        .cloned()
+        .or_else(|| std::env::var("AWS_MAX_ATTEMPTS").ok())
+        .and_then(|v| v.trim().parse::<usize>().ok());
+    if let Some(n) = attempts {
         r.max_retries = n.saturating_sub(1);
     }
     r
@@ -128,6 +135,7 @@ impl Remote {
             return Ok(Self { store: Arc::clone(store), root: format!("{scheme}://{bucket}"), prefix });
         }
         let config = |source| StorageError::Config { url: url.to_owned(), source: Box::new(source) };
+        let retry = retry_config(&settings);
         let store: Arc<dyn ObjectStore> = match kind {
             Scheme::S3 => {
                 let mut b = AmazonS3Builder::new();
@@ -143,7 +151,7 @@ impl Remote {
                 // An endpoint given as http:// (a store on the cell's own
                 // network) is taken as given, as the AWS CLI does.
                 b = b.with_allow_http(plain_http);
-                Arc::new(b.with_bucket_name(bucket).with_retry(retry_config()).build().map_err(config)?)
+                Arc::new(b.with_bucket_name(bucket).with_retry(retry.clone()).build().map_err(config)?)
             }
             Scheme::Gcs => Arc::new(
                 options
@@ -151,7 +159,7 @@ impl Remote {
                     .filter_map(|(k, v)| Some((k.parse().ok()?, v)))
                     .fold(GoogleCloudStorageBuilder::from_env(), |b, (k, v)| b.with_config(k, v))
                     .with_bucket_name(bucket)
-                    .with_retry(retry_config())
+                    .with_retry(retry.clone())
                     .build()
                     .map_err(config)?,
             ),
@@ -161,7 +169,7 @@ impl Remote {
                     .filter_map(|(k, v)| Some((k.parse().ok()?, v)))
                     .fold(MicrosoftAzureBuilder::from_env(), |b, (k, v)| b.with_config(k, v))
                     .with_container_name(bucket)
-                    .with_retry(retry_config())
+                    .with_retry(retry.clone())
                     .build()
                     .map_err(config)?,
             ),

@@ -33,6 +33,9 @@ pub enum RecorderError {
         /// Why.
         reason: String,
     },
+    /// The upload (`[upload]`) cannot start.
+    #[error(transparent)]
+    Upload(#[from] crate::upload::UploadError),
     /// The live view is on in the settings, but this build has no server.
     #[error("the live view (`--live` / `[live] enabled`) needs a recorder built with the `live` feature: cargo install --path recorder --features live")]
     LiveUnavailable,

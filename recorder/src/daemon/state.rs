@@ -73,6 +73,8 @@ pub(super) struct Shared {
     pub(super) log_limit: crate::logging::RateLimiter,
     /// The live view's tap, when it is on.
     pub(super) live: Option<Arc<crate::live::Tap>>,
+    /// The upload thread, when `[upload]` is on.
+    pub(super) upload: Option<crate::upload::Uploader>,
 }
 
 impl Shared {
@@ -94,6 +96,7 @@ impl Shared {
         let (items, bytes, peak) = self.queue.depth();
         s.queue = QueueStatus { items, bytes, peak_bytes: peak, capacity_bytes: self.cfg.queue_bytes };
         s.live = self.live.as_ref().map(|t| t.status());
+        s.upload = self.upload.as_ref().map(crate::upload::Uploader::status);
         s
     }
 }

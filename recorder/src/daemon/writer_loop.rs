@@ -139,6 +139,9 @@ fn finish_file(sh: &Shared, st: &mut WriterState) {
     match f.finish(&info) {
         Ok(path) => {
             tracing::info!(file = %path.display(), "finished");
+            if let Some(u) = &sh.upload {
+                u.kick();
+            }
             let mut s = sh.status();
             s.files.push(path.display().to_string());
             s.scene = None;

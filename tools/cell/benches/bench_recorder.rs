@@ -76,6 +76,34 @@ struct Cli {
     /// the cameras as `wrist-camera` with `node.json5`, the status read as `monitor`).
     #[arg(long, default_value = "tcp")]
     transport: String,
+    /// Uploads, comma-separated, each level run once per value in turn:
+    /// `off`, or `on` (a Garage server on loopback, `.ci/garage`'s, and the
+    /// recorder's `[upload]` to it with `keep_local = false`, files split
+    /// every `--upload-split-mb` so that uploads run while it records).
+    #[arg(long, default_value = "off")]
+    upload: String,
+    /// With uploads on, the file size at which the recorder starts a new
+    /// part, MB.
+    #[arg(long, default_value_t = 256)]
+    upload_split_mb: u64,
+}
+
+/// The S3 server of `--upload on` and the recorder's settings for it.
+struct UploadTarget {
+    server: donkit_cell_tools::s3server::S3Server,
+    key: donkit_cell_tools::s3server::AccessKey,
+}
+
+impl UploadTarget {
+    fn start(dir: &Path) -> anyhow::Result<Self> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let bin = donkit_cell_tools::s3server::garage_binary(&root);
+        let server = donkit_cell_tools::s3server::S3Server::start(&bin, &dir.join("garage"))?;
+        server.create_bucket("bench")?;
+        let key = server.create_key("bench")?;
+        server.allow("bench", &key, true)?;
+        Ok(Self { server, key })
+    }
 }
 
 /// How the benchmark's cameras publish.
@@ -273,6 +301,14 @@ struct Outcome {
     rss_mb: f64,
     /// The recorder's CPU seconds over the window (offering and draining).
     cpu_s: f64,
+    /// MB uploaded and verified while the level ran.
+    uploaded_during_mb: f64,
+    /// MB in the bucket after the recorder stopped.
+    uploaded_mb: f64,
+    /// The uploader's own rate while it ran (upload and read-back), MB/s.
+    upload_mb_s: f64,
+    /// Files still on disk after the recorder stopped (pending uploads).
+    upload_left: usize,
 }
 
 /// Messages recorded or dropped, over every topic of a status.
@@ -397,6 +433,7 @@ fn node_session(port: u16, mtls: Option<&TlsFiles>, client: bool) -> anyhow::Res
     zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("{e}"))
 }
 
+#[allow(clippy::too_many_lines, reason = "one level's run, start to end, in order")]
 fn run_level(
     cli: &Cli,
     level: &Level,
@@ -404,6 +441,7 @@ fn run_level(
     live_clients: usize,
     transport: Transport,
     ids: Option<&Mtls>,
+    upload: Option<&UploadTarget>,
 ) -> anyhow::Result<Outcome> {
     let mtls = ids.filter(|_| transport == Transport::Mtls);
     let client = transport == Transport::TcpClient;
@@ -418,9 +456,19 @@ fn run_level(
         format!(
             "name = \"bench\"\ncompression = \"{}\"\noverflow = \"{}\"\nlz4_acceleration = {}\nstatus_interval_ms = 0\n",
             cli.compression, cli.overflow, cli.lz4_acceleration
-        ) + &cli.extra.join("\n") + "\n" + &ros2_section(parse_payload(&cli.payload)?),
+        ) + &cli.extra.join("\n")
+            + "\n"
+            + &upload.map_or(String::new(), |_| format!("split_size_bytes = {}\n", cli.upload_split_mb * 1_000_000))
+            + &ros2_section(parse_payload(&cli.payload)?)
+            + &upload.map_or(String::new(), |_| {
+                "[upload]\nurl = \"s3://bench/recordings\"\nkeep_local = false\nretry_initial_ms = 200\n".to_owned()
+            }),
     )?;
-    let mut child = Command::new(recorder)
+    let mut cmd = Command::new(recorder);
+    if let Some(u) = upload {
+        cmd.env_remove("AWS_PROFILE").envs(u.server.env(&u.key));
+    }
+    let mut child = cmd
         .args(["run", "--scene", "bench", "--config"])
         .arg(&cfg_path)
         .arg("--output")
@@ -525,6 +573,11 @@ fn run_level(
         std::thread::sleep(Duration::from_millis(100));
     }
     let drain = t1.elapsed().as_secs_f64();
+    // The uploads: what went up while recording, then the rest (the level's
+    // last file is finished when the recorder stops: waited for here, up to
+    // its drain timeout).
+    let uploaded_during_mb = st["upload"]["uploaded_bytes"].as_u64().unwrap_or(0) as f64 / 1e6;
+    let upload_mb_s = uploaded_during_mb / st["upload"]["busy_s"].as_f64().unwrap_or(f64::NAN);
     if done_of(&st) < offered {
         eprintln!("not every offered message was counted; the recorder's topics: {}", st["topics"]);
     }
@@ -540,6 +593,19 @@ fn run_level(
     let peak_queue_mb = st["queue"]["peak_bytes"].as_u64().unwrap_or(0) as f64 / 1e6;
     unsafe_free_sigterm(pid);
     let _ = child.wait();
+    let (uploaded_mb, left) = match upload {
+        Some(u) => {
+            let remote = bench_remote(u)?;
+            let objects = remote.list("")?;
+            for o in &objects {
+                remote.delete(&o.rel)?;
+            }
+            let left = std::fs::read_dir(&out_dir)
+                .map_or(0, |rd| rd.flatten().filter(|e| e.path().extension().is_some_and(|x| x == "mcap")).count());
+            (objects.iter().map(|o| o.size).sum::<u64>() as f64 / 1e6, left)
+        }
+        None => (0.0, 0),
+    };
     drop(pubs);
     let _ = session.close().wait();
     if let Some(m) = monitor {
@@ -562,7 +628,19 @@ fn run_level(
         peak_queue_mb,
         rss_mb,
         cpu_s: cpu,
+        uploaded_during_mb,
+        uploaded_mb,
+        upload_mb_s,
+        upload_left: left,
     })
+}
+
+/// The bench bucket, reached with the server's key.
+fn bench_remote(u: &UploadTarget) -> anyhow::Result<donkit_storage::Remote> {
+    match donkit_storage::Location::parse_with("s3://bench/recordings", &u.server.options(&u.key))? {
+        donkit_storage::Location::Remote(r) => Ok(r),
+        donkit_storage::Location::Local(_) => anyhow::bail!("s3:// is a remote"),
+    }
 }
 
 /// The recorder's `[[ros2.source]]` for a ROS 2 payload.
@@ -619,9 +697,9 @@ fn run() -> anyhow::Result<ExitCode> {
         .map(|c| c.trim().parse().with_context(|| format!("--live-clients `{c}`: expected a count")))
         .collect::<anyhow::Result<_>>()?;
     println!(
-        "| load | transport | live clients | offered MB/s | written MB/s | offered msgs | recorded | dropped | lost upstream | peak queue MB | peak RSS MB | recorder CPU s | dd MB/s | recorder/dd | live msgs received (all clients) | live MB received | live sent / dropped / cut off |"
+        "| load | transport | live clients | upload | offered MB/s | written MB/s | offered msgs | recorded | dropped | lost upstream | peak queue MB | peak RSS MB | recorder CPU s | dd MB/s | recorder/dd | live msgs received (all clients) | live MB received | live sent / dropped / cut off | MB uploaded while recording / in all | uploader MB/s | files left |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     let transports: Vec<Transport> = cli
         .transport
         .split(',')
@@ -633,30 +711,43 @@ fn run() -> anyhow::Result<ExitCode> {
         })
         .collect::<anyhow::Result<_>>()?;
     let ids = if transports.contains(&Transport::Mtls) { Some(Mtls::new(&cli.dir)?) } else { None };
+    let uploads: Vec<bool> = cli
+        .upload
+        .split(',')
+        .map(|u| match u.trim() {
+            "off" => Ok(false),
+            "on" => Ok(true),
+            other => anyhow::bail!("--upload `{other}`: expected off or on"),
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let target = if uploads.contains(&true) { Some(UploadTarget::start(&cli.dir)?) } else { None };
     let mut best = 0.0f64;
     let mut runs = Vec::new();
     for l in &levels {
         for n in &clients {
             for t in &transports {
-                runs.push((l, *n, *t));
+                for u in &uploads {
+                    runs.push((l, *n, *t, *u));
+                }
             }
         }
     }
-    for (l, n, t) in runs {
-        let o = run_level(&cli, l, &recorder, n, t, ids.as_ref())?;
+    for (l, n, t, u) in runs {
+        let o = run_level(&cli, l, &recorder, n, t, ids.as_ref(), target.as_ref().filter(|_| u))?;
         let dd = dd_rate(&cli.dir, (o.offered_mb_s * cli.seconds).max(64.0) as u64)?;
         let holds = o.dropped == 0 && o.recorded == o.offered;
         if holds {
             best = best.max(o.offered_mb_s);
         }
         println!(
-            "| {}x {}x{} @{} Hz | {} | {} | {:.0} | {:.0} | {} | {} | {} | {} | {:.1} | {:.0} | {:.1} | {:.0} | {:.2} | {} | {:.1} | {} / {} / {} |{}",
+            "| {}x {}x{} @{} Hz | {} | {} | {} | {:.0} | {:.0} | {} | {} | {} | {} | {:.1} | {:.0} | {:.1} | {:.0} | {:.2} | {} | {:.1} | {} / {} / {} | {:.0} / {:.0} | {:.0} | {} |{}",
             l.cameras,
             l.width,
             l.height,
             l.fps,
             o.transport,
             o.live_clients,
+            if u { "on" } else { "off" },
             o.offered_mb_s,
             o.written_mb_s,
             o.offered,
@@ -673,6 +764,10 @@ fn run() -> anyhow::Result<ExitCode> {
             o.live_sent,
             o.live_dropped,
             o.live_cut_off,
+            o.uploaded_during_mb,
+            o.uploaded_mb,
+            o.upload_mb_s,
+            o.upload_left,
             if holds { "" } else { " (does not hold)" }
         );
     }
