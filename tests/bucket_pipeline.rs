@@ -10,26 +10,8 @@
 use donkit_format::manifest::Manifest;
 use donkit_preprocess::dataset::publish::{merge_in_bucket, partition_to_bucket, run_to_bucket};
 use donkit_preprocess::dataset::{Partition, RunOptions};
-use donkit_storage::Remote;
-use donkit_tests::s3::Bucket;
-use std::collections::BTreeMap;
+use donkit_tests::s3::{assert_same, bucket_bytes, local_bytes, Bucket};
 use std::path::{Path, PathBuf};
-
-/// Every object under `r`, by name.
-fn bucket_bytes(r: &Remote) -> BTreeMap<String, Vec<u8>> {
-    r.list("").expect("list").into_iter().map(|o| (o.rel.clone(), r.get(&o.rel).expect("get").to_vec())).collect()
-}
-
-fn local_bytes(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    donkit_tests::all_bytes(dir).into_iter().map(|(p, b)| (p.display().to_string(), b)).collect()
-}
-
-fn assert_same(bucket: &BTreeMap<String, Vec<u8>>, local: &BTreeMap<String, Vec<u8>>, what: &str) {
-    assert_eq!(bucket.keys().collect::<Vec<_>>(), local.keys().collect::<Vec<_>>(), "{what}: the same files");
-    for (name, b) in bucket {
-        assert!(*b == local[name], "{what}: {name} differs from the local run's");
-    }
-}
 
 fn opts(inputs: &str, work: &Path, settings: &donkit_preprocess::settings::ShardSettings) -> RunOptions {
     RunOptions {

@@ -266,6 +266,21 @@ pub fn small_dataset(root: &Path) -> (PathBuf, PathBuf) {
     small_dataset_with(root, |_| {})
 }
 
+/// The settings of [`small_dataset`]: 2 pairs per frame, 2 samples per
+/// shard, 3 folds, small tables.
+///
+/// # Panics
+/// Never (the settings are constant).
+#[must_use]
+pub fn small_settings() -> donkit_preprocess::settings::ShardSettings {
+    serde_json::from_str(
+        r#"{"pairs": {"fixed": 2}, "correspondences": 16, "samples_per_shard": 2, "folds": 3,
+            "tables": {"geometric_pairs": 6, "geometric_correspondences": 8, "match_pairs": 6, "match_keypoints": 8,
+                       "min_baseline_m": 0.0005, "min_rotation_deg": 0.05}}"#,
+    )
+    .expect("the small settings parse")
+}
+
 /// [`small_dataset`] with its settings changed by `adjust` first.
 ///
 /// # Panics
@@ -288,12 +303,7 @@ pub fn small_dataset_with(
     ] {
         write_scene(&SimScene::new(&s, &spec), &rec.join(format!("{}.mcap", spec.id)), McapOptions::default()).unwrap();
     }
-    let mut settings: donkit_preprocess::settings::ShardSettings = serde_json::from_str(
-        r#"{"pairs": {"fixed": 2}, "correspondences": 16, "samples_per_shard": 2, "folds": 3,
-            "tables": {"geometric_pairs": 6, "geometric_correspondences": 8, "match_pairs": 6, "match_keypoints": 8,
-                       "min_baseline_m": 0.0005, "min_rotation_deg": 0.05}}"#,
-    )
-    .unwrap();
+    let mut settings = small_settings();
     adjust(&mut settings);
     let out = root.join("ds");
     donkit_preprocess::dataset::run(&donkit_preprocess::dataset::RunOptions {
@@ -702,6 +712,32 @@ pub mod s3 {
         /// AWS profile of the machine's).
         pub fn env<'c>(&self, cmd: &'c mut std::process::Command) -> &'c mut std::process::Command {
             cmd.env_remove("AWS_PROFILE").envs(self.server.env(&self.key))
+        }
+    }
+
+    /// Every object under `r`, by name.
+    ///
+    /// # Panics
+    /// If the store fails.
+    #[must_use]
+    pub fn bucket_bytes(r: &donkit_storage::Remote) -> BTreeMap<String, Vec<u8>> {
+        r.list("").expect("list").into_iter().map(|o| (o.rel.clone(), r.get(&o.rel).expect("get").to_vec())).collect()
+    }
+
+    /// Every file under `dir`, by relative name.
+    #[must_use]
+    pub fn local_bytes(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+        super::all_bytes(dir).into_iter().map(|(p, b)| (p.display().to_string(), b)).collect()
+    }
+
+    /// The same names with the same bytes.
+    ///
+    /// # Panics
+    /// If they differ (naming the first file that does).
+    pub fn assert_same(bucket: &BTreeMap<String, Vec<u8>>, local: &BTreeMap<String, Vec<u8>>, what: &str) {
+        assert_eq!(bucket.keys().collect::<Vec<_>>(), local.keys().collect::<Vec<_>>(), "{what}: the same files");
+        for (name, b) in bucket {
+            assert!(*b == local[name], "{what}: {name} differs from the local run's");
         }
     }
 }

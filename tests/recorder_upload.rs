@@ -65,7 +65,18 @@ fn wait_upload(rec: &Recorder, what: &str, ok: impl Fn(&UploadStatus) -> bool) -
 
 /// Record `spec` as one scene and wait until its file is finished.
 fn record(rec: &Recorder, cell: &mut CellPublisher, spec: &SceneSpec, kind: SceneKind) -> Published {
-    let sim = SimScene::new(&cell_settings(), spec);
+    record_with(&cell_settings(), rec, cell, spec, kind)
+}
+
+/// [`record`] in the cell of `settings`.
+fn record_with(
+    settings: &CellSettings,
+    rec: &Recorder,
+    cell: &mut CellPublisher,
+    spec: &SceneSpec,
+    kind: SceneKind,
+) -> Published {
+    let sim = SimScene::new(settings, spec);
     let before = rec.status().total(|t| t.recorded + t.duplicates);
     rec.start_scene(&SceneRequest::new(spec.id.as_str(), kind)).expect("start");
     let opts = PublishOptions { speed: 0.0, latch_period: Duration::from_hours(1), ..PublishOptions::default() };
@@ -229,4 +240,77 @@ fn a_recorder_killed_with_uploads_pending_uploads_them_at_its_next_start() {
     let status = rec.shutdown();
     assert_eq!(status.upload.expect("upload").failures, 0);
     assert_eq!(hash(&object(&b, "recordings/seq-k_000.mcap", &dir.path().join("got"))), want);
+}
+
+/// The demo's path through the bucket: the recorder uploads, preprocess
+/// reads the bucket and writes the dataset to it (the bytes of a local run
+/// on the recorder's own files), verify passes on the bucket, and the
+/// Python package streams it item for item as the local dataset.
+#[test]
+fn the_cell_to_training_through_the_bucket() {
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let b = bucket(&dir.path().join("garage"), "cell-demo");
+    let rec_dir = dir.path().join("rec");
+    let port = free_port();
+    let cfg = recorder_cfg(&rec_dir, UploadSettings { keep_local: true, ..upload(b.url("recordings")) });
+    let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).expect("zenoh"))
+        .expect("recorder");
+    let mut cell = CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None).expect("zenoh"), "cell")
+        .expect("cell");
+    let specs = [
+        SceneSpec::sequence("seq-a", PathKind::Orbit, 6, 1),
+        SceneSpec::sequence("seq-b", PathKind::Zoom, 6, 2),
+        SceneSpec::sequence("seq-c", PathKind::Orbit, 5, 3),
+    ];
+    // The cell of `donkit_tests::small_dataset`, whose settings give every scene its tables.
+    for spec in &specs {
+        record_with(&donkit_tests::cells::small(), &rec, &mut cell, spec, SceneKind::Sequence);
+    }
+    wait_upload(&rec, "three uploads", |s| s.uploaded_files == 3 && s.pending_files == 0);
+    cell.close();
+    let _ = rec.shutdown();
+
+    let settings = donkit_tests::small_settings();
+    let local = dir.path().join("local");
+    let opts = |input: PathBuf, output: PathBuf| donkit_preprocess::dataset::RunOptions {
+        inputs: vec![input],
+        output,
+        settings: settings.clone(),
+        progress: false,
+    };
+    donkit_preprocess::dataset::run(&opts(rec_dir.clone(), local.clone())).expect("local run");
+    let ds = b.remote("datasets/v1");
+    let work = dir.path().join("work");
+    donkit_preprocess::dataset::publish::run_to_bucket(&opts(PathBuf::from(b.url("recordings")), work), &ds)
+        .expect("bucket run");
+    donkit_tests::s3::assert_same(
+        &donkit_tests::s3::bucket_bytes(&ds),
+        &donkit_tests::s3::local_bytes(&local),
+        "bucket to bucket",
+    );
+
+    let cache = donkit_fetch::CacheOptions { root: dir.path().join("cache"), budget_bytes: u64::MAX };
+    let url = b.url("datasets/v1");
+    let (mirror, _) = donkit_dataset_tools::remote::local_dataset(
+        Path::new(&url),
+        donkit_dataset_tools::remote::Need::Everything,
+        &cache,
+    )
+    .expect("mirror");
+    let report = donkit_dataset_tools::verify::verify(&mirror).expect("verify");
+    assert!(report.problems.is_empty(), "{:?}", report.problems);
+
+    let mut cmd = std::process::Command::new(donkit_tests::python());
+    cmd.arg(donkit_tests::workspace_root().join("tests/python/check_bucket.py")).args([
+        "serve",
+        &url,
+        local.to_str().expect("utf-8"),
+        dir.path().join("py-cache").to_str().expect("utf-8"),
+        "100000000",
+        // Match tables only where the recorded scenes gave them (seq-a's):
+        // the evaluation's comparison is in tests/bucket_readers.rs.
+        "no-eval",
+    ]);
+    let out = b.env(&mut cmd).output().expect("python");
+    assert!(out.status.success(), "check_bucket.py: {}", String::from_utf8_lossy(&out.stderr));
 }

@@ -34,6 +34,8 @@ pub enum Expect {
 pub struct Cache {
     dir: PathBuf,
     budget_bytes: u64,
+    /// The files the budget is for (the others are always kept).
+    evictable: fn(&str) -> bool,
 }
 
 /// What a file's `meta/` record says.
@@ -79,7 +81,14 @@ impl Cache {
     pub fn new(root: &Path, remote: &Remote, budget_bytes: u64) -> Self {
         let url = remote.url("");
         let key = blake3::hash(url.as_bytes()).to_hex();
-        Self { dir: root.join(&key.as_str()[..16]), budget_bytes }
+        Self { dir: root.join(&key.as_str()[..16]), budget_bytes, evictable: |_| true }
+    }
+
+    /// The budget applies only to the files `evictable` says yes to; the
+    /// others are always kept (a dataset's manifest, index and tables).
+    #[must_use]
+    pub fn with_evictable(self, evictable: fn(&str) -> bool) -> Self {
+        Self { evictable, ..self }
     }
 
     /// `data/`: the fetched files at their relative paths.
@@ -214,9 +223,11 @@ impl Cache {
         Ok(self.entries()?.iter().map(|e| e.1).sum())
     }
 
-    /// Over the budget: drop the least recently used files but `current`.
+    /// Over the budget: drop the least recently used evictable files but
+    /// `current`.
     fn evict(&self, current: &str) -> Result<(), FetchError> {
         let mut entries = self.entries()?;
+        entries.retain(|e| (self.evictable)(&e.0));
         let mut held: u64 = entries.iter().map(|e| e.1).sum();
         if held <= self.budget_bytes {
             return Ok(());
@@ -279,6 +290,37 @@ mod tests {
         for bad in ["", "12 abcd", "x abcd e", "12 abcd e extra"] {
             assert_eq!(Record::parse(bad), None, "{bad:?}");
         }
+    }
+
+    #[test]
+    fn eviction_drops_the_least_recently_used_evictable_files_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let remote = match donkit_storage::Location::parse("s3://lab/ds").unwrap() {
+            donkit_storage::Location::Remote(r) => r,
+            donkit_storage::Location::Local(_) => unreachable!(),
+        };
+        let cache = Cache::new(dir.path(), &remote, 250).with_evictable(|r| r.starts_with("shards/"));
+        let t0 = std::time::SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_000_000);
+        for (i, rel) in ["manifest.json", "shards/a.tar", "shards/b.tar", "shards/c.tar"].iter().enumerate() {
+            cache.store(rel, &[7u8; 100], "etag").unwrap();
+            let f = File::options().append(true).open(cache.meta_path(rel)).unwrap();
+            f.set_modified(t0 + std::time::Duration::from_secs(i as u64)).unwrap();
+        }
+        // b was used after c: a, then c, are the least recently used.
+        touch(&cache.meta_path("shards/b.tar"));
+        cache.evict("shards/b.tar").unwrap();
+        let held: Vec<String> = {
+            let mut v: Vec<String> = cache.entries().unwrap().into_iter().map(|e| e.0).collect();
+            v.sort();
+            v
+        };
+        assert_eq!(held, ["manifest.json", "shards/b.tar", "shards/c.tar"], "a went first; the manifest is kept");
+        assert!(!cache.data_dir().join("shards/a.tar").exists());
+        cache.evict("shards/b.tar").unwrap();
+        assert!(cache.data_dir().join("manifest.json").exists() && cache.data_dir().join("shards/c.tar").exists());
+        let cache = cache.with_evictable(|_| true);
+        cache.evict("shards/b.tar").unwrap();
+        assert!(!cache.data_dir().join("manifest.json").exists(), "everything counts when everything is evictable");
     }
 
     #[test]

@@ -62,7 +62,7 @@ impl RemoteDataset {
             }
             outputs.insert(o.path.clone(), Transfer { size: o.size, blake3: o.blake3.clone() });
         }
-        let cache = Cache::new(&opts.root, remote, opts.budget_bytes);
+        let cache = Cache::new(&opts.root, remote, opts.budget_bytes).with_evictable(is_shard);
         let mut keep: BTreeSet<String> = outputs.keys().cloned().collect();
         keep.insert(layout::MANIFEST.to_owned());
         cache.retain(&keep)?;
