@@ -91,7 +91,9 @@ fn local_dataset(
 ) -> PyResult<PathBuf> {
     let (root, remote) = py.detach(|| stream::resolve(dataset, cache.as_ref())).map_err(|e| stream_error(py, &e))?;
     match remote {
-        Some(r) if whole => py.detach(|| r.fetch_all()).map_err(|e| dataset_error(py, stream::chain(&e), dataset)),
+        Some(r) if whole => {
+            py.detach(|| r.fetch_all()).map_err(|e| dataset_error(py, donkit_storage::error_chain(&e), dataset))
+        }
         _ => Ok(root),
     }
 }

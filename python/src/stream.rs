@@ -186,21 +186,8 @@ fn merged_aug(base: &AugSettings, changes: &str) -> Result<AugSettings, String> 
     Ok(aug)
 }
 
-/// The error chain as one line: the fetch errors keep their causes as sources.
-#[must_use]
-pub fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut cur = e.source();
-    while let Some(c) = cur {
-        s.push_str(": ");
-        s.push_str(&c.to_string());
-        cur = c.source();
-    }
-    s
-}
-
 fn fetch_error(dataset: &Path, e: &FetchError) -> StreamError {
-    StreamError::Fetch { dataset: dataset.to_owned(), reason: chain(e) }
+    StreamError::Fetch { dataset: dataset.to_owned(), reason: donkit_storage::error_chain(e) }
 }
 
 /// The dataset's local directory, and for a bucket's URL the dataset opened

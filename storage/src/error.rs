@@ -128,3 +128,18 @@ impl StorageError {
         matches!(self, Self::NotFound { .. })
     }
 }
+
+/// An error and its causes on one line (`a: b: c`), for a status field or a
+/// Python exception, where no `{:#}` formatting walks the sources. The
+/// storage errors keep the store's reason as their source.
+#[must_use]
+pub fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        cur = c.source();
+    }
+    s
+}

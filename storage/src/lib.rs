@@ -34,7 +34,7 @@ mod remote;
 mod runtime;
 
 pub use config::MAX_ATTEMPTS;
-pub use error::StorageError;
+pub use error::{error_chain, StorageError};
 pub use location::{configure_bucket, is_url, Location};
 pub use remote::{
     hash_local, ObjectInfo, ObjectReader, ObjectWriter, Remote, Scheme, Transfer, BLAKE3_METADATA, PART_BYTES,

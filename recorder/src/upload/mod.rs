@@ -288,11 +288,11 @@ fn upload_loop(inner: &Inner, mut journal: Journal) {
                 backoff = Duration::from_millis(inner.settings.retry_initial_ms);
             }
             Err(e) => {
-                tracing::warn!(file = %next.name, error = %chain(&e), retry_in_ms = backoff.as_millis(), "upload failed; the file stays and is retried");
+                tracing::warn!(file = %next.name, error = %donkit_storage::error_chain(&e), retry_in_ms = backoff.as_millis(), "upload failed; the file stays and is retried");
                 {
                     let mut st = inner.state();
                     st.status.failures += 1;
-                    st.status.last_error = Some(chain(&e));
+                    st.status.last_error = Some(donkit_storage::error_chain(&e));
                 }
                 if inner.wait(backoff) {
                     return;
@@ -304,16 +304,4 @@ fn upload_loop(inner: &Inner, mut journal: Journal) {
             return;
         }
     }
-}
-
-/// An error and its causes on one line.
-fn chain(e: &dyn std::error::Error) -> String {
-    let mut s = e.to_string();
-    let mut cur = e.source();
-    while let Some(c) = cur {
-        s.push_str(": ");
-        s.push_str(&c.to_string());
-        cur = c.source();
-    }
-    s
 }
