@@ -73,6 +73,17 @@ fn the_training_side_reads_a_bucket_as_it_reads_a_directory() {
     assert_eq!(inspect(listed.clone(), &sheet_r), inspect(local.clone(), &sheet_l));
     assert_eq!(std::fs::read(&sheet_r).expect("sheet"), std::fs::read(&sheet_l).expect("sheet"));
 
+    // A directory that is not a dataset (predictions, descriptor images):
+    // every object under the prefix, as the bucket holds it.
+    let preds = b.remote("predictions");
+    preds.put("fold0/seq-a.npy", vec![1u8, 2, 3].into()).expect("put");
+    preds.put("fold1/seq-b.npy", vec![4u8; 5000].into()).expect("put");
+    let (dir_p, _) =
+        donkit_dataset_tools::remote::local_dir(Path::new(&b.url("predictions")), &cache(&dir.path().join("c4")))
+            .expect("fetch");
+    assert_eq!(std::fs::read(dir_p.join("fold0/seq-a.npy")).expect("read"), [1, 2, 3]);
+    assert_eq!(std::fs::read(dir_p.join("fold1/seq-b.npy")).expect("read"), [4u8; 5000]);
+
     // The Python package: item for item, a bounded cache, forked consumers.
     let shards: Vec<&donkit_format::manifest::OutputFile> =
         manifest.outputs.iter().filter(|o| donkit_fetch::is_shard(&o.path)).collect();

@@ -45,10 +45,12 @@ struct Cli {
     /// Dataset root (what `preprocess shard` wrote), or its URL
     /// (`s3://bucket/prefix`, …: fetched into the cache, `$DONKIT_CACHE`).
     dataset: PathBuf,
-    /// Predicted locations: `DIR/[fold<f>/]<scene>.npy`, float32 (M, K, 2).
+    /// Predicted locations: `DIR/[fold<f>/]<scene>.npy`, float32 (M, K, 2)
+    /// (DIR may be a bucket's URL).
     #[arg(long, value_name = "DIR")]
     pred: Option<PathBuf>,
-    /// Descriptor images: `DIR/[fold<f>/]<key>.npy`, H×W×D float16/float32.
+    /// Descriptor images: `DIR/[fold<f>/]<key>.npy`, H×W×D float16/float32
+    /// (DIR may be a bucket's URL).
     #[arg(long, value_name = "DIR")]
     desc: Option<PathBuf>,
     /// A built-in baseline: `patch` (normalised RGB patches).
@@ -223,6 +225,14 @@ fn run() -> anyhow::Result<ExitCode> {
         eprintln!("{note}");
     }
     cli.dataset = dataset;
+    // Predictions and descriptor images may be in a bucket too.
+    for dir in [&mut cli.pred, &mut cli.desc].into_iter().flatten() {
+        let (local, note) = donkit_dataset_tools::remote::local_dir(dir, &donkit_fetch::CacheOptions::default())?;
+        if let Some(note) = note {
+            eprintln!("{note}");
+        }
+        *dir = local;
+    }
     let patch = PatchSettings { radius: cli.patch_radius, strides: cli.patch_strides.clone() };
     let mut sources = Vec::new();
     if let Some(d) = &cli.pred {

@@ -24,7 +24,8 @@ struct Cli {
     /// The keypoint database (JSON list of {image, u, v}).
     #[arg(long)]
     db: PathBuf,
-    /// Directory of descriptor images `<key>.npy` (H×W×D, float16/float32).
+    /// Directory of descriptor images `<key>.npy` (H×W×D, float16/float32),
+    /// or its bucket URL.
     #[arg(long, value_name = "DIR")]
     desc: PathBuf,
     /// Images to map: sample keys or `.npy` paths (default: every image of the database).
@@ -36,7 +37,7 @@ struct Cli {
     /// Temperature η of exp(−dist/η).
     #[arg(long, default_value_t = 0.1)]
     eta: f64,
-    /// Dataset root: blend the PNG over the sample's RGB frame.
+    /// Dataset root (or its bucket URL): blend the PNG over the sample's RGB frame.
     #[arg(long)]
     dataset: Option<PathBuf>,
     /// Opacity of the colour map over the RGB frame where h = 1 (a pixel's opacity is alpha·h).
@@ -66,7 +67,21 @@ fn rgb_of(dataset: &Path, key: &str) -> anyhow::Result<image::RgbImage> {
 }
 
 fn run() -> anyhow::Result<ExitCode> {
-    let cli = Cli::parse();
+    let mut cli = Cli::parse();
+    // The descriptor images and the dataset may be in a bucket.
+    let cache = donkit_fetch::CacheOptions::default();
+    let (desc, note) = donkit_dataset_tools::remote::local_dir(&cli.desc, &cache)?;
+    cli.desc = desc;
+    let mut notes = vec![note];
+    if let Some(ds) = &cli.dataset {
+        let (local, note) =
+            donkit_dataset_tools::remote::local_dataset(ds, donkit_dataset_tools::remote::Need::Listed, &cache)?;
+        cli.dataset = Some(local);
+        notes.push(note);
+    }
+    for n in notes.into_iter().flatten() {
+        eprintln!("{n}");
+    }
     anyhow::ensure!(cli.eta > 0.0 && cli.eta.is_finite(), "--eta {}: must be positive", cli.eta);
     anyhow::ensure!((0.0..=1.0).contains(&cli.alpha), "--alpha {}: must lie in [0, 1]", cli.alpha);
     let look = heatmap::RenderSettings { alpha: cli.alpha, stretch: cli.stretch };
