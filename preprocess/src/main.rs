@@ -525,14 +525,13 @@ fn summary(m: &Manifest, output: &std::path::Path, json: bool, t0: std::time::In
 
 /// The bucket of an object-store URL (`None` for a local path).
 fn remote_of(p: &std::path::Path) -> anyhow::Result<Option<donkit_storage::Remote>> {
-    let Some(url) = p.to_str().filter(|s| donkit_storage::is_url(s)) else { return Ok(None) };
-    Ok(donkit_storage::Location::parse(url)?.remote().cloned())
+    Ok(donkit_storage::Location::from_path(p)?.remote().cloned())
 }
 
 /// A local path, with `file://` taken off.
 fn local_of(p: &std::path::Path) -> PathBuf {
-    match p.to_str().filter(|s| donkit_storage::is_url(s)).map(donkit_storage::Location::parse) {
-        Some(Ok(donkit_storage::Location::Local(l))) => l,
+    match donkit_storage::Location::from_path(p) {
+        Ok(donkit_storage::Location::Local(l)) => l,
         _ => p.to_owned(),
     }
 }

@@ -409,13 +409,12 @@ pub fn discover(
     let mut found = Vec::new();
     for (ri, root) in inputs.iter().enumerate() {
         let mut here = Vec::new();
-        let location =
-            crate::source::url_of(root).map(donkit_storage::Location::parse).transpose().map_err(InputError::from)?;
+        let location = donkit_storage::Location::from_path(root).map_err(InputError::from)?;
         let root = match &location {
-            Some(donkit_storage::Location::Local(p)) => p,
-            _ => root,
+            donkit_storage::Location::Local(p) => p,
+            donkit_storage::Location::Remote(_) => root,
         };
-        if let Some(donkit_storage::Location::Remote(remote)) = &location {
+        if let donkit_storage::Location::Remote(remote) = &location {
             walk_remote(&remote.url(""), &mut here, &mut warnings)?;
         } else if root.is_dir() {
             walk(root, root, &mut here, &mut warnings)?;

@@ -20,25 +20,16 @@ pub enum Source {
     Object(ObjectReader),
 }
 
-/// The location string of `path` when it is a URL (`s3://…`).
-#[must_use]
-pub fn url_of(path: &Path) -> Option<&str> {
-    path.to_str().filter(|s| donkit_storage::is_url(s))
-}
-
 impl Source {
     /// Open `path`: a local path, or an object's URL.
     pub fn open(path: &Path) -> Result<(Self, u64), InputError> {
-        if let Some(url) = url_of(path) {
-            if let Location::Remote(remote) = Location::parse(url)? {
+        let local = match Location::from_path(path)? {
+            Location::Remote(remote) => {
                 let r = remote.reader("")?;
                 let len = r.len();
                 return Ok((Self::Object(r), len));
             }
-        }
-        let local = match url_of(path).map(Location::parse) {
-            Some(Ok(Location::Local(p))) => p,
-            _ => path.to_owned(),
+            Location::Local(p) => p,
         };
         let io = |source| InputError::Io { path: path.to_owned(), source };
         let f = File::open(&local).map_err(io)?;
@@ -83,13 +74,14 @@ impl Source {
 /// blake3 and size of an input, read through: a local file, or an object
 /// (streamed, never held whole).
 pub fn hash_input(path: &Path) -> Result<(u64, String), InputError> {
-    if let Some(url) = url_of(path) {
-        if let Location::Remote(remote) = Location::parse(url)? {
+    let local = match Location::from_path(path)? {
+        Location::Remote(remote) => {
             let t = remote.hash("")?;
             return Ok((t.size, t.blake3));
         }
-    }
-    let (size, blake3) = donkit_storage::hash_local(path).map_err(|e| match e {
+        Location::Local(p) => p,
+    };
+    let (size, blake3) = donkit_storage::hash_local(&local).map_err(|e| match e {
         donkit_storage::StorageError::Local { source, .. } => InputError::Io { path: path.to_owned(), source },
         other => other.into(),
     })?;

@@ -194,9 +194,8 @@ fn fetch_error(dataset: &Path, e: &FetchError) -> StreamError {
 /// through the cache (manifest and small files fetched now, shards when
 /// read). A path, or a `file://` URL, is read where it is.
 pub fn resolve(dataset: &Path, cache: Option<&CacheOptions>) -> Result<(PathBuf, Option<RemoteDataset>), StreamError> {
-    let Some(s) = dataset.to_str().filter(|s| donkit_storage::is_url(s)) else { return Ok((dataset.to_owned(), None)) };
     let fail = |e: FetchError| fetch_error(dataset, &e);
-    match donkit_storage::Location::parse(s).map_err(|e| fail(e.into()))? {
+    match donkit_storage::Location::from_path(dataset).map_err(|e| fail(e.into()))? {
         donkit_storage::Location::Local(p) => Ok((p, None)),
         donkit_storage::Location::Remote(remote) => {
             let default = CacheOptions::default();

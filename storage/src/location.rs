@@ -100,6 +100,15 @@ impl Location {
         Remote::open(s, kind, &merged).map(Self::Remote)
     }
 
+    /// A path argument as a location: a URL it holds parsed, anything else
+    /// (a plain path, one that is not UTF-8) the local path as it is.
+    pub fn from_path(p: &std::path::Path) -> Result<Self, StorageError> {
+        match p.to_str() {
+            Some(s) if is_url(s) => Self::parse(s),
+            _ => Ok(Self::Local(p.to_owned())),
+        }
+    }
+
     /// The location as given (a path or a URL), for messages.
     #[must_use]
     pub fn display(&self) -> String {

@@ -21,8 +21,7 @@ pub enum Need {
 /// The remote of `arg` when it is an object-store URL; a `file://` URL as
 /// its local path.
 fn remote_of(arg: &Path) -> Result<Result<Remote, PathBuf>, FetchError> {
-    let Some(s) = arg.to_str().filter(|s| donkit_storage::is_url(s)) else { return Ok(Err(arg.to_owned())) };
-    Ok(match Location::parse(s)? {
+    Ok(match Location::from_path(arg)? {
         Location::Local(p) => Err(p),
         Location::Remote(r) => Ok(r),
     })
