@@ -9,6 +9,10 @@ fold's test frames for `evaluate --desc`.
     /work/tv-venv/bin/python examples/train_don.py out/demo/dataset --method synthetic --out out/don-synthetic
     cargo run --release -p donkit-dataset-tools --bin evaluate -- out/demo/dataset --desc out/don-synthetic/desc
 
+The dataset may be a bucket's URL (``s3://lab/datasets/v1``, credentials in
+``AWS_*``): the pairs stream from it through the local cache, and the test
+frames' shards are fetched for the descriptor images (``donkit.local_copy``).
+
 - ``--method synthetic``: ``donkit.SyntheticPairs(fresh=True)``, two views of
   one frame with the dataset's augmentations, new ones every epoch.
 - ``--method geometric``: ``donkit.GeometricPairs``, frames A and B of a
@@ -158,18 +162,21 @@ def train(args, fold, device):
 def write_descriptors(args, net, fold, device):
     """H×W×D float16 descriptor images of every frame the fold's test tables use."""
     net.eval()
-    folds = json.load(open(os.path.join(args.dataset, "folds.json")))
+    root = donkit.local_copy(args.dataset)  # a bucket's URL: its small files in the cache
+    folds = json.load(open(os.path.join(root, "folds.json")))
     entry = next(f for f in folds["folds"] if f["fold"] == fold)
     out = os.path.join(args.out, "desc", f"fold{fold}")
     os.makedirs(out, exist_ok=True)
-    written = 0
+    written, local = 0, {}
     for scene in entry["test"]:
         table = donkit.MatchTable(args.dataset, scene, fold=fold)
         frames = sorted(set(table.frame_a.tolist()) | set(table.frame_b.tolist()))
-        rows = json.load(open(os.path.join(args.dataset, "frames", f"{scene}.json")))["frames"]
+        rows = json.load(open(os.path.join(root, "frames", f"{scene}.json")))["frames"]
         for f in frames:
             key, shard = rows[f]["key"], rows[f]["shard"]
-            rgb = read_rgb(os.path.join(args.dataset, shard), key).copy()
+            if shard not in local:
+                local[shard] = os.path.join(donkit.local_copy(args.dataset, [shard]), shard)
+            rgb = read_rgb(local[shard], key).copy()
             x = to_small(torch.from_numpy(rgb)[None], tuple(args.size)).to(device)
             d = net(x)
             d = F.normalize(F.interpolate(d, size=rgb.shape[:2], mode="bilinear", align_corners=False), dim=1)
@@ -217,7 +224,7 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    folds = json.load(open(os.path.join(args.dataset, "folds.json")))
+    folds = json.load(open(os.path.join(donkit.local_copy(args.dataset), "folds.json")))
     todo = args.folds if args.folds else [f["fold"] for f in folds["folds"]]
     os.makedirs(args.out, exist_ok=True)
     log = {"method": args.method, "device": str(device), "args": vars(args), "folds": {}}

@@ -340,3 +340,40 @@ fn evaluation_sets_select_scenes_by_role_and_compare_sources_side_by_side() {
     let e = evaluate(&o).unwrap_err().to_string();
     assert!(e.contains("`novel`") && e.contains("ev-a (fold)"), "{e}");
 }
+
+/// A fold scene whose recording gives one usable frame has no table: the
+/// fold evaluation names it as not evaluated (the manifest's reason) and
+/// evaluates the rest, instead of failing on `matches/<scene>.npz`.
+#[test]
+fn a_fold_scene_without_a_table_is_skipped_with_its_reason() {
+    let rec = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let s = donkit_tests::cells::moving(donkit_tests::cells::small_wrist());
+    let mut specs: Vec<SceneSpec> =
+        SCENES.iter().map(|&(id, path, seed)| SceneSpec::sequence(id, path, FRAMES, seed)).collect();
+    specs.push(SceneSpec::sequence("ev-1", PathKind::Orbit, 1, 21));
+    for (i, spec) in specs.iter_mut().enumerate() {
+        spec.offset_ns = i as u64 * 3_600_000_000_000;
+        write_scene(
+            &SimScene::new(&s, spec),
+            &rec.path().join(format!("{}.mcap", spec.id.as_str())),
+            McapOptions::default(),
+        )
+        .unwrap();
+    }
+    let mut settings = settings();
+    settings.folds = Some(4);
+    run(&RunOptions { inputs: vec![rec.path().to_owned()], output: out.path().to_owned(), settings, progress: false })
+        .unwrap();
+    assert!(!out.path().join("matches/ev-1.npz").exists());
+    let folds: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.path().join("folds.json")).unwrap()).unwrap();
+    assert!(folds["folds"].as_array().unwrap().iter().any(|f| f["test"] == serde_json::json!(["ev-1"])), "{folds}");
+    let report = eval_with(out.path(), Source::Truth, 1).report;
+    assert_eq!(report.skipped.len(), 1, "{:?}", report.skipped);
+    assert_eq!(report.skipped[0].scene, "ev-1");
+    assert!(report.skipped[0].reason.contains("one frame"), "{}", report.skipped[0].reason);
+    let scenes: Vec<&str> = report.scenes.iter().map(|s| s.scene.as_str()).collect();
+    assert_eq!(scenes.len(), 3, "{scenes:?}");
+    assert!(report.table().contains("not evaluated: ev-1"), "{}", report.table());
+}

@@ -279,6 +279,14 @@ fn the_cell_to_training_through_the_bucket() {
         progress: false,
     };
     donkit_preprocess::dataset::run(&opts(rec_dir.clone(), local.clone())).expect("local run");
+    // Every scene has its tables: the calibration re-sent at each file's
+    // start (latched, with the last scene's stamp) hides no frame.
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(local.join("manifest.json")).expect("manifest")).expect("json");
+    for (scene, spec) in manifest["scenes"].as_array().expect("scenes").iter().zip(&specs) {
+        assert_eq!(scene["table_frames"], scene["frames"], "{}: {scene}", spec.id.as_str());
+        assert!(local.join(format!("matches/{}.npz", spec.id.as_str())).is_file());
+    }
     let ds = b.remote("datasets/v1");
     let work = dir.path().join("work");
     donkit_preprocess::dataset::publish::run_to_bucket(&opts(PathBuf::from(b.url("recordings")), work), &ds)
@@ -307,9 +315,6 @@ fn the_cell_to_training_through_the_bucket() {
         local.to_str().expect("utf-8"),
         dir.path().join("py-cache").to_str().expect("utf-8"),
         "100000000",
-        // Match tables only where the recorded scenes gave them (seq-a's):
-        // the evaluation's comparison is in tests/bucket_readers.rs.
-        "no-eval",
     ]);
     let out = b.env(&mut cmd).output().expect("python");
     assert!(out.status.success(), "check_bucket.py: {}", String::from_utf8_lossy(&out.stderr));

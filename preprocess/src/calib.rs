@@ -22,6 +22,16 @@ pub struct Calib {
 }
 
 impl Calib {
+    /// The same calibration, whatever the stamps.
+    #[must_use]
+    pub fn same_as(&self, other: &Self) -> bool {
+        self.k == other.k
+            && self.d == other.d
+            && self.model == other.model
+            && self.width == other.width
+            && self.height == other.height
+    }
+
     /// Pinhole intrinsics with the lens model, or why not.
     pub fn intrinsics(&self) -> Result<Intrinsics, donkit_schemas::calib::CalibError> {
         Intrinsics::from_calibration(&msg::CameraCalibration {

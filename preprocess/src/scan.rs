@@ -122,27 +122,34 @@ struct DepthTopic {
     valid: u64,
 }
 
-/// A calibration message, checked, appended unless it repeats the last.
+/// A calibration message, checked, appended unless it repeats the last
+/// at a later stamp. One that arrives with an earlier stamp than the last
+/// (a latched copy from before the scene, re-sent at its start, as the
+/// recorder and `ros2 bag` do) is kept, so the earliest stamp of a
+/// calibration survives [`settle_calibs`].
 fn push_calib(list: &mut Vec<Calib>, c: &msg::CameraCalibration, stamp_ns: u64) -> Result<(), String> {
     if c.k.len() != 9 {
         return Err(format!("field `K`: {} values, expected 9", c.k.len()));
     }
     Distortion::parse(&c.distortion_model, &c.d).map_err(|e| e.to_string())?;
-    let k: [f64; 9] = c.k[..9].try_into().expect("9 values");
-    let same = list.last().is_some_and(|l| {
-        l.k == k && l.d == c.d && l.model == c.distortion_model && l.width == c.width && l.height == c.height
-    });
-    if !same {
-        list.push(Calib {
-            stamp_ns,
-            k,
-            d: c.d.clone(),
-            model: c.distortion_model.clone(),
-            width: c.width,
-            height: c.height,
-        });
+    let calib = Calib {
+        stamp_ns,
+        k: c.k[..9].try_into().expect("9 values"),
+        d: c.d.clone(),
+        model: c.distortion_model.clone(),
+        width: c.width,
+        height: c.height,
+    };
+    if !list.last().is_some_and(|l| l.stamp_ns <= stamp_ns && l.same_as(&calib)) {
+        list.push(calib);
     }
     Ok(())
+}
+
+/// In stamp order, each calibration once from the first stamp it was seen at.
+fn settle_calibs(list: &mut Vec<Calib>) {
+    list.sort_by_key(|c| c.stamp_ns);
+    list.dedup_by(|later, earlier| earlier.same_as(later));
 }
 
 /// How a depth image is found for a colour frame: by the colour image's
@@ -359,7 +366,7 @@ pub fn scan(scene: &Scene, s: &ShardSettings, tf: &mut TransformBuffer) -> Resul
     frames.retain(|f| seen.insert(f.hash));
     let duplicates = (before - frames.len()) as u64;
     for list in calibs.values_mut().chain(depth_calibs.values_mut()) {
-        list.sort_by_key(|c| c.stamp_ns);
+        settle_calibs(list);
     }
     for t in triggers.values_mut() {
         t.sort();
@@ -487,4 +494,49 @@ pub fn cross_scene_duplicates(scans: &[(String, &ScanResult)]) -> BTreeMap<Strin
         v.len() > 1
     });
     by_hash
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(fx: f64) -> msg::CameraCalibration {
+        msg::CameraCalibration {
+            width: 64,
+            height: 48,
+            k: vec![fx, 0.0, 32.0, 0.0, fx, 24.0, 0.0, 0.0, 1.0],
+            d: vec![0.0; 5],
+            distortion_model: "plumb_bob".into(),
+            ..Default::default()
+        }
+    }
+
+    /// A latched copy of the last scene's calibration, re-sent at the start
+    /// with its old (later) stamp, must not hide this scene's first one.
+    #[test]
+    fn a_latched_copy_with_a_later_stamp_keeps_the_earliest() {
+        let mut list = Vec::new();
+        for stamp_ns in [170, 5, 38, 71, 170, 200] {
+            push_calib(&mut list, &info(100.0), stamp_ns).expect("valid");
+        }
+        settle_calibs(&mut list);
+        assert_eq!(list.iter().map(|c| c.stamp_ns).collect::<Vec<_>>(), [5]);
+    }
+
+    #[test]
+    fn a_change_is_kept_in_stamp_order() {
+        let mut list = Vec::new();
+        for (stamp_ns, fx) in [(50, 120.0), (0, 100.0), (10, 100.0), (50, 120.0), (60, 120.0), (70, 100.0)] {
+            push_calib(&mut list, &info(fx), stamp_ns).expect("valid");
+        }
+        settle_calibs(&mut list);
+        let got: Vec<_> = list.iter().map(|c| (c.stamp_ns, c.k[0])).collect();
+        assert_eq!(got, [(0, 100.0), (50, 120.0), (70, 100.0)]);
+        // In order, repeats are not kept: memory per change, not per frame.
+        let mut list = Vec::new();
+        for stamp_ns in 0..1000 {
+            push_calib(&mut list, &info(100.0), stamp_ns).expect("valid");
+        }
+        assert_eq!(list.len(), 1);
+    }
 }

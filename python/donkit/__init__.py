@@ -64,6 +64,7 @@ __all__ = [
     "SyntheticPairs",
     "collate",
     "evaluate",
+    "local_copy",
 ]
 
 try:  # Subclass torch's IterableDataset when torch is there, so DataLoader treats it as iterable.
@@ -257,6 +258,29 @@ class MatchTable:
 
     def __repr__(self) -> str:
         return f"MatchTable({self.path!r}: {len(self)} pairs x {self.keypoints} keypoints)"
+
+
+def local_copy(
+    dataset: "os.PathLike[str] | str",
+    files: Sequence[str] = (),
+    cache_dir: "Optional[os.PathLike[str] | str]" = None,
+    cache_bytes: Optional[int] = None,
+) -> str:
+    """The dataset as a local directory, for code that reads its files
+    itself (``folds.json``, ``frames/<scene>.json``, a shard's members): a
+    local path is returned as it is; a bucket's URL gives the cache's copy,
+    with the manifest and the small files, and each of ``files`` (paths
+    relative to the dataset, e.g. ``"shards/seq-00-000000.tar"``) fetched
+    and checked against the manifest's blake3; ``files="*"`` fetches
+    every listed file. The shards of a copy may be evicted by later fetches
+    beyond ``cache_bytes``: ask for a shard again before reading it."""
+    wanted = ["*"] if files == "*" else [os.fspath(f) for f in files]
+    return _native.local_copy(
+        os.fspath(dataset),
+        wanted,
+        None if cache_dir is None else os.fspath(cache_dir),
+        None if cache_bytes is None else int(cache_bytes),
+    )
 
 
 def evaluate(

@@ -211,6 +211,35 @@ impl PairStream {
     }
 }
 
+/// `dataset` as a local directory, for code that reads its files itself:
+/// a local path unchanged; a bucket's URL as the cache's copy with the
+/// manifest and the small files, plus each of `files` (relative paths, e.g.
+/// shards) fetched and checked against the manifest's blake3, or every
+/// listed file when `files` is `["*"]`.
+#[pyfunction]
+#[pyo3(signature = (dataset, files=Vec::new(), cache_dir=None, cache_bytes=None))]
+fn local_copy(
+    py: Python<'_>,
+    dataset: PathBuf,
+    files: Vec<String>,
+    cache_dir: Option<PathBuf>,
+    cache_bytes: Option<u64>,
+) -> PyResult<String> {
+    let cache = cache_options(cache_dir, cache_bytes);
+    let (root, remote) = py.detach(|| stream::resolve(&dataset, cache.as_ref())).map_err(|e| stream_error(py, &e))?;
+    if let Some(r) = remote {
+        if files == ["*"] {
+            py.detach(|| r.fetch_all()).map_err(|e| dataset_error(py, donkit_storage::error_chain(&e), &dataset))?;
+        } else {
+            for rel in &files {
+                py.detach(|| r.file(rel))
+                    .map_err(|e| dataset_error(py, donkit_storage::error_chain(&e), &dataset.join(rel)))?;
+            }
+        }
+    }
+    Ok(root.display().to_string())
+}
+
 /// The match table of `scene` (of `role` in fold `fold` when given) as a
 /// dict of arrays: `frame_a`, `frame_b` (M,), `uv_a`, `uv_b` (M, K, 2),
 /// `z_a`, `z_b`, `valid` (M, K), `motion` (M, 3); and its `path`.
@@ -329,6 +358,7 @@ fn evaluate_json(
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PairStream>()?;
     m.add_function(wrap_pyfunction!(match_table, m)?)?;
+    m.add_function(wrap_pyfunction!(local_copy, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_json, m)?)?;
     m.add("DatasetError", m.py().get_type::<DatasetError>())?;
     m.add("FORMAT_VERSION", donkit_format::FORMAT_VERSION)?;

@@ -2,15 +2,15 @@
 """The Python package `donkit` reading a dataset from a bucket
 (tests/bucket_readers.rs starts the server and sets AWS_*).
 
-usage: check_bucket.py serve URL LOCAL CACHE BUDGET [no-eval]
+usage: check_bucket.py serve URL LOCAL CACHE BUDGET
        check_bucket.py deleted URL CACHE
 `serve`: the bucket's items equal the local copy's item for item (views,
 correspondences, keys), 2 ranks x 2 workers forked from one dataset object
 serve every item once, the cache holds at most BUDGET bytes of shards plus
-one in use, MatchTable and (unless no-eval) evaluate give the local
-figures. `deleted`: with
-a shard deleted from the bucket, a fresh cache gives a DatasetError naming
-its URL. Prints JSON; any failure raises.
+one in use, MatchTable and evaluate give the local figures, local_copy
+gives the local files. `deleted`:
+with a shard deleted from the bucket, a fresh cache gives a DatasetError
+naming its URL. Prints JSON; any failure raises.
 """
 import json
 import multiprocessing as mp
@@ -47,7 +47,7 @@ def shard_bytes(cache):
     return total, largest
 
 
-def serve(url, local, cache, budget, evaluate=True):
+def serve(url, local, cache, budget):
     kw = dict(split="all", seed=4, epoch=2)
     remote = donkit.SyntheticPairs(url, cache_dir=cache, cache_bytes=budget, **kw)
     got, want = items(remote), items(donkit.SyntheticPairs(local, **kw))
@@ -70,9 +70,20 @@ def serve(url, local, cache, budget, evaluate=True):
     mt_r, mt_l = donkit.MatchTable(url, scene), donkit.MatchTable(local, scene)
     for name in ("frame_a", "frame_b", "uv_a", "uv_b", "valid"):
         assert np.array_equal(getattr(mt_r, name), getattr(mt_l, name)), name
-    if evaluate:
-        ev_r, ev_l = donkit.evaluate(url, random=3), donkit.evaluate(local, random=3)
-        assert ev_r == ev_l, "evaluate on the bucket differs from the local dataset's"
+    # local_copy: a local path as it is; the bucket's small files, and a shard asked for, in the cache.
+    assert donkit.local_copy(local) == local
+    shard = json.load(open(os.path.join(local, "frames", f"{scene}.json")))["frames"][0]["shard"]
+    root = donkit.local_copy(url, [shard], cache_dir=cache, cache_bytes=budget)
+    for rel in ("folds.json", f"frames/{scene}.json", shard):
+        with open(os.path.join(root, rel), "rb") as a, open(os.path.join(local, rel), "rb") as b:
+            assert a.read() == b.read(), f"local_copy: {rel} differs from the local dataset's"
+    try:
+        donkit.local_copy(url, ["shards/none.tar"], cache_dir=cache)
+        raise AssertionError("a file the manifest does not list was fetched")
+    except donkit.DatasetError as e:
+        assert "shards/none.tar" in str(e), str(e)
+    ev_r, ev_l = donkit.evaluate(url, random=3), donkit.evaluate(local, random=3)
+    assert ev_r == ev_l, "evaluate on the bucket differs from the local dataset's"
     return {"items": len(got), "forked": len(served), "cache_shard_bytes": held, "budget": budget,
             "match_table": scene}
 
@@ -88,7 +99,7 @@ def deleted(url, cache):
 def main():
     what = sys.argv[1]
     if what == "serve":
-        out = serve(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), sys.argv[6:] != ["no-eval"])
+        out = serve(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]))
     elif what == "deleted":
         out = deleted(sys.argv[2], sys.argv[3])
     else:

@@ -15,6 +15,16 @@ pub(crate) struct Unit {
     pub(crate) table: PathBuf,
 }
 
+/// Why a scene has no table: none of its frames could enter one, or the
+/// file is missing.
+fn no_table_reason(ds: &Path, table: &Path, table_frames: u64) -> String {
+    match table_frames {
+        0 => "no frame with registered depth, a pose and a calibration".to_owned(),
+        1 => "one frame with registered depth, a pose and a calibration: a table needs two".to_owned(),
+        _ => format!("no match table {}", table.strip_prefix(ds).unwrap_or(table).display()),
+    }
+}
+
 /// The tables of a set of scenes by role (not the fold set), and the
 /// scenes of the set without one.
 fn set_units(ds: &Path, set: EvalSet) -> Result<(Vec<Unit>, Vec<Skipped>), EvalError> {
@@ -27,12 +37,7 @@ fn set_units(ds: &Path, set: EvalSet) -> Result<(Vec<Unit>, Vec<Skipped>), EvalE
         if table.is_file() {
             list.push(Unit { fold: None, scene: sc.id.clone(), table });
         } else {
-            let reason = if sc.table_frames == 0 {
-                "no frame with registered depth, a pose and a calibration".to_owned()
-            } else {
-                format!("no match table {}", table.strip_prefix(ds).unwrap_or(&table).display())
-            };
-            skipped.push(Skipped { scene: sc.id.clone(), reason });
+            skipped.push(Skipped { scene: sc.id.clone(), reason: no_table_reason(ds, &table, sc.table_frames) });
         }
     }
     if list.is_empty() {
@@ -71,12 +76,17 @@ pub(crate) fn units(opts: &EvalOptions) -> Result<Units, EvalError> {
     let ds = &opts.dataset;
     let folds = data::read_folds(ds)?;
     let by_scene = |s: &str| Unit { fold: None, scene: s.to_owned(), table: data::table_path(ds, None, "", s) };
-    let from_folds = |folds: &Folds, role: Role, only: Option<&Vec<u32>>| -> Result<Vec<Unit>, EvalError> {
+    // A fold's scene whose table folds.json does not list and that has no
+    // file (too few usable frames) is skipped, with the manifest's reason;
+    // a listed table that is missing is an error when it is read.
+    let mut skipped = Vec::new();
+    let mut from_folds = |folds: &Folds, role: Role, only: Option<&Vec<u32>>| -> Result<Vec<Unit>, EvalError> {
         if let Some(only) = only {
             if let Some(f) = only.iter().find(|f| !folds.folds.iter().any(|e| e.fold == **f)) {
                 return Err(EvalError::Selection { reason: format!("folds.json has no fold {f} (k = {})", folds.k) });
             }
         }
+        let mut manifest = None;
         let mut out = Vec::new();
         for e in folds.folds.iter().filter(|e| only.is_none_or(|o| o.contains(&e.fold))) {
             let scenes = match role {
@@ -84,11 +94,20 @@ pub(crate) fn units(opts: &EvalOptions) -> Result<Units, EvalError> {
                 Role::Val => &e.val,
             };
             for s in scenes {
-                out.push(Unit {
-                    fold: Some(e.fold),
-                    scene: s.clone(),
-                    table: data::table_path(ds, Some::<&FoldEntry>(e), role.key(), s),
-                });
+                let table = data::table_path(ds, Some::<&FoldEntry>(e), role.key(), s);
+                let listed = e.matches.role(role.key()).is_some_and(|l| l.iter().any(|p| ds.join(p) == table));
+                if !listed && !table.is_file() {
+                    if manifest.is_none() {
+                        let m = donkit_format::read::Dataset::open(ds).and_then(|d| d.manifest());
+                        manifest = Some(m.map_err(DataError::from)?);
+                    }
+                    let scene = manifest.as_ref().and_then(|m| m.scenes.iter().find(|x| x.id == *s));
+                    if let Some(frames) = scene.map(|x| x.table_frames).filter(|f| *f < 2) {
+                        skipped.push(Skipped { scene: s.clone(), reason: no_table_reason(ds, &table, frames) });
+                        continue;
+                    }
+                }
+                out.push(Unit { fold: Some(e.fold), scene: s.clone(), table });
             }
         }
         Ok(out)
@@ -115,7 +134,13 @@ pub(crate) fn units(opts: &EvalOptions) -> Result<Units, EvalError> {
         }
     };
     if list.is_empty() {
-        return Err(EvalError::Selection { reason: format!("no match tables selected in {}", ds.display()) });
+        return Err(EvalError::Selection {
+            reason: format!(
+                "no match tables selected in {}{}",
+                ds.display(),
+                if skipped.is_empty() { String::new() } else { format!(" ({} scenes without a table)", skipped.len()) }
+            ),
+        });
     }
-    Ok(Units { list, role, skipped: Vec::new() })
+    Ok(Units { list, role, skipped })
 }
