@@ -242,6 +242,46 @@ fn a_recorder_killed_with_uploads_pending_uploads_them_at_its_next_start() {
     assert_eq!(hash(&object(&b, "recordings/seq-k_000.mcap", &dir.path().join("got"))), want);
 }
 
+/// A scene id recorded again after its first file was uploaded and
+/// deleted (keep_local = false), by a new recorder process: the new file
+/// takes the next name, never the uploaded object's, and both objects hold
+/// their own recording.
+#[test]
+fn a_scene_recorded_again_never_replaces_its_uploaded_object() {
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let b = bucket(&dir.path().join("garage"), "cell-again");
+    let rec_dir = dir.path().join("rec");
+    let got = dir.path().join("got");
+    let spec = SceneSpec::sequence("seq-r", PathKind::Orbit, 6, 31);
+    let mut published = Vec::new();
+    for run in 0..2 {
+        let port = free_port();
+        let cfg = recorder_cfg(&rec_dir, upload(b.url("recordings")));
+        let rec = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None).expect("zenoh"))
+            .expect("recorder");
+        let mut cell =
+            CellPublisher::open(SessionSpec::loopback_peer(None, &[port]).build(None).expect("zenoh"), "cell")
+                .expect("cell");
+        published.push(record(&rec, &mut cell, &spec, SceneKind::Sequence));
+        let s = wait_upload(&rec, "the upload", |s| s.uploaded_files == 1 && s.pending_files == 0);
+        assert_eq!(s.uploaded, [format!("seq-r_00{run}.mcap")]);
+        cell.close();
+        let _ = rec.shutdown();
+    }
+    assert_eq!(
+        std::fs::read_dir(&rec_dir)
+            .expect("dir")
+            .filter_map(Result::ok)
+            .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+            .count(),
+        0
+    );
+    for (run, p) in published.iter().enumerate() {
+        let file = object(&b, &format!("recordings/seq-r_00{run}.mcap"), &got);
+        assert_eq!(donkit_tests::check_exactly_once(p, &file), 0, "run {run}");
+    }
+}
+
 /// The demo's path through the bucket: the recorder uploads, preprocess
 /// reads the bucket and writes the dataset to it (the bytes of a local run
 /// on the recorder's own files), verify passes on the bucket, and the

@@ -63,20 +63,23 @@ pub fn part_file_name(id: &str, part: u32) -> String {
     format!("{id}_{part:03}.{MCAP_EXTENSION}")
 }
 
-/// The next free part number of scene `id` in `dir` (finished or unfinished files count).
+/// The next free part number of scene `id` in `dir`: finished and
+/// unfinished files count, and so do the files the upload journal lists
+/// (uploaded, then deleted locally): a scene recorded again never takes
+/// the name of an object in the bucket.
 #[must_use]
 pub fn next_part(dir: &Path, id: &str) -> u32 {
-    let Ok(rd) = std::fs::read_dir(dir) else { return 0 };
     let prefix = format!("{id}_");
-    rd.filter_map(Result::ok)
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let rest = name.strip_prefix(&prefix)?;
-            let num = rest.split('.').next()?;
-            (num.len() == 3).then(|| num.parse::<u32>().ok()).flatten()
-        })
-        .max()
-        .map_or(0, |p| p + 1)
+    let part_of = |name: &str| -> Option<u32> {
+        let num = name.strip_prefix(&prefix)?.split('.').next()?;
+        (num.len() == 3).then(|| num.parse::<u32>().ok()).flatten()
+    };
+    let in_dir = std::fs::read_dir(dir).into_iter().flatten().filter_map(Result::ok).filter_map(|e| {
+        let name = e.file_name().to_string_lossy().into_owned();
+        part_of(&name)
+    });
+    let uploaded = crate::upload::journal::listed_names(dir);
+    in_dir.chain(uploaded.iter().filter_map(|n| part_of(n))).max().map_or(0, |p| p + 1)
 }
 
 /// fsync on a thread of its own: the writer thread asks for a sync and

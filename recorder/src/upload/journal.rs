@@ -11,6 +11,13 @@ use std::path::{Path, PathBuf};
 /// The journal's file name in the output directory.
 pub const JOURNAL: &str = ".donkit-upload.journal";
 
+/// The file names the journal of `dir` lists (none when it has no journal
+/// or cannot be read).
+#[must_use]
+pub fn listed_names(dir: &Path) -> Vec<String> {
+    Journal::open(dir).map(|j| j.done.into_keys().collect()).unwrap_or_default()
+}
+
 /// One verified upload.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Done {
@@ -18,6 +25,12 @@ pub struct Done {
     pub size: u64,
     /// blake3 of the bytes, hex.
     pub blake3: String,
+    /// The file's modification time when it was read for the upload (ns
+    /// since the Unix epoch); a file of that name with another time is
+    /// hashed again before it is taken as uploaded (a scene id recorded
+    /// again writes a new file under the old name). None in the lines of
+    /// journals written before it was kept.
+    pub modified_ns: Option<u64>,
 }
 
 /// The journal of one output directory.
@@ -40,11 +53,17 @@ impl Journal {
         let mut done = BTreeMap::new();
         for line in text.lines() {
             let f: Vec<&str> = line.split(' ').collect();
-            if let ["done", name, size, blake3] = f[..] {
-                if let Ok(size) = size.parse() {
-                    if blake3.len() == 64 {
-                        done.insert(name.to_owned(), Done { size, blake3: blake3.to_owned() });
-                    }
+            let (name, size, blake3, modified) = match f[..] {
+                ["done", name, size, blake3] => (name, size, blake3, None),
+                ["done", name, size, blake3, modified] => match modified.parse() {
+                    Ok(m) => (name, size, blake3, Some(m)),
+                    Err(_) => continue,
+                },
+                _ => continue,
+            };
+            if let Ok(size) = size.parse() {
+                if blake3.len() == 64 {
+                    done.insert(name.to_owned(), Done { size, blake3: blake3.to_owned(), modified_ns: modified });
                 }
             }
         }
@@ -60,7 +79,10 @@ impl Journal {
     /// Record a verified upload: appended and synced before this returns.
     pub fn record(&mut self, name: &str, d: Done) -> std::io::Result<()> {
         let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&self.path)?;
-        writeln!(f, "done {name} {} {}", d.size, d.blake3)?;
+        match d.modified_ns {
+            Some(m) => writeln!(f, "done {name} {} {} {m}", d.size, d.blake3)?,
+            None => writeln!(f, "done {name} {} {}", d.size, d.blake3)?,
+        }
         f.sync_all()?;
         self.done.insert(name.to_owned(), d);
         Ok(())
@@ -76,11 +98,15 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut j = Journal::open(dir.path()).unwrap();
         let h = "a".repeat(64);
-        j.record("scene_a_000.mcap", Done { size: 10, blake3: h.clone() }).unwrap();
+        let a = Done { size: 10, blake3: h.clone(), modified_ns: Some(1_766_000_000_123_456_789) };
+        j.record("scene_a_000.mcap", a.clone()).unwrap();
         let mut f = std::fs::OpenOptions::new().append(true).open(dir.path().join(JOURNAL)).unwrap();
+        // A line of a journal from before the modification time was kept.
+        writeln!(f, "done scene_c_000.mcap 11 {h}").unwrap();
         write!(f, "done scene_b_000.mcap 12 {}", &h[..30]).unwrap();
         let j = Journal::open(dir.path()).unwrap();
-        assert_eq!(j.done("scene_a_000.mcap"), Some(&Done { size: 10, blake3: h }));
+        assert_eq!(j.done("scene_a_000.mcap"), Some(&a));
+        assert_eq!(j.done("scene_c_000.mcap"), Some(&Done { size: 11, blake3: h.clone(), modified_ns: None }));
         assert_eq!(j.done("scene_b_000.mcap"), None, "a torn line: pending again");
     }
 }

@@ -6,17 +6,19 @@
 //! and only then, with `keep_local = false`, deletes the local file. A
 //! failure is retried with backoff, without end: the store may be away for
 //! hours while the cell records. Pending means: a finished file in the
-//! output directory that the journal does not list, so a crash, a power
-//! cut or a restart loses nothing and the uploads resume at start.
+//! output directory that the journal does not list (or lists with other
+//! bytes: a scene id recorded again), so a crash, a power cut or a
+//! restart loses nothing and the uploads resume at start.
 
 pub mod journal;
 pub mod settings;
 
 use crate::status::UploadStatus;
 use donkit_schemas::meta::MCAP_EXTENSION;
-use donkit_storage::Remote;
+use donkit_storage::{hash_local, Remote};
 use journal::{Done, Journal};
 use settings::UploadSettings;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -175,7 +177,7 @@ impl Drop for Uploader {
 /// with another size), oldest first; with `keep_local = false`, files the
 /// journal lists as verified are deleted here (a crash came between the
 /// journal and the delete).
-fn pending(inner: &Inner, journal: &Journal) -> Vec<Pending> {
+fn pending(inner: &Inner, journal: &Journal, confirmed: &mut HashMap<String, u64>) -> Vec<Pending> {
     let Ok(rd) = std::fs::read_dir(&inner.dir) else { return Vec::new() };
     let mut out = Vec::new();
     for e in rd.flatten() {
@@ -188,15 +190,14 @@ fn pending(inner: &Inner, journal: &Journal) -> Vec<Pending> {
         if !md.is_file() {
             continue;
         }
-        if let Some(d) = journal.done(&name) {
-            if d.size == md.len() {
-                if !inner.settings.keep_local {
-                    remove_uploaded(&path);
-                }
-                continue;
+        let modified = md.modified().unwrap_or(SystemTime::UNIX_EPOCH);
+        if journal.done(&name).is_some_and(|d| is_uploaded(d, &path, &name, md.len(), modified, confirmed)) {
+            if !inner.settings.keep_local {
+                remove_uploaded(&path);
             }
+            continue;
         }
-        out.push(Pending { path, name, size: md.len(), modified: md.modified().unwrap_or(SystemTime::UNIX_EPOCH) });
+        out.push(Pending { path, name, size: md.len(), modified });
     }
     out.sort_by(|a, b| a.modified.cmp(&b.modified).then_with(|| a.name.cmp(&b.name)));
     out
@@ -210,10 +211,47 @@ fn remove_uploaded(path: &Path) {
 }
 
 /// Upload one file and read it back: its size and blake3 in the store.
+fn unix_ns(t: SystemTime) -> u64 {
+    t.duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// Whether the file is the one the journal lists: the same size and
+/// modification time, or else the same bytes (hashed once per file and
+/// time, remembered in `confirmed`). A file recorded again under the name
+/// of an uploaded one is pending.
+fn is_uploaded(
+    d: &Done,
+    path: &Path,
+    name: &str,
+    size: u64,
+    modified: SystemTime,
+    confirmed: &mut HashMap<String, u64>,
+) -> bool {
+    let modified_ns = unix_ns(modified);
+    if d.size != size {
+        return false;
+    }
+    if d.modified_ns == Some(modified_ns) || confirmed.get(name) == Some(&modified_ns) {
+        return true;
+    }
+    match hash_local(path) {
+        Ok((_, blake3)) if blake3 == d.blake3 => {
+            confirmed.insert(name.to_owned(), modified_ns);
+            true
+        }
+        Ok(_) => {
+            tracing::info!(file = %name, "a file under the name of an uploaded one, with other bytes: pending");
+            false
+        }
+        // Unreadable now: pending (the upload reports the error).
+        Err(_) => false,
+    }
+}
+
 fn upload_one(remote: &Remote, p: &Pending) -> Result<Done, donkit_storage::StorageError> {
     let t = remote.upload_file(&p.path, &p.name)?;
     remote.verify(&p.name, &t)?;
-    Ok(Done { size: t.size, blake3: t.blake3 })
+    Ok(Done { size: t.size, blake3: t.blake3, modified_ns: Some(unix_ns(p.modified)) })
 }
 
 fn note_pending(inner: &Inner, list: &[Pending], warned: &mut bool) {
@@ -242,8 +280,9 @@ fn upload_loop(inner: &Inner, mut journal: Journal) {
     let mut backoff = Duration::from_millis(inner.settings.retry_initial_ms);
     let max = Duration::from_millis(inner.settings.retry_max_ms);
     let mut warned = false;
+    let mut confirmed = HashMap::new();
     loop {
-        let list = pending(inner, &journal);
+        let list = pending(inner, &journal, &mut confirmed);
         note_pending(inner, &list, &mut warned);
         let Some(next) = list.first() else {
             if inner.state().stop.is_some() || inner.wait(Duration::from_secs(1)) {
@@ -303,5 +342,38 @@ fn upload_loop(inner: &Inner, mut journal: Journal) {
         if inner.state().stop.is_some_and(|d| Instant::now() >= d) {
             return;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A file recorded again under an uploaded one's name, with the same
+    /// size, is pending; the same bytes are taken as uploaded (hashed once).
+    #[test]
+    fn a_name_recorded_again_with_other_bytes_is_pending() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("seq-a_000.mcap");
+        std::fs::write(&path, b"first recording").unwrap();
+        let (size, blake3) = hash_local(&path).unwrap();
+        let modified = std::fs::metadata(&path).unwrap().modified().unwrap();
+        let mut confirmed = HashMap::new();
+        // A journal line of its own time: no hashing needed.
+        let listed = Done { size, blake3: blake3.clone(), modified_ns: Some(unix_ns(modified)) };
+        assert!(is_uploaded(&listed, &path, "seq-a_000.mcap", size, modified, &mut confirmed));
+        assert!(confirmed.is_empty());
+        // An old journal line (no time): hashed once, then remembered.
+        let old = Done { size, blake3, modified_ns: None };
+        assert!(is_uploaded(&old, &path, "seq-a_000.mcap", size, modified, &mut confirmed));
+        assert_eq!(confirmed.get("seq-a_000.mcap"), Some(&unix_ns(modified)));
+        // The same name, the same size, other bytes, a later time.
+        std::fs::write(&path, b"again recording").unwrap();
+        let later = modified + Duration::from_secs(2);
+        std::fs::File::options().write(true).open(&path).unwrap().set_modified(later).unwrap();
+        assert!(!is_uploaded(&listed, &path, "seq-a_000.mcap", size, later, &mut confirmed));
+        assert!(!is_uploaded(&old, &path, "seq-a_000.mcap", size, later, &mut confirmed));
+        // Another size: pending without a look at the bytes.
+        assert!(!is_uploaded(&listed, &path, "seq-a_000.mcap", size + 1, modified, &mut confirmed));
     }
 }

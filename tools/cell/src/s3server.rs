@@ -68,18 +68,29 @@ pub enum S3ServerError {
     },
 }
 
-/// The Garage binary: `$DONKIT_GARAGE`, or the one `.ci/garage` installs.
+/// The Garage binary: `$DONKIT_GARAGE`, or the one `.ci/garage` installs
+/// (its progress on this process's stderr).
 ///
 /// # Panics
 /// If `.ci/garage` fails: the object-store tests are part of the suite.
 #[must_use]
 pub fn garage_binary(workspace_root: &Path) -> PathBuf {
+    find_garage(workspace_root).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// [`garage_binary`], or why there is none.
+pub fn find_garage(workspace_root: &Path) -> Result<PathBuf, S3ServerError> {
     if let Ok(p) = std::env::var("DONKIT_GARAGE") {
-        return PathBuf::from(p);
+        return Ok(PathBuf::from(p));
     }
-    let out = Command::new("bash").arg(workspace_root.join(".ci/garage")).output().expect("running .ci/garage");
-    assert!(out.status.success(), ".ci/garage failed: {}", String::from_utf8_lossy(&out.stderr));
-    PathBuf::from(String::from_utf8(out.stdout).expect("utf-8 path").trim())
+    let script = workspace_root.join(".ci/garage");
+    let fail = |detail: String| S3ServerError::Command { args: script.display().to_string(), detail };
+    let out = Command::new("bash").arg(&script).stderr(Stdio::inherit()).output().map_err(|e| fail(e.to_string()))?;
+    if !out.status.success() {
+        return Err(fail(format!("{} (its messages are above)", out.status)));
+    }
+    let path = String::from_utf8(out.stdout).map_err(|e| fail(e.to_string()))?;
+    Ok(PathBuf::from(path.trim()))
 }
 
 fn free_port() -> Result<u16, S3ServerError> {
