@@ -556,7 +556,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("preprocess: error: {e:#}");
+            eprintln!("preprocess: error: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::from(1)
         }
     }

@@ -318,7 +318,7 @@ fn main() -> ExitCode {
         Err(e) => {
             // Straight to stderr: the log writer's thread may not get to run
             // again before the process exits.
-            eprintln!("recorder: error: {e:#}");
+            eprintln!("recorder: error: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::from(1)
         }
     }

@@ -129,17 +129,58 @@ impl StorageError {
     }
 }
 
-/// An error and its causes on one line (`a: b: c`), for a status field or a
-/// Python exception, where no `{:#}` formatting walks the sources. The
-/// storage errors keep the store's reason as their source.
+/// An error and its causes on one line (`a: b: c`), for a binary's last
+/// word, a status field or a Python exception. A cause whose text the line
+/// already holds is not repeated: many errors print their source in their
+/// own message (`{path}: {source}`) and keep it as their source too, which
+/// anyhow's `{:#}` would print twice. The storage errors keep the store's
+/// reason as their source.
 #[must_use]
 pub fn error_chain(e: &dyn std::error::Error) -> String {
     let mut s = e.to_string();
     let mut cur = e.source();
     while let Some(c) = cur {
-        s.push_str(": ");
-        s.push_str(&c.to_string());
+        let text = c.to_string();
+        if !s.contains(&text) {
+            s.push_str(": ");
+            s.push_str(&text);
+        }
         cur = c.source();
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("reading {path}: {source}")]
+    struct Prints {
+        path: String,
+        source: std::io::Error,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("scene {id}")]
+    struct Chains {
+        id: String,
+        #[source]
+        source: Prints,
+    }
+
+    #[test]
+    fn each_cause_once_whether_printed_or_chained() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let printed = Prints { path: "a.mcap".into(), source: io() };
+        assert_eq!(error_chain(&printed), "reading a.mcap: no such file");
+        // anyhow's `{:#}` repeats it.
+        let any = anyhow::Error::new(Prints { path: "a.mcap".into(), source: io() });
+        assert_eq!(format!("{any:#}"), "reading a.mcap: no such file: no such file");
+        assert_eq!(error_chain(any.as_ref()), "reading a.mcap: no such file");
+        let chained = Chains { id: "seq-a".into(), source: printed };
+        assert_eq!(error_chain(&chained), "scene seq-a: reading a.mcap: no such file");
+        let context = anyhow::Error::new(chained).context("preprocess shard");
+        assert_eq!(error_chain(context.as_ref()), "preprocess shard: scene seq-a: reading a.mcap: no such file");
+    }
 }

@@ -1,18 +1,21 @@
 //! `donkit-demo`: the main job on the embedded default — the simulated cell
 //! publishing over Zenoh (loopback peers, multicast scouting off), the
 //! recorder writing one MCAP file per scene, driven by a cell controller
-//! over the recorder's Zenoh control queryable.
+//! over the recorder's Zenoh control queryable. With `--bucket`, the same
+//! path through object storage: the recorder uploads, preprocess reads the
+//! bucket and writes the dataset to it, verify checks it there.
 
 use anyhow::Context;
 use clap::Parser;
 use donkit_cell_tools::cell::{CellPublisher, PublishOptions};
+use donkit_cell_tools::s3server::{find_garage, AccessKey, S3Server};
 use donkit_cell_tools::simcli;
 use donkit_recorder::config::RecorderConfig;
 use donkit_recorder::daemon::Recorder;
 use donkit_recorder::ros2::{Ros2Settings, Ros2Style};
 use donkit_recorder::zconf::{free_port, SessionSpec};
 use donkit_sim::cell::{CellSettings, SimScene};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -54,6 +57,78 @@ struct Cli {
     /// watch the cell in real time.
     #[arg(long, value_name = "ADDR")]
     live: Option<String>,
+    /// Run through object storage (`s3://bucket/prefix`, `gs://…`, `az://…`;
+    /// credentials and endpoint from `AWS_*` and `~/.aws`, as the AWS CLI
+    /// takes them): the recorder uploads each finished file to
+    /// URL/recordings, preprocess reads them there and writes the dataset to
+    /// URL/dataset, and verify checks it in the bucket.
+    #[arg(long, value_name = "URL")]
+    bucket: Option<String>,
+    /// With `--bucket s3://NAME/…`: start a Garage node (an S3-compatible
+    /// store) on loopback under OUT/store with the bucket NAME and a key of
+    /// its own, instead of a store of yours. `$DONKIT_GARAGE`, or the binary
+    /// `.ci/garage` builds from crates.io once (about 13 min on 2 cores).
+    #[arg(long, requires = "bucket")]
+    local_store: bool,
+    /// With `--local-store`: keep the store serving after the run, until
+    /// interrupted, and print the environment that reaches it (to train
+    /// from the bucket: `examples/train_don.py s3://…/dataset`).
+    #[arg(long, requires = "local_store")]
+    serve: bool,
+}
+
+/// `url` and `rel` joined with one slash.
+fn join_url(url: &str, rel: &str) -> String {
+    format!("{}/{rel}", url.trim_end_matches('/'))
+}
+
+/// A Garage node on loopback serving the bucket of `url`, its key set for
+/// every later URL of that bucket in this process. Stopped when dropped.
+fn local_store(url: &str, dir: &Path) -> anyhow::Result<(S3Server, AccessKey)> {
+    let name = url
+        .strip_prefix("s3://")
+        .and_then(|r| r.split('/').next())
+        .filter(|n| !n.is_empty())
+        .with_context(|| format!("--local-store serves an s3://NAME/… bucket, not {url}"))?;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    eprintln!("starting Garage for s3://{name} (the first use builds it from crates.io: about 13 min)");
+    let bin = find_garage(&root)?;
+    // A fresh store each run: the dataset in it is this run's.
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("removing {}", dir.display()))?;
+    }
+    let server = S3Server::start(&bin, dir)?;
+    server.create_bucket(name)?;
+    let key = server.create_key("donkit-demo")?;
+    server.allow(name, &key, true)?;
+    donkit_storage::configure_bucket(url, server.options(&key));
+    println!(
+        "object store: Garage at {} (bucket {name}, data in {}; it stops with the demo)",
+        server.endpoint,
+        dir.display()
+    );
+    Ok((server, key))
+}
+
+/// Wait until the recorder has uploaded `files` files and has none pending.
+fn wait_uploads(recorder: &Recorder, files: usize) -> anyhow::Result<()> {
+    let t = Instant::now();
+    loop {
+        let s = recorder.status().upload.context("the upload is on")?;
+        if s.pending_files == 0 && s.uploading.is_none() && s.uploaded_files >= files as u64 {
+            #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
+            let mb = s.uploaded_bytes as f64 / 1e6;
+            println!("uploaded {} files ({mb:.1} MB) and read each back (size, blake3)", s.uploaded_files);
+            return Ok(());
+        }
+        anyhow::ensure!(
+            t.elapsed() < Duration::from_mins(10),
+            "uploads unfinished after 10 min: {} pending, last error: {}",
+            s.pending_files,
+            s.last_error.as_deref().unwrap_or("none")
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 fn control(session: &zenoh::Session, body: &serde_json::Value) -> anyhow::Result<serde_json::Value> {
@@ -66,9 +141,28 @@ fn run() -> anyhow::Result<ExitCode> {
     let mut settings = CellSettings::default();
     settings.wrist.rate_hz = cli.wrist_rate;
     cli.faults.apply(&mut settings)?;
+    // The dataset's settings, checked before anything is recorded.
+    let shard_settings = donkit_preprocess::settings::ShardSettings {
+        seed: 7,
+        pairs: donkit_preprocess::settings::Pairs::Fixed(cli.pairs),
+        folds: Some(cli.folds),
+        samples_per_shard: 64,
+        ..Default::default()
+    };
+    shard_settings.validate()?;
     let scenes = simcli::scenes_from_counts(cli.sequences, cli.frames, cli.stills);
     let rec_dir = cli.out.join("recordings");
     std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;
+    let server = match &cli.bucket {
+        Some(url) if cli.local_store => Some(local_store(url, &cli.out.join("store"))?),
+        _ => None,
+    };
+    let upload = match &cli.bucket {
+        Some(url) => {
+            donkit_recorder::upload::settings::UploadSettings { url: join_url(url, "recordings"), ..Default::default() }
+        }
+        None => donkit_recorder::upload::settings::UploadSettings::default(),
+    };
 
     // The recorder listens on a free loopback port; the cell connects to it.
     let port = free_port();
@@ -84,6 +178,7 @@ fn run() -> anyhow::Result<ExitCode> {
             addr: cli.live.clone().unwrap_or_else(|| donkit_recorder::live::settings::LiveSettings::default().addr),
             ..Default::default()
         },
+        upload,
         ..RecorderConfig::default()
     };
     let recorder = Recorder::start(cfg, SessionSpec::loopback_peer(Some(port), &[]).build(None)?)?;
@@ -122,6 +217,9 @@ fn run() -> anyhow::Result<ExitCode> {
         println!("  {:<12} {:>6} messages published", spec.id.as_str(), p.messages.len());
     }
     recorder.flush()?;
+    if cli.bucket.is_some() {
+        wait_uploads(&recorder, scenes.len())?;
+    }
     cell.close();
     let status = recorder.shutdown();
     anyhow::ensure!(status.errors == 0, "recorder errors: {:?}", status.last_error);
@@ -141,26 +239,38 @@ fn run() -> anyhow::Result<ExitCode> {
     }
     println!("open any of them in Foxglove (File > Open local file): no plugin needed");
 
-    // preprocess shard --folds K on what was recorded.
-    let ds_dir = cli.out.join("dataset");
+    // preprocess shard --folds K on what was recorded (with --bucket: from
+    // the bucket to the bucket, computed in OUT/work).
+    let ds_dir = cli.out.join(if cli.bucket.is_some() { "work" } else { "dataset" });
     let t1 = Instant::now();
-    let settings = donkit_preprocess::settings::ShardSettings {
-        seed: 7,
-        pairs: donkit_preprocess::settings::Pairs::Fixed(cli.pairs),
-        folds: Some(cli.folds),
-        samples_per_shard: 64,
-        ..Default::default()
-    };
-    let m = donkit_preprocess::dataset::run(&donkit_preprocess::dataset::RunOptions {
-        inputs: vec![rec_dir],
+    let opts = |input: PathBuf| donkit_preprocess::dataset::RunOptions {
+        inputs: vec![input],
         output: ds_dir.clone(),
-        settings,
+        settings: shard_settings,
         progress: false,
-    })?;
+    };
+    let (m, ds_name) = match &cli.bucket {
+        Some(url) => {
+            let ds_url = join_url(url, "dataset");
+            let remote = donkit_storage::Location::parse(&ds_url)?
+                .remote()
+                .cloned()
+                .with_context(|| format!("--bucket takes a bucket's URL, not {url}"))?;
+            let (m, sent) = donkit_preprocess::dataset::publish::run_to_bucket(
+                &opts(PathBuf::from(join_url(url, "recordings"))),
+                &remote,
+            )?;
+            #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
+            let mb = sent.uploaded_bytes as f64 / 1e6;
+            println!("dataset written to {ds_url}: {} files sent ({mb:.1} MB), the manifest last", sent.uploaded);
+            (m, ds_url)
+        }
+        None => (donkit_preprocess::dataset::run(&opts(rec_dir))?, ds_dir.display().to_string()),
+    };
     println!(
         "preprocess shard --folds {} -> {}: {} scenes, {} frames, {} pairs ({} per frame), {} shards, {} frames without pose, in {:.1} s",
         cli.folds,
-        ds_dir.display(),
+        ds_name,
         m.counts["scenes"],
         m.counts["frames"],
         m.counts["pairs"],
@@ -171,11 +281,7 @@ fn run() -> anyhow::Result<ExitCode> {
     );
     println!(
         "  geometric tables: {} training pairs, {} ground-truth match pairs ({} short) in {}/geometric and {}/matches",
-        m.counts["geometric_pairs"],
-        m.counts["match_pairs"],
-        m.counts["match_shortfall"],
-        ds_dir.display(),
-        ds_dir.display()
+        m.counts["geometric_pairs"], m.counts["match_pairs"], m.counts["match_shortfall"], ds_name, ds_name
     );
     if let Ok(b) = std::fs::read(ds_dir.join("folds.json")) {
         let doc: serde_json::Value = serde_json::from_slice(&b)?;
@@ -186,9 +292,30 @@ fn run() -> anyhow::Result<ExitCode> {
             println!("  fold {}: test {} | val {} | train {}", f["fold"], names("test"), names("val"), names("train"));
         }
     }
-    println!("  folds: {}", ds_dir.join("folds.json").display());
-    println!("  manifest: {}", ds_dir.join("manifest.json").display());
+    println!("  folds: {}", join_url(&ds_name, "folds.json"));
+    println!("  manifest: {}", join_url(&ds_name, "manifest.json"));
+    if cli.bucket.is_some() {
+        let cache = donkit_fetch::CacheOptions { root: cli.out.join("cache"), ..Default::default() };
+        let (mirror, _) = donkit_dataset_tools::remote::local_dataset(
+            Path::new(&ds_name),
+            donkit_dataset_tools::remote::Need::Everything,
+            &cache,
+        )?;
+        let report = donkit_dataset_tools::verify::verify(&mirror)?;
+        anyhow::ensure!(report.problems.is_empty(), "verify {ds_name}: {:?}", report.problems);
+        println!("verify {ds_name}: 0 problems (every object fetched and checked)");
+        println!("  train from it: donkit.SyntheticPairs(\"{ds_name}\", fold=0, split=\"train\")");
+    }
     println!("total {:.1} s", t0.elapsed().as_secs_f64());
+    if let (Some((server, key)), true) = (&server, cli.serve) {
+        println!("the store serves until interrupted (Ctrl-C); from another shell:");
+        for (k, v) in server.env(key) {
+            println!("  export {k}={v}");
+        }
+        loop {
+            std::thread::park();
+        }
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -196,7 +323,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("donkit-demo: error: {e:#}");
+            eprintln!("donkit-demo: error: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::from(1)
         }
     }

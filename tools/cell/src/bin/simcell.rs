@@ -178,7 +178,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("simcell: error: {e:#}");
+            eprintln!("simcell: error: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::from(1)
         }
     }

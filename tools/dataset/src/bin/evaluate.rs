@@ -122,7 +122,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("evaluate: {e:#}");
+            eprintln!("evaluate: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::FAILURE
         }
     }

@@ -52,7 +52,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("heatmap: {e:#}");
+            eprintln!("heatmap: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::FAILURE
         }
     }

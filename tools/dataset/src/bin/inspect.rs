@@ -112,7 +112,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("inspect: error: {e:#}");
+            eprintln!("inspect: error: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::from(1)
         }
     }

@@ -56,7 +56,7 @@ fn main() -> ExitCode {
     match run() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("verify: error: {e:#}");
+            eprintln!("verify: error: {}", donkit_storage::error_chain(e.as_ref()));
             ExitCode::from(2)
         }
     }
