@@ -104,7 +104,8 @@ fn run() -> anyhow::Result<ExitCode> {
         let out = dir.path().join(format!("local-{r}"));
         let t = Instant::now();
         let m = shard(&opts(cli.input.clone(), out.clone()))?;
-        best_local = best_local.min(t.elapsed().as_secs_f64());
+        let local_s = t.elapsed().as_secs_f64();
+        best_local = best_local.min(local_s);
         dataset_mb = m.outputs.iter().map(|o| o.size).sum::<u64>() as f64 / 1e6;
         let local_manifest = std::fs::read(out.join("manifest.json"))?;
         std::fs::remove_dir_all(&out)?;
@@ -112,7 +113,10 @@ fn run() -> anyhow::Result<ExitCode> {
         let out = dir.path().join(format!("from-bucket-{r}"));
         let t = Instant::now();
         shard(&opts(PathBuf::from("s3://bench/recordings"), out.clone()))?;
-        best_in = best_in.min(t.elapsed().as_secs_f64());
+        let in_s = t.elapsed().as_secs_f64();
+        best_in = best_in.min(in_s);
+        // Each run's pair, for the run-to-run spread of the ratio.
+        eprintln!("run {r}: local {local_s:.1} s, recordings from the bucket {in_s:.1} s ({:.3})", in_s / local_s);
         anyhow::ensure!(std::fs::read(out.join("manifest.json"))? == local_manifest, "the bucket's run differs");
         std::fs::remove_dir_all(&out)?;
 

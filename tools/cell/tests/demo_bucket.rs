@@ -100,6 +100,16 @@ fn the_demo_through_a_bucket_gives_the_local_runs_bytes() {
     for s in ["wrist-00", "wrist-01", "wrist-02"] {
         assert!(got.contains_key(&format!("matches/{s}.npz")), "{s}");
     }
+
+    // A second run on the same prefix is refused before it records:
+    // the earlier recordings would enter its dataset.
+    let mut again = demo(&out, &["--bucket", "s3://lab/cell-1"]);
+    again.envs(server.env(&key));
+    let again = again.output().expect("donkit-demo");
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(!again.status.success(), "a second run on the prefix");
+    assert!(stderr.contains("s3://lab/cell-1/recordings already holds 10 objects"), "{stderr}");
+    assert_eq!(bucket("recordings"), uploaded, "the bucket is untouched");
 }
 
 #[test]
@@ -116,6 +126,17 @@ fn local_store_serves_the_demo_on_a_garage_of_its_own() {
     assert!(run.status.success(), "donkit-demo --local-store: {}\n{stdout}", String::from_utf8_lossy(&run.stderr));
     assert!(stdout.contains("object store: Garage at http://127.0.0.1:"), "{stdout}");
     assert!(stdout.contains("verify s3://demo/cell/dataset: 0 problems"), "{stdout}");
+    // Run again in the same directory: a fresh store, and the recordings
+    // afresh (one file a scene, not the earlier run's beside this one's).
+    let mut cmd = demo(&out, &["--bucket", "s3://demo/cell", "--local-store"]);
+    cmd.env("DONKIT_GARAGE", garage_binary(&workspace_root()));
+    let run = cmd.output().expect("donkit-demo");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "a second run: {}\n{stdout}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("removing the previous run's recordings"), "{stdout}");
+    let names: Vec<String> = files(&out.join("recordings")).into_keys().filter(|n| n.ends_with(".mcap")).collect();
+    assert_eq!(names.len(), 10, "{names:?}");
+    assert!(names.iter().all(|n| n.ends_with("_000.mcap")), "{names:?}");
     // A URL it cannot serve is refused before anything is recorded.
     let bad = demo(&dir.path().join("bad"), &["--bucket", "gs://demo/cell", "--local-store"]).output().expect("run");
     let stderr = String::from_utf8_lossy(&bad.stderr);

@@ -71,7 +71,7 @@ struct Cli {
     #[arg(long, requires = "bucket")]
     local_store: bool,
     /// With `--local-store`: keep the store serving after the run, until
-    /// interrupted, and print the environment that reaches it (to train
+    /// Enter is pressed, and print the environment that reaches it (to train
     /// from the bucket: `examples/train_don.py s3://…/dataset`).
     #[arg(long, requires = "local_store")]
     serve: bool,
@@ -152,6 +152,12 @@ fn run() -> anyhow::Result<ExitCode> {
     shard_settings.validate()?;
     let scenes = simcli::scenes_from_counts(cli.sequences, cli.frames, cli.stills);
     let rec_dir = cli.out.join("recordings");
+    // Each run records afresh: an earlier run's files would be the same
+    // scenes again (the next part numbers) in this run's dataset.
+    if rec_dir.exists() {
+        println!("removing the previous run's recordings in {}", rec_dir.display());
+        std::fs::remove_dir_all(&rec_dir).with_context(|| format!("removing {}", rec_dir.display()))?;
+    }
     std::fs::create_dir_all(&rec_dir).with_context(|| format!("creating {}", rec_dir.display()))?;
     let server = match &cli.bucket {
         Some(url) if cli.local_store => Some(local_store(url, &cli.out.join("store"))?),
@@ -159,7 +165,20 @@ fn run() -> anyhow::Result<ExitCode> {
     };
     let upload = match &cli.bucket {
         Some(url) => {
-            donkit_recorder::upload::settings::UploadSettings { url: join_url(url, "recordings"), ..Default::default() }
+            // This run's recordings alone: an earlier run's under the
+            // prefix would enter the dataset. Nothing in a bucket is deleted.
+            let rec_url = join_url(url, "recordings");
+            let remote = donkit_storage::Location::parse(&rec_url)?
+                .remote()
+                .cloned()
+                .with_context(|| format!("--bucket takes a bucket's URL, not {url}"))?;
+            let held = remote.list("")?;
+            anyhow::ensure!(
+                held.is_empty(),
+                "{rec_url} already holds {} objects (an earlier run's?): give --bucket a fresh prefix",
+                held.len()
+            );
+            donkit_recorder::upload::settings::UploadSettings { url: rec_url, ..Default::default() }
         }
         None => donkit_recorder::upload::settings::UploadSettings::default(),
     };
@@ -308,13 +327,13 @@ fn run() -> anyhow::Result<ExitCode> {
     }
     println!("total {:.1} s", t0.elapsed().as_secs_f64());
     if let (Some((server, key)), true) = (&server, cli.serve) {
-        println!("the store serves until interrupted (Ctrl-C); from another shell:");
+        println!("the store serves until Enter (or the end of input, or Ctrl-C); from another shell:");
         for (k, v) in server.env(key) {
             println!("  export {k}={v}");
         }
-        loop {
-            std::thread::park();
-        }
+        let mut line = String::new();
+        std::io::stdin().read_line(&mut line).context("reading standard input")?;
+        println!("stopping the store (its data stays in {})", cli.out.join("store").display());
     }
     Ok(ExitCode::SUCCESS)
 }
