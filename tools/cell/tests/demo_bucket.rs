@@ -134,7 +134,10 @@ fn local_store_serves_the_demo_on_a_garage_of_its_own() {
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(run.status.success(), "a second run: {}\n{stdout}", String::from_utf8_lossy(&run.stderr));
     assert!(stdout.contains("removing the previous run's recordings"), "{stdout}");
-    let names: Vec<String> = files(&out.join("recordings")).into_keys().filter(|n| n.ends_with(".mcap")).collect();
+    let names: Vec<String> = files(&out.join("recordings"))
+        .into_keys()
+        .filter(|n| Path::new(n).extension().is_some_and(|x| x == "mcap"))
+        .collect();
     assert_eq!(names.len(), 10, "{names:?}");
     assert!(names.iter().all(|n| n.ends_with("_000.mcap")), "{names:?}");
     // A URL it cannot serve is refused before anything is recorded.
