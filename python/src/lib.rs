@@ -81,18 +81,34 @@ fn cache_options(dir: Option<PathBuf>, bytes: Option<u64>) -> Option<donkit_fetc
     })
 }
 
-/// `dataset` as a local directory: a bucket's URL fetched into the cache
-/// (every listed file when `whole`, else all but the shards).
+/// What of a bucket's dataset [`local_dataset`] fetches besides the
+/// manifest and the small files (which opening it fetches).
+enum Fetch<'a> {
+    /// Nothing more.
+    Small,
+    /// Every listed file, the shards too.
+    All,
+    /// These files (relative to the dataset).
+    These(&'a [String]),
+}
+
+/// `dataset` as a local directory: a bucket's URL fetched into the cache,
+/// as much of it as `fetch` says.
 fn local_dataset(
     py: Python<'_>,
     dataset: &Path,
-    whole: bool,
+    fetch: Fetch<'_>,
     cache: Option<donkit_fetch::CacheOptions>,
 ) -> PyResult<PathBuf> {
     let (root, remote) = py.detach(|| stream::resolve(dataset, cache.as_ref())).map_err(|e| stream_error(py, &e))?;
-    match remote {
-        Some(r) if whole => {
-            py.detach(|| r.fetch_all()).map_err(|e| dataset_error(py, donkit_storage::error_chain(&e), dataset))
+    let failed = |e: &donkit_fetch::FetchError, path: &Path| dataset_error(py, donkit_storage::error_chain(e), path);
+    match (remote, fetch) {
+        (Some(r), Fetch::All) => py.detach(|| r.fetch_all()).map_err(|e| failed(&e, dataset)),
+        (Some(r), Fetch::These(files)) => {
+            for rel in files {
+                py.detach(|| r.file(rel)).map_err(|e| failed(&e, &dataset.join(rel)))?;
+            }
+            Ok(root)
         }
         _ => Ok(root),
     }
@@ -225,18 +241,8 @@ fn local_copy(
     cache_dir: Option<PathBuf>,
     cache_bytes: Option<u64>,
 ) -> PyResult<String> {
-    let cache = cache_options(cache_dir, cache_bytes);
-    let (root, remote) = py.detach(|| stream::resolve(&dataset, cache.as_ref())).map_err(|e| stream_error(py, &e))?;
-    if let Some(r) = remote {
-        if files == ["*"] {
-            py.detach(|| r.fetch_all()).map_err(|e| dataset_error(py, donkit_storage::error_chain(&e), &dataset))?;
-        } else {
-            for rel in &files {
-                py.detach(|| r.file(rel))
-                    .map_err(|e| dataset_error(py, donkit_storage::error_chain(&e), &dataset.join(rel)))?;
-            }
-        }
-    }
+    let fetch = if files == ["*"] { Fetch::All } else { Fetch::These(&files) };
+    let root = local_dataset(py, &dataset, fetch, cache_options(cache_dir, cache_bytes))?;
     Ok(root.display().to_string())
 }
 
@@ -253,7 +259,7 @@ fn match_table<'py>(
     role: &str,
     cache_dir: Option<PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let dataset = local_dataset(py, &dataset, false, cache_options(cache_dir, None))?;
+    let dataset = local_dataset(py, &dataset, Fetch::Small, cache_options(cache_dir, None))?;
     let ds = donkit_format::read::Dataset::open(&dataset).map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
     let folds = ds.folds().map_err(|e| dataset_error(py, e.to_string(), e.path()))?;
     let entry = match (fold, &folds) {
@@ -303,7 +309,7 @@ fn evaluate_json(
 ) -> PyResult<String> {
     use donkit_eval::sets::EvalSet;
     use donkit_eval::{self as eval, EvalOptions, Role, Selection, Source};
-    let dataset = local_dataset(py, &dataset, true, cache_options(cache_dir, None))?;
+    let dataset = local_dataset(py, &dataset, Fetch::All, cache_options(cache_dir, None))?;
     let need_path = |what: &str| {
         path.clone().ok_or_else(|| PyValueError::new_err(format!("source {what:?} needs a directory (path=)")))
     };

@@ -82,6 +82,14 @@ fn join_url(url: &str, rel: &str) -> String {
     format!("{}/{rel}", url.trim_end_matches('/'))
 }
 
+/// The store's client for `url` under `--bucket`, or why it is no bucket's URL.
+fn bucket_remote(url: &str) -> anyhow::Result<donkit_storage::Remote> {
+    donkit_storage::Location::parse(url)?
+        .remote()
+        .cloned()
+        .with_context(|| format!("--bucket takes a bucket's URL (s3://, gs://, az://), not {url}"))
+}
+
 /// A Garage node on loopback serving the bucket of `url`, its key set for
 /// every later URL of that bucket in this process. Stopped when dropped.
 fn local_store(url: &str, dir: &Path) -> anyhow::Result<(S3Server, AccessKey)> {
@@ -168,11 +176,7 @@ fn run() -> anyhow::Result<ExitCode> {
             // This run's recordings alone: an earlier run's under the
             // prefix would enter the dataset. Nothing in a bucket is deleted.
             let rec_url = join_url(url, "recordings");
-            let remote = donkit_storage::Location::parse(&rec_url)?
-                .remote()
-                .cloned()
-                .with_context(|| format!("--bucket takes a bucket's URL, not {url}"))?;
-            let held = remote.list("")?;
+            let held = bucket_remote(&rec_url)?.list("")?;
             anyhow::ensure!(
                 held.is_empty(),
                 "{rec_url} already holds {} objects (an earlier run's?): give --bucket a fresh prefix",
@@ -271,13 +275,9 @@ fn run() -> anyhow::Result<ExitCode> {
     let (m, ds_name) = match &cli.bucket {
         Some(url) => {
             let ds_url = join_url(url, "dataset");
-            let remote = donkit_storage::Location::parse(&ds_url)?
-                .remote()
-                .cloned()
-                .with_context(|| format!("--bucket takes a bucket's URL, not {url}"))?;
             let (m, sent) = donkit_preprocess::dataset::publish::run_to_bucket(
                 &opts(PathBuf::from(join_url(url, "recordings"))),
-                &remote,
+                &bucket_remote(&ds_url)?,
             )?;
             #[allow(clippy::cast_precision_loss, reason = "megabytes for display")]
             let mb = sent.uploaded_bytes as f64 / 1e6;
