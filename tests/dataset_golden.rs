@@ -24,7 +24,9 @@
 //! a farther mesh; these datasets have no unregistered depth) re-blessed
 //! the two manifests' fingerprints only. The geometry check inside
 //! `shard` (issue 34) re-blessed the two manifests again: their sequence
-//! scenes gained `geometry_check` records; no other byte changed.
+//! scenes gained `geometry_check` records; no other byte changed. Producer
+//! revision 4 (registered depth's edges halfway between the depth pixels
+//! either side) re-blessed the two manifests' fingerprints only.
 //!
 //! To remake the fixture after an intended change: `DONKIT_BLESS=1 cargo
 //! test -p donkit-tests --test dataset_golden`, and say why in the commit.

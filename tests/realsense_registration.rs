@@ -103,14 +103,13 @@ fn check_figures(what: &str, (median, holes, far, n): (f64, usize, usize, usize)
         median * 1e3
     );
     assert!(median <= median_max_m, "{what}: median {median}");
-    // Guards a little above the figures measured (0.35–0.48 % holes,
-    // 0.43–0.51 % off; the target for pixels more than 2 cm off is 0.5 %).
-    // Before footprints replaced a farther surface's mesh, 0.50–0.56 % off.
-    // Footprints reaching 0.4 instead of 0.5 depth pixels toward a depth
-    // edge gave 0.38–0.42 % off but 1.1–1.3 % holes here, and 0.73 % off
-    // with 3.0 % holes on tests/registration_truth.rs's coarser rig: kept
-    // at librealsense's full footprint.
-    assert!(hole_pct <= 0.75 && far_pct <= 0.75, "{what}: holes {hole_pct} %, far {far_pct} %");
+    // The target for pixels more than 2 cm off is 0.5 %; measured 0.32 %
+    // (realsense-ros) and 0.36 % (the Viewer bag), holes 0.26–0.39 %.
+    // With librealsense's square footprints filling every edge instead of
+    // surfaces meeting halfway between the depth pixels, 0.43–0.51 % off
+    // and 0.35–0.48 % holes; footprints reaching 0.4 instead of 0.5 depth
+    // pixels toward an edge, 0.38–0.42 % off but 1.1–1.3 % holes.
+    assert!(hole_pct <= 0.5 && far_pct <= 0.5, "{what}: holes {hole_pct} %, far {far_pct} %");
 }
 
 #[test]

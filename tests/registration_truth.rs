@@ -6,7 +6,9 @@
 //! exact depth. Figures: the median |z − z_true| over colour pixels where
 //! both exist, holes beyond those the truth's occlusion shadow explains
 //! (colour pixels whose surface the depth camera cannot see), and pixels
-//! more than 2 cm off (issue 33's target: ≤ 0.5 %).
+//! more than 2 cm off (issue 33's target, ≤ 0.5 %, is for the D435-like
+//! camera of `tests/realsense_registration.rs`; this rig's depth pixels are
+//! twice as coarse).
 
 use donkit_preprocess::geometric::Depth;
 use donkit_preprocess::register::{register, Registration};
@@ -81,16 +83,15 @@ fn registered_depth_matches_the_colour_cameras_truth() {
              beyond the {shadow} of the occlusion shadow ({hole_pct:.3} %), {far} more than 2 cm off ({far_pct:.3} %)",
             median * 1e3
         );
-        // Guards at the figures measured when this was written (0.30 mm,
-        // 0.60 % holes, 1.1 % more than 2 cm off). The target for pixels more
-        // than 2 cm off is 0.5 %, not reached yet: they lie along the
-        // silhouettes, where a depth pixel (2.9 colour pixels wide) cannot
-        // say which surface a colour pixel sees, and in the occlusion
-        // shadows, which the border pass paints with the nearer depth.
-        // Stopping the footprints at their centres on the shadow's side
-        // gave 0.73 % more than 2 cm off but 3.95 % holes.
+        // Guards a little above the figures measured (0.29 mm, 0.50 %
+        // holes, 0.88 % more than 2 cm off; with square footprints at every
+        // edge, 0.60 % and 1.2 %). The pixels more than 2 cm off lie along
+        // the silhouettes, where a depth pixel (2.9 colour pixels wide here,
+        // against 1.45 on the D435-like camera of
+        // tests/realsense_registration.rs, whose target is 0.5 %) cannot say
+        // which surface a colour pixel sees.
         assert!(median <= 0.0005, "distorted {distorted}: median {median} m");
-        assert!(hole_pct <= 1.0, "distorted {distorted}: {holes} holes beyond the shadow of {n}");
-        assert!(far_pct <= 1.5, "distorted {distorted}: {far} of {n} more than 2 cm off");
+        assert!(hole_pct <= 0.7, "distorted {distorted}: {holes} holes beyond the shadow of {n}");
+        assert!(far_pct <= 1.1, "distorted {distorted}: {far} of {n} more than 2 cm off");
     }
 }

@@ -2,27 +2,28 @@
 //! into the colour camera"), for depth that a sensor records in its own
 //! frame (librealsense's `Depth_0`, realsense-ros without alignment).
 //!
-//! Two passes, the nearest surface kept in each:
-//! 1. **Surfaces**: the depth image as a mesh of triangles between
-//!    neighbouring pixel centres that lie on one surface (within
-//!    [`EDGE_TOLERANCE`] of each other), each vertex back-projected
-//!    (undistorting with the depth camera's lens), moved by
-//!    `color_from_depth` and projected (distorting with the colour
-//!    camera's lens), rasterised with its depth interpolated. Depth is
-//!    interpolated within a surface and never across a depth edge.
-//! 2. **Borders**: what the mesh leaves (the half depth pixel beyond a
-//!    surface's last centres, at its edges and the image's) is filled as
-//!    librealsense's `align` fills everything: each depth pixel's footprint
-//!    (its four corners, each at the mean depth of the pixels sharing it on
-//!    its surface) carried into the colour image, every colour pixel whose
-//!    centre lies inside it taking the pixel's own depth. So no colour
-//!    pixel a footprint covers is left without depth when the colour camera
-//!    has the longer focal length, and the far side of an edge keeps the
-//!    occlusion shadow the colour camera sees and the depth camera cannot.
-//!    A footprint also replaces a mesh's depth that is farther by more than
-//!    [`EDGE_TOLERANCE`]: where the colour camera sees a background beside
-//!    a foreground, the foreground's last half depth pixel lies over the
-//!    background's mesh, and the nearest surface is kept.
+//! The depth image is cut into cells, the squares between four
+//! neighbouring pixel centres (and a ring of cells around the image, whose
+//! outer corners have no depth). Within a cell, corners whose depths agree
+//! within [`EDGE_TOLERANCE`] are one surface; each surface's part of the
+//! cell is carried into the colour image and rasterised, its depth
+//! interpolated (perspective-correct), the nearest surface kept where
+//! several land:
+//! - a cell on one surface is its two triangles: depth is interpolated
+//!   within a surface and never across a depth edge;
+//! - where a cell's edge leads from one surface to another, the surface
+//!   reaches the edge's midpoint (marching squares), at its own corner's
+//!   depth: a depth edge runs halfway between the centres of the pixels
+//!   either side of it, and along a slanted or curved silhouette it cuts
+//!   across cells instead of following the pixels' staircase. The far side
+//!   keeps the occlusion shadow the colour camera sees and the depth camera
+//!   cannot, and on the near side the nearer surface wins;
+//! - in a cell with a corner without depth (the image's border, a hole in
+//!   the depth), each corner with depth covers its quarter of the cell at
+//!   its own depth: every pixel then covers its whole footprint
+//!   (x ± 0.5, y ± 0.5), as librealsense's `align` fills. So no colour
+//!   pixel a footprint covers is left without depth when the colour camera
+//!   has the longer focal length.
 //!
 //! The output has the colour camera's size and the input's sample type:
 //! millimetres stay millimetres (the colour-frame depth rounded to the
@@ -92,69 +93,68 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
     assert_eq!((dw, dh), (r.depth.width, r.depth.height), "the depth image has the depth camera's size");
     let (cw, ch) = (r.color.width as usize, r.color.height as usize);
     let mut best = vec![f64::INFINITY; cw * ch];
-    let z_at = |u: i64, v: i64| -> Option<f64> {
-        let (u, v) = (u32::try_from(u).ok()?, u32::try_from(v).ok()?);
-        (u < dw && v < dh).then(|| depth.at(u, v)).flatten()
+    // A point of the depth image (pixel coordinates, depth) in the colour
+    // image: (colour pixel position, colour-frame depth).
+    let place = |x: f64, y: f64, z: f64| -> Option<Vertex> {
+        let p = r.color_from_depth.transform_point(r.depth.back_project(x, y, z));
+        let uv = r.color.project(p)?;
+        (p[2] > 0.0 && p[2].is_finite() && uv[0].is_finite() && uv[1].is_finite()).then_some((uv, p[2]))
     };
-    let whole = mesh_pass(depth, r, cw, ch, &mut best);
-    let mut fill = vec![f64::INFINITY; cw * ch];
-    // A pixel whose four cells the mesh drew whole has its footprint inside
-    // them: only the others (at edges, holes and the image's border) fill.
-    let (mw, mh) = (i64::from(dw) - 1, i64::from(dh) - 1);
-    let interior = |u: i64, v: i64| {
-        u >= 1 && v >= 1 && u < mw && v < mh && {
-            let at = |cu: i64, cv: i64| whole[(cv * mw + cu) as usize];
-            at(u - 1, v - 1) && at(u, v - 1) && at(u - 1, v) && at(u, v)
-        }
-    };
-    for v in 0..i64::from(dh) {
-        for u in 0..i64::from(dw) {
-            if interior(u, v) {
-                continue;
-            }
-            let Some(z) = z_at(u, v) else { continue };
-            // The colour-frame depth of the pixel's own point: what is written.
-            let centre = r.color_from_depth.transform_point(r.depth.back_project(u as f64, v as f64, z));
-            if !(centre[2] > 0.0 && centre[2].is_finite()) {
-                continue;
-            }
-            // The four corners (u ± 0.5, v ± 0.5), each at the mean depth of
-            // the pixels that share it on this surface.
-            let mut quad = [[0.0f64; 2]; 4];
-            let mut ok = true;
-            for (k, (du, dv)) in [(-1i64, -1i64), (1, -1), (1, 1), (-1, 1)].into_iter().enumerate() {
-                let (mut sum, mut n) = (0.0, 0u32);
-                for (a, b) in [(0, 0), (du, 0), (0, dv), (du, dv)] {
-                    if let Some(zn) = z_at(u + a, v + b) {
-                        if (zn - z).abs() <= EDGE_TOLERANCE * zn.min(z) {
-                            sum += zn;
-                            n += 1;
-                        }
-                    }
-                }
-                let zc = sum / f64::from(n);
-                let (cu, cv) = (u as f64 + 0.5 * du as f64, v as f64 + 0.5 * dv as f64);
-                let p = r.color_from_depth.transform_point(r.depth.back_project(cu, cv, zc));
-                match r.color.project(p) {
-                    Some(uv) if uv[0].is_finite() && uv[1].is_finite() => quad[k] = uv,
-                    _ => ok = false,
-                }
-            }
-            if ok {
-                splat(&quad, centre[2], cw, ch, &mut fill);
-            }
+    // Per depth pixel: its depth and its centre in the colour image.
+    let (w, h) = (dw as usize, dh as usize);
+    let mut centres: Vec<Option<(f64, Option<Vertex>)>> = Vec::with_capacity(w * h);
+    for v in 0..dh {
+        for u in 0..dw {
+            centres.push(depth.at(u, v).map(|z| (z, place(f64::from(u), f64::from(v), z))));
         }
     }
-    // The footprints fill what the surfaces' mesh leaves: the borders of
-    // surfaces (half a depth pixel beyond their last centres) and the image's.
-    // A footprint also wins where the mesh drew a farther surface: the
-    // half depth pixel a foreground reaches beyond its last centres lies
-    // over the background's mesh wherever the colour camera sees that
-    // background, and the nearest surface is kept. On one surface (within
-    // EDGE_TOLERANCE) the mesh's interpolated depth stays.
-    for (b, f) in best.iter_mut().zip(&fill) {
-        if f.is_finite() && *b > *f * (1.0 + EDGE_TOLERANCE) {
-            *b = *f;
+    let at = |u: i64, v: i64| -> Option<(f64, Option<Vertex>)> {
+        let (u, v) = (usize::try_from(u).ok()?, usize::try_from(v).ok()?);
+        if u < w && v < h {
+            centres[v * w + u]
+        } else {
+            None
+        }
+    };
+    let mut poly: Vec<Vertex> = Vec::with_capacity(10);
+    // Every cell between four pixel centres, with a ring of cells around
+    // the image (corners outside it have no depth).
+    for cv in -1..i64::from(dh) {
+        for cu in -1..i64::from(dw) {
+            let pos = [(cu, cv), (cu + 1, cv), (cu + 1, cv + 1), (cu, cv + 1)];
+            let corner = pos.map(|(u, v)| at(u, v));
+            if corner.iter().all(Option::is_none) {
+                continue;
+            }
+            let z = corner.map(|c| c.map(|(z, _)| z));
+            // Most cells lie on one surface: its two triangles.
+            if let [Some((z0, Some(a))), Some((z1, Some(b))), Some((z2, Some(c))), Some((z3, Some(d)))] = corner {
+                let same = same_surface;
+                if same(z0, z1) && same(z1, z2) && same(z2, z3) && same(z3, z0) && same(z0, z2) && same(z1, z3) {
+                    raster(&[a, b, c], cw, ch, &mut best);
+                    raster(&[a, c, d], cw, ch, &mut best);
+                    continue;
+                }
+            }
+            // Beside a corner without depth (the image's border, a hole in
+            // the depth) each pixel covers its quarter of the cell, its
+            // footprint's, as librealsense's `align` fills.
+            if corner.iter().any(Option::is_none) {
+                for i in 0..4 {
+                    poly.clear();
+                    if quarter(&pos, &corner, i, &place, &mut poly) {
+                        fan(&poly, cw, ch, &mut best);
+                    }
+                }
+                continue;
+            }
+            let group = surfaces(&z);
+            for g in 0..4u8 {
+                poly.clear();
+                if cell_polygon(&pos, &corner, group, g, &place, &mut poly) {
+                    fan(&poly, cw, ch, &mut best);
+                }
+            }
         }
     }
     let values = match &depth.values {
@@ -170,46 +170,112 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
     Depth { width: r.color.width, height: r.color.height, values, edge_margin_px: edge_margin_px(r) }
 }
 
-/// The surfaces of the depth image as a mesh of triangles between
-/// neighbouring pixel centres on one surface (within [`EDGE_TOLERANCE`] of
-/// each other), rasterised into the colour image with their depth
-/// interpolated (perspective-correct: 1/z linear in the image), the nearest
-/// kept: depth within a surface is interpolated, never across an edge.
-///
-/// Returns, per cell between four pixel centres (`(dw - 1) × (dh - 1)`),
-/// whether both its triangles were drawn.
-fn mesh_pass(depth: &Depth, r: &Registration, w: usize, h: usize, best: &mut [f64]) -> Vec<bool> {
-    let (dw, dh) = (depth.width as usize, depth.height as usize);
-    // Per depth pixel: (colour pixel position, colour-frame depth).
-    let mut vert: Vec<Option<([f64; 2], f64)>> = Vec::with_capacity(dw * dh);
-    for v in 0..dh {
-        for u in 0..dw {
-            vert.push(depth.at(u as u32, v as u32).and_then(|z| {
-                let p = r.color_from_depth.transform_point(r.depth.back_project(u as f64, v as f64, z));
-                let uv = r.color.project(p)?;
-                (p[2] > 0.0 && uv[0].is_finite() && uv[1].is_finite()).then_some((uv, p[2]))
-            }));
-        }
-    }
-    let same = |a: f64, b: f64| (a - b).abs() <= EDGE_TOLERANCE * a.min(b);
-    let (cw, ch) = (dw.saturating_sub(1), dh.saturating_sub(1));
-    let mut whole = vec![false; cw * ch];
-    for v in 0..ch {
-        for u in 0..cw {
-            let (a, b, c, d) =
-                (vert[v * dw + u], vert[v * dw + u + 1], vert[(v + 1) * dw + u], vert[(v + 1) * dw + u + 1]);
-            let mut drawn = 0;
-            for tri in [[a, b, d], [a, d, c]] {
-                let [Some(p0), Some(p1), Some(p2)] = tri else { continue };
-                if same(p0.1, p1.1) && same(p1.1, p2.1) && same(p0.1, p2.1) {
-                    raster(&[p0, p1, p2], w, h, best);
-                    drawn += 1;
+/// Two depths (m) on one surface: within [`EDGE_TOLERANCE`] of the nearer.
+fn same_surface(a: f64, b: f64) -> bool {
+    (a - b).abs() <= EDGE_TOLERANCE * a.min(b)
+}
+
+/// A point in the colour image: (pixel position, colour-frame depth).
+type Vertex = ([f64; 2], f64);
+
+/// The surfaces among a cell's four corners (in order around it): corners
+/// whose depths agree within [`EDGE_TOLERANCE`] (directly or through
+/// another corner) share a label; a corner without depth has none.
+fn surfaces(z: &[Option<f64>; 4]) -> [Option<u8>; 4] {
+    let mut label: [Option<u8>; 4] = std::array::from_fn(|i| z[i].map(|_| i as u8));
+    // Four corners: relabelling pairs until nothing changes joins chains.
+    for _ in 0..3 {
+        for i in 0..4 {
+            for j in i + 1..4 {
+                if let (Some(a), Some(b), Some(li), Some(lj)) = (z[i], z[j], label[i], label[j]) {
+                    if same_surface(a, b) && li != lj {
+                        let (keep, gone) = (li.min(lj), li.max(lj));
+                        for l in &mut label {
+                            if *l == Some(gone) {
+                                *l = Some(keep);
+                            }
+                        }
+                    }
                 }
             }
-            whole[v * cw + u] = drawn == 2;
         }
     }
-    whole
+    label
+}
+
+/// The part of a cell (all four corners with depth) that surface `g`
+/// covers, in the colour image: its corners, and where an edge of the cell
+/// leads to another surface, the edge's midpoint at the depth of the
+/// surface's corner (marching squares: a depth edge runs halfway between the
+/// centres of the pixels either side of it). False when `g` has no corner
+/// here or a point does not project into the colour camera.
+fn cell_polygon(
+    pos: &[(i64, i64); 4],
+    corner: &[Option<(f64, Option<Vertex>)>; 4],
+    group: [Option<u8>; 4],
+    g: u8,
+    place: &impl Fn(f64, f64, f64) -> Option<Vertex>,
+    poly: &mut Vec<Vertex>,
+) -> bool {
+    let on = |i: usize| group[i] == Some(g);
+    if !(0..4).any(on) {
+        return false;
+    }
+    for i in 0..4 {
+        let j = (i + 1) % 4;
+        let Some((z, c)) = corner[i] else { return false };
+        if on(i) {
+            match c {
+                Some(c) => poly.push(c),
+                None => return false,
+            }
+        }
+        if on(i) != on(j) {
+            // The midpoint at the depth of the end on this surface.
+            let z = if on(i) { z } else { corner[j].map_or(f64::NAN, |(z, _)| z) };
+            let (x, y) = (0.5 * (pos[i].0 + pos[j].0) as f64, 0.5 * (pos[i].1 + pos[j].1) as f64);
+            match place(x, y, z) {
+                Some(m) => poly.push(m),
+                None => return false,
+            }
+        }
+    }
+    true
+}
+
+/// A corner's quarter of its cell: the corner, the midpoints of the cell's
+/// edges from it and the cell's centre, all at the corner's depth. False
+/// when a point does not project into the colour camera.
+fn quarter(
+    pos: &[(i64, i64); 4],
+    corner: &[Option<(f64, Option<Vertex>)>; 4],
+    i: usize,
+    place: &impl Fn(f64, f64, f64) -> Option<Vertex>,
+    poly: &mut Vec<Vertex>,
+) -> bool {
+    let Some((z, Some(c))) = corner[i] else { return false };
+    let (x, y) = (pos[i].0 as f64, pos[i].1 as f64);
+    let (next, prev) = (pos[(i + 1) % 4], pos[(i + 3) % 4]);
+    let (cx, cy) = (pos[0].0 as f64 + 0.5, pos[0].1 as f64 + 0.5);
+    poly.push(c);
+    for (px, py) in [
+        (0.5 * (x + next.0 as f64), 0.5 * (y + next.1 as f64)),
+        (cx, cy),
+        (0.5 * (x + prev.0 as f64), 0.5 * (y + prev.1 as f64)),
+    ] {
+        match place(px, py, z) {
+            Some(p) => poly.push(p),
+            None => return false,
+        }
+    }
+    true
+}
+
+/// Rasterise a convex polygon as a fan of triangles from its first vertex.
+fn fan(poly: &[Vertex], w: usize, h: usize, best: &mut [f64]) {
+    for k in 1..poly.len().saturating_sub(1) {
+        raster(&[poly[0], poly[k], poly[k + 1]], w, h, best);
+    }
 }
 
 /// Rasterise one triangle (colour pixel positions and depths) into `best`.
@@ -233,46 +299,6 @@ fn raster(t: &[([f64; 2], f64); 3], w: usize, h: usize, best: &mut [f64]) {
             let (l0, l1, l2) = (e(q1, q2), e(q2, q0), e(q0, q1));
             if l0 >= -1e-9 && l1 >= -1e-9 && l2 >= -1e-9 {
                 let z = 1.0 / (l0 / z0 + l1 / z1 + l2 / z2);
-                let b = &mut best[v * w + u];
-                if z < *b {
-                    *b = z;
-                }
-            }
-        }
-    }
-}
-
-/// Write `z` into every pixel of the `w`×`h` image whose centre lies in the
-/// quadrilateral `q` (corners in order), keeping the nearest.
-fn splat(q: &[[f64; 2]; 4], z: f64, w: usize, h: usize, best: &mut [f64]) {
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for c in q {
-        for i in 0..2 {
-            lo[i] = lo[i].min(c[i]);
-            hi[i] = hi[i].max(c[i]);
-        }
-    }
-    let u0 = lo[0].ceil().max(0.0);
-    let v0 = lo[1].ceil().max(0.0);
-    let u1 = hi[0].floor().min(w as f64 - 1.0);
-    let v1 = hi[1].floor().min(h as f64 - 1.0);
-    if u0 > u1 || v0 > v1 {
-        return;
-    }
-    // A footprint is a pixel of the depth image: at most a few colour
-    // pixels across; a larger one comes from a corner behind the camera or
-    // a lens model far outside its range, and is skipped.
-    if u1 - u0 > 64.0 || v1 - v0 > 64.0 {
-        return;
-    }
-    let cross = |a: [f64; 2], b: [f64; 2], p: [f64; 2]| (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
-    for v in (v0 as usize)..=(v1 as usize) {
-        for u in (u0 as usize)..=(u1 as usize) {
-            let p = [u as f64, v as f64];
-            // Inside (or on the edge of) the quadrilateral, whichever its winding.
-            let s: [f64; 4] = std::array::from_fn(|k| cross(q[k], q[(k + 1) % 4], p));
-            let inside = s.iter().all(|&x| x >= -1e-9) || s.iter().all(|&x| x <= 1e-9);
-            if inside {
                 let b = &mut best[v * w + u];
                 if z < *b {
                     *b = z;
@@ -399,11 +425,103 @@ mod tests {
             // Holes where both cameras see the surface: a few along the
             // square's border (the depth image resolves its edge to a pixel).
             assert!((holes as f64) / (n as f64) <= 0.005, "distorted {distorted}: {holes} holes of {n}");
-            // Pixels more than 2 cm off: the border pass paints the 2 px
-            // occlusion shadow beside the square with the square's depth
-            // (the footprint of its last pixels reaches half a depth pixel
-            // past their centres, where the edge may be anywhere).
+            // Pixels more than 2 cm off: along the square's border, which
+            // the depth image resolves to half a depth pixel (the edge may
+            // be anywhere between the centres either side of it).
             assert!(far <= shadow + 8, "distorted {distorted}: {far} of {n} more than 2 cm off");
+        }
+    }
+
+    /// A depth edge at 45° to the pixel grid is registered as the straight
+    /// line halfway between the depth pixels either side of it, not as
+    /// their staircase (which squares around each centre would give).
+    #[test]
+    fn a_slanted_edge_registers_as_a_line_not_a_staircase() {
+        // The colour camera at 1.5 times the depth camera's focal length, at
+        // the same place: a colour pixel sees what the depth image sees at
+        // u_d = (u - 29.5) / 1.5 + 19.5, whatever the depth.
+        let depth = Intrinsics::new(40, 40, 40.0, 40.0, 19.5, 19.5);
+        let color = Intrinsics::new(60, 60, 60.0, 60.0, 29.5, 29.5);
+        let r = Registration { depth, color, color_from_depth: Pose::IDENTITY };
+        // 0.5 m where u_d + v_d < 39.3, 1 m beyond: the depth pixels' centres
+        // put the edge at u_d + v_d = 39.5 (halfway between 39 and 40).
+        let near = |u: f64, v: f64| u + v < 39.3;
+        let mm: Vec<u16> =
+            (0..40 * 40).map(|i| if near(f64::from(i % 40), f64::from(i / 40)) { 500 } else { 1000 }).collect();
+        let reg = register(&Depth::millimetres(40, 40, mm), &r);
+        let (mut checked, mut staircase) = (0, 0);
+        for v in 0..60u32 {
+            for u in 0..60u32 {
+                let to_depth = |x: u32| (f64::from(x) - 29.5) / 1.5 + 19.5;
+                let (ud, vd) = (to_depth(u), to_depth(v));
+                let side = ud + vd - 39.5;
+                // Inside the depth pixels' centres (the image's border half pixel
+                // takes its pixels' footprints).
+                if side.abs() < 0.05 || ud.max(vd) > 39.0 || ud.min(vd) < 0.0 {
+                    continue;
+                }
+                checked += 1;
+                // Where a square around the nearest centre would put it.
+                staircase += usize::from(near(ud.round(), vd.round()) != (side < 0.0));
+                let want = if side < 0.0 { 0.5 } else { 1.0 };
+                let got = reg.at(u, v).unwrap_or(f64::NAN);
+                assert!((got - want).abs() < 1e-3, "colour pixel ({u}, {v}): {got} m, not {want}");
+            }
+        }
+        assert!(checked > 3000 && staircase >= 15, "{checked} pixels checked, {staircase} off the staircase");
+    }
+
+    /// A depth pixel without depth leaves its footprint, and only that,
+    /// without depth in the colour image.
+    #[test]
+    fn a_missing_depth_pixel_leaves_its_footprint_empty() {
+        let depth = Intrinsics::new(40, 40, 40.0, 40.0, 19.5, 19.5);
+        let color = Intrinsics::new(120, 120, 120.0, 120.0, 59.5, 59.5);
+        // The colour camera at three times the depth camera's focal length.
+        let r = Registration { depth, color, color_from_depth: Pose::IDENTITY };
+        let mut mm = vec![800u16; 40 * 40];
+        mm[15 * 40 + 20] = 0;
+        let reg = register(&Depth::millimetres(40, 40, mm), &r);
+        let mut empty = 0;
+        for v in 0..120u32 {
+            for u in 0..120u32 {
+                let to_depth = |x: u32| (f64::from(x) - 59.5) / 3.0 + 19.5;
+                let (du, dv) = ((to_depth(u) - 20.0).abs(), (to_depth(v) - 15.0).abs());
+                if (du - 0.5).abs() < 0.05 || (dv - 0.5).abs() < 0.05 {
+                    continue;
+                }
+                let inside = du < 0.5 && dv < 0.5;
+                empty += usize::from(inside);
+                assert_eq!(reg.at(u, v).is_none(), inside, "colour pixel ({u}, {v})");
+            }
+        }
+        assert!(empty >= 4, "{empty} colour pixels inside the missing pixel's footprint");
+    }
+
+    /// Calibrations far from any real camera (a lens of a millionth of a
+    /// pixel or of millions, the colour camera behind the depth, a wild
+    /// lens model) and depths anywhere in range: the colour camera's size
+    /// comes back, whatever is or is not filled.
+    #[test]
+    fn a_wild_calibration_never_panics() {
+        let mut state = 0x2026_1224_u64;
+        let mut next = move || {
+            state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+            (state >> 33) as u32
+        };
+        let mm: Vec<u16> = (0..24 * 18).map(|_| next() as u16).collect();
+        let depth = Depth::millimetres(24, 18, mm);
+        for f in [1e-6, 0.3, 30.0, 3e6] {
+            for (t, angle) in [([0.0, 0.0, -5.0], 0.0), ([0.1, -0.2, 0.3], 3.0), ([1e6, 0.0, 0.0], 1.0)] {
+                let r = Registration {
+                    depth: Intrinsics::new(24, 18, 20.0, 20.0, 11.5, 8.5),
+                    color: Intrinsics::new(32, 24, f, f, 15.5, 11.5)
+                        .with_distortion(Distortion::PlumbBob([4.0, -9.0, 0.5, 0.5, 7.0])),
+                    color_from_depth: Pose { rotation: Quat::from_axis_angle([0.3, 1.0, 0.2], angle), translation: t },
+                };
+                let reg = register(&depth, &r);
+                assert_eq!((reg.width, reg.height), (32, 24), "lens {f}, extrinsic {t:?} {angle}");
+            }
         }
     }
 

@@ -70,7 +70,9 @@ pub fn make_draft(scanned: &[ScannedScene], plan: &Plan, s: &ShardSettings, p: u
 /// 1: the tables' back-facing test (2026-12-17). 2: matches placed with the
 /// local plane fit's depth (2026-12-18). 3: registered depth keeps a
 /// foreground's footprint over a farther surface's mesh (2026-12-23).
-pub const PRODUCER_REVISION: u32 = 3;
+/// 4: registered depth's edges run halfway between the depth pixels either
+/// side (marching squares, 2026-12-24).
+pub const PRODUCER_REVISION: u32 = 4;
 
 fn fingerprint(scene: &Scene, s: &ShardSettings, p: u32) -> String {
     let mut h = blake3::Hasher::new();
