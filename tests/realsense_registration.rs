@@ -104,7 +104,7 @@ fn check_figures(what: &str, (median, holes, far, n): (f64, usize, usize, usize)
     );
     assert!(median <= median_max_m, "{what}: median {median}");
     // The target for pixels more than 2 cm off is 0.5 %; measured 0.32 %
-    // (realsense-ros) and 0.36 % (the Viewer bag), holes 0.26–0.39 %.
+    // (realsense-ros) and 0.38 % (the Viewer bag), holes 0.26–0.38 %.
     // With librealsense's square footprints filling every edge instead of
     // surfaces meeting halfway between the depth pixels, 0.43–0.51 % off
     // and 0.35–0.48 % holes; footprints reaching 0.4 instead of 0.5 depth

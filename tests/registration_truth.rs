@@ -83,8 +83,8 @@ fn registered_depth_matches_the_colour_cameras_truth() {
              beyond the {shadow} of the occlusion shadow ({hole_pct:.3} %), {far} more than 2 cm off ({far_pct:.3} %)",
             median * 1e3
         );
-        // Guards a little above the figures measured (0.29 mm, 0.50 %
-        // holes, 0.88 % more than 2 cm off; with square footprints at every
+        // Guards a little above the figures measured (0.29 mm, 0.47 %
+        // holes, 0.89 % more than 2 cm off; with square footprints at every
         // edge, 0.60 % and 1.2 %). The pixels more than 2 cm off lie along
         // the silhouettes, where a depth pixel (2.9 colour pixels wide here,
         // against 1.45 on the D435-like camera of

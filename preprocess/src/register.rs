@@ -19,11 +19,12 @@
 //!   keeps the occlusion shadow the colour camera sees and the depth camera
 //!   cannot, and on the near side the nearer surface wins;
 //! - in a cell with a corner without depth (the image's border, a hole in
-//!   the depth), each corner with depth covers its quarter of the cell at
-//!   its own depth: every pixel then covers its whole footprint
-//!   (x ± 0.5, y ± 0.5), as librealsense's `align` fills. So no colour
-//!   pixel a footprint covers is left without depth when the colour camera
-//!   has the longer focal length.
+//!   the depth), and where three or four surfaces meet (whose midpoints
+//!   would leave the cell's middle to none), each corner with depth covers
+//!   its quarter of the cell at its own depth: each such pixel covers its
+//!   whole footprint (x ± 0.5, y ± 0.5), as librealsense's `align` fills.
+//!   So no colour pixel a footprint covers is left without depth when the
+//!   colour camera has the longer focal length.
 //!
 //! The output has the colour camera's size and the input's sample type:
 //! millimetres stay millimetres (the colour-frame depth rounded to the
@@ -137,9 +138,13 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
                 }
             }
             // Beside a corner without depth (the image's border, a hole in
-            // the depth) each pixel covers its quarter of the cell, its
-            // footprint's, as librealsense's `align` fills.
-            if corner.iter().any(Option::is_none) {
+            // the depth), and where three or four surfaces meet (whose
+            // midpoints would leave the cell's middle to none), each pixel
+            // covers its quarter of the cell, its footprint's, as
+            // librealsense's `align` fills.
+            let group = surfaces(&z);
+            let kinds = group.iter().flatten().fold(0u8, |m, &l| m | 1 << l).count_ones();
+            if corner.iter().any(Option::is_none) || kinds > 2 {
                 for i in 0..4 {
                     poly.clear();
                     if quarter(&pos, &corner, i, &place, &mut poly) {
@@ -148,7 +153,6 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
                 }
                 continue;
             }
-            let group = surfaces(&z);
             for g in 0..4u8 {
                 poly.clear();
                 if cell_polygon(&pos, &corner, group, g, &place, &mut poly) {
@@ -521,6 +525,33 @@ mod tests {
                 };
                 let reg = register(&depth, &r);
                 assert_eq!((reg.width, reg.height), (32, 24), "lens {f}, extrinsic {t:?} {angle}");
+            }
+        }
+    }
+
+    /// Where three or four surfaces meet within one cell, no colour pixel
+    /// is left without depth (the colour camera at the depth camera's
+    /// place, so there is no occlusion shadow).
+    #[test]
+    fn surfaces_meeting_in_a_cell_leave_no_holes() {
+        let depth = Intrinsics::new(40, 40, 40.0, 40.0, 19.5, 19.5);
+        let color = Intrinsics::new(120, 120, 120.0, 120.0, 59.5, 59.5);
+        let r = Registration { depth, color, color_from_depth: Pose::IDENTITY };
+        for (sectors, z_m) in [(3, [0.5, 0.8, 1.2, 0.0]), (4, [0.5, 0.8, 1.2, 2.0])] {
+            // Sectors of the plane around a point inside a cell, each at a depth.
+            let mm: Vec<u16> = (0..40 * 40)
+                .map(|i| {
+                    let (x, y) = (f64::from(i % 40) - 20.4, f64::from(i / 40) - 15.6);
+                    let turn = (y.atan2(x) / std::f64::consts::TAU).rem_euclid(1.0);
+                    let k = ((turn * f64::from(sectors)) as usize).min(sectors as usize - 1);
+                    (z_m[k] * 1000.0) as u16
+                })
+                .collect();
+            let reg = register(&Depth::millimetres(40, 40, mm), &r);
+            for v in 0..120u32 {
+                for u in 0..120u32 {
+                    assert!(reg.at(u, v).is_some(), "{sectors} surfaces: a hole at colour pixel ({u}, {v})");
+                }
             }
         }
     }
