@@ -21,8 +21,10 @@
 //! - in a cell with a corner without depth (the image's border, a hole in
 //!   the depth), and where three or four surfaces meet (whose midpoints
 //!   would leave the cell's middle to none), each corner with depth covers
-//!   its quarter of the cell at its own depth: each such pixel covers its
-//!   whole footprint (x ± 0.5, y ± 0.5), as librealsense's `align` fills.
+//!   its quarter of the cell (at its own depth; interpolated where the
+//!   corners with depth are one surface, side by side): each such pixel
+//!   covers its whole footprint (x ± 0.5, y ± 0.5), as librealsense's
+//!   `align` fills.
 //!   So no colour pixel a footprint covers is left without depth when the
 //!   colour camera has the longer focal length.
 //!
@@ -123,7 +125,12 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
     for cv in -1..i64::from(dh) {
         for cu in -1..i64::from(dw) {
             let pos = [(cu, cv), (cu + 1, cv), (cu + 1, cv + 1), (cu, cv + 1)];
-            let corner = pos.map(|(u, v)| at(u, v));
+            let corner = if cu >= 0 && cv >= 0 && cu + 1 < i64::from(dw) && cv + 1 < i64::from(dh) {
+                let k = cv as usize * w + cu as usize;
+                [centres[k], centres[k + 1], centres[k + w + 1], centres[k + w]]
+            } else {
+                pos.map(|(u, v)| at(u, v))
+            };
             if corner.iter().all(Option::is_none) {
                 continue;
             }
@@ -137,14 +144,16 @@ pub fn register(depth: &Depth, r: &Registration) -> Depth {
                     continue;
                 }
             }
-            // Beside a corner without depth (the image's border, a hole in
-            // the depth), and where three or four surfaces meet (whose
-            // midpoints would leave the cell's middle to none), each pixel
-            // covers its quarter of the cell, its footprint's, as
-            // librealsense's `align` fills.
+            // Where three or four surfaces meet (whose midpoints would leave
+            // the cell's middle to none), and beside a corner without depth
+            // (the image's border, a hole in the depth) unless the others
+            // are one surface side by side, each pixel covers its quarter of
+            // the cell, its footprint's, as librealsense's `align` fills.
             let group = surfaces(&z);
             let kinds = group.iter().flatten().fold(0u8, |m, &l| m | 1 << l).count_ones();
-            if corner.iter().any(Option::is_none) || kinds > 2 {
+            let missing = corner.iter().any(Option::is_none);
+            let side_by_side = (0..4).filter(|&i| corner[i].is_none() != corner[(i + 1) % 4].is_none()).count() <= 2;
+            if kinds > 2 || (missing && (kinds > 1 || !side_by_side)) {
                 for i in 0..4 {
                     poly.clear();
                     if quarter(&pos, &corner, i, &place, &mut poly) {
@@ -207,12 +216,15 @@ fn surfaces(z: &[Option<f64>; 4]) -> [Option<u8>; 4] {
     label
 }
 
-/// The part of a cell (all four corners with depth) that surface `g`
-/// covers, in the colour image: its corners, and where an edge of the cell
-/// leads to another surface, the edge's midpoint at the depth of the
-/// surface's corner (marching squares: a depth edge runs halfway between the
-/// centres of the pixels either side of it). False when `g` has no corner
-/// here or a point does not project into the colour camera.
+/// The part of a cell that surface `g` covers, in the colour image: its
+/// corners, and where an edge of the cell leads to another surface, the
+/// edge's midpoint at the depth of the surface's corner (marching squares:
+/// a depth edge runs halfway between the centres of the pixels either side
+/// of it). Where the corners off the surface have no depth (a cell of one
+/// surface, its corners side by side), the surface reaches the cell's
+/// centre: each of its pixels covers its quarter of the cell. False when
+/// `g` has no corner here or a point does not project into the colour
+/// camera.
 fn cell_polygon(
     pos: &[(i64, i64); 4],
     corner: &[Option<(f64, Option<Vertex>)>; 4],
@@ -222,27 +234,46 @@ fn cell_polygon(
     poly: &mut Vec<Vertex>,
 ) -> bool {
     let on = |i: usize| group[i] == Some(g);
-    if !(0..4).any(on) {
-        return false;
+    let Some(start) = (0..4).find(|&i| on(i)) else { return false };
+    let z_of = |i: usize| corner[i].map_or(f64::NAN, |(z, _)| z);
+    let (mut z_sum, mut n) = (0.0, 0.0);
+    for i in (0..4).filter(|&i| on(i)) {
+        z_sum += z_of(i);
+        n += 1.0;
     }
-    for i in 0..4 {
-        let j = (i + 1) % 4;
-        let Some((z, c)) = corner[i] else { return false };
+    // Where the cell's centre is (three corners and the centre make an L,
+    // whose triangles fan out from the centre).
+    let mut centre = None;
+    for step in 0..4 {
+        let (i, j) = ((start + step) % 4, (start + step + 1) % 4);
         if on(i) {
-            match c {
-                Some(c) => poly.push(c),
-                None => return false,
+            match corner[i] {
+                Some((_, Some(c))) => poly.push(c),
+                _ => return false,
             }
         }
         if on(i) != on(j) {
+            if on(j) && corner[i].is_none() {
+                let c = (pos[0].0 as f64 + 0.5, pos[0].1 as f64 + 0.5);
+                match place(c.0, c.1, z_sum / n) {
+                    Some(m) => {
+                        centre = Some(poly.len());
+                        poly.push(m);
+                    }
+                    None => return false,
+                }
+            }
             // The midpoint at the depth of the end on this surface.
-            let z = if on(i) { z } else { corner[j].map_or(f64::NAN, |(z, _)| z) };
+            let z = z_of(if on(i) { i } else { j });
             let (x, y) = (0.5 * (pos[i].0 + pos[j].0) as f64, 0.5 * (pos[i].1 + pos[j].1) as f64);
             match place(x, y, z) {
                 Some(m) => poly.push(m),
                 None => return false,
             }
         }
+    }
+    if let Some(k) = centre {
+        poly.rotate_left(k);
     }
     true
 }
@@ -275,7 +306,9 @@ fn quarter(
     true
 }
 
-/// Rasterise a convex polygon as a fan of triangles from its first vertex.
+/// Rasterise a polygon as a fan of triangles from its first vertex (which
+/// sees every other vertex: the polygon is convex, or an L from its inner
+/// corner).
 fn fan(poly: &[Vertex], w: usize, h: usize, best: &mut [f64]) {
     for k in 1..poly.len().saturating_sub(1) {
         raster(&[poly[0], poly[k], poly[k + 1]], w, h, best);

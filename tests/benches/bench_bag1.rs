@@ -9,7 +9,9 @@
 //! - depth registration (`preprocess::register`) of a D435-like depth
 //!   stream (848×480, a 90° lens, 15 mm beside the colour camera) into the
 //!   640×480 colour camera, in ms per frame, against `preprocess shard`'s
-//!   time per frame on the same recording (1 thread, the default settings);
+//!   time per frame on the same recording (1 thread, the default settings),
+//!   and of the same frames with 5 % of their depth pixels missing at
+//!   random against the whole frames;
 //! - `preprocess shard` on the same orbit published as realsense-ros
 //!   without alignment does (the depth sensor 848×480 beside the colour
 //!   camera, so every frame is registered), against the shard of the
@@ -107,13 +109,32 @@ fn run() -> anyhow::Result<ExitCode> {
             Depth::millimetres(d.width, d.height, d.depth_mm())
         })
         .collect();
-    let mut best_reg = f64::INFINITY;
+    // The same frames with 5 % of their depth pixels missing, each alone
+    // (real stereo depth has holes; scattered ones cost the most per pixel).
+    let mut state = 0x2026_1224_u64;
+    let holed: Vec<Depth> = (0..frames.len() as u32)
+        .map(|i| {
+            let t = sim.truth(i);
+            let d = render(&sim.scene, &depth_k, &(t.world_from_camera * color_from_depth));
+            let mut mm = d.depth_mm();
+            for z in &mut mm {
+                state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                if (state >> 33) % 100 < 5 {
+                    *z = 0;
+                }
+            }
+            Depth::millimetres(d.width, d.height, mm)
+        })
+        .collect();
+    let (mut best_reg, mut best_holed) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..cli.runs {
-        let t = Instant::now();
-        for d in &frames {
-            std::hint::black_box(register(d, &rig));
+        for (set, best) in [(&frames, &mut best_reg), (&holed, &mut best_holed)] {
+            let t = Instant::now();
+            for d in set {
+                std::hint::black_box(register(d, &rig));
+            }
+            *best = best.min(t.elapsed().as_secs_f64() / set.len() as f64);
         }
-        best_reg = best_reg.min(t.elapsed().as_secs_f64() / frames.len() as f64);
     }
 
     // The reference: `preprocess shard` on the same recording, one thread;
@@ -159,16 +180,23 @@ fn run() -> anyhow::Result<ExitCode> {
         best_reg / best_shard
     );
     println!(
+        "| registration, 5 % of the depth missing, ms per frame | {:.1} | the same frames whole, {:.1} ms | {:.2}× |",
+        best_holed * 1e3,
+        best_reg * 1e3,
+        best_holed / best_reg
+    );
+    println!(
         "| shard, the orbit with unaligned depth (registered per frame), ms per frame | {:.1} | shard, the same orbit registered, {:.1} ms per frame | {:.2}× |",
         best_unaligned * 1e3,
         best_shard * 1e3,
         best_unaligned / best_shard
     );
     println!(
-        "{{\"bag_mb_s\":{:.1},\"mcap_mb_s\":{:.1},\"register_ms\":{:.2},\"shard_ms_per_frame\":{:.2},\"shard_unaligned_ms_per_frame\":{:.2},\"frames\":{},\"runs\":{}}}",
+        "{{\"bag_mb_s\":{:.1},\"mcap_mb_s\":{:.1},\"register_ms\":{:.2},\"register_holed_ms\":{:.2},\"shard_ms_per_frame\":{:.2},\"shard_unaligned_ms_per_frame\":{:.2},\"frames\":{},\"runs\":{}}}",
         mbps(bytes.1, best_bag),
         mbps(bytes.0, best_mcap),
         best_reg * 1e3,
+        best_holed * 1e3,
         best_shard * 1e3,
         best_unaligned * 1e3,
         cli.frames,
