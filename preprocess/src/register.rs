@@ -196,17 +196,16 @@ type Vertex = ([f64; 2], f64);
 /// another corner) share a label; a corner without depth has none.
 fn surfaces(z: &[Option<f64>; 4]) -> [Option<u8>; 4] {
     let mut label: [Option<u8>; 4] = std::array::from_fn(|i| z[i].map(|_| i as u8));
-    // Four corners: relabelling pairs until nothing changes joins chains.
-    for _ in 0..3 {
-        for i in 0..4 {
-            for j in i + 1..4 {
-                if let (Some(a), Some(b), Some(li), Some(lj)) = (z[i], z[j], label[i], label[j]) {
-                    if same_surface(a, b) && li != lj {
-                        let (keep, gone) = (li.min(lj), li.max(lj));
-                        for l in &mut label {
-                            if *l == Some(gone) {
-                                *l = Some(keep);
-                            }
+    // Each agreeing pair merges its two labels' corners whole, so one pass
+    // over the six pairs joins chains.
+    for i in 0..4 {
+        for j in i + 1..4 {
+            if let (Some(a), Some(b), Some(li), Some(lj)) = (z[i], z[j], label[i], label[j]) {
+                if same_surface(a, b) && li != lj {
+                    let (keep, gone) = (li.min(lj), li.max(lj));
+                    for l in &mut label {
+                        if *l == Some(gone) {
+                            *l = Some(keep);
                         }
                     }
                 }

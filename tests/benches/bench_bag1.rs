@@ -22,7 +22,7 @@
 use anyhow::Context;
 use clap::Parser;
 use donkit_preprocess::dataset::{run as shard, RunOptions};
-use donkit_preprocess::geometric::Depth;
+use donkit_preprocess::geometric::{Depth, DepthValues};
 use donkit_preprocess::recording::Recording;
 use donkit_preprocess::register::{register, Registration};
 use donkit_preprocess::settings::ShardSettings;
@@ -112,18 +112,18 @@ fn run() -> anyhow::Result<ExitCode> {
     // The same frames with 5 % of their depth pixels missing, each alone
     // (real stereo depth has holes; scattered ones cost the most per pixel).
     let mut state = 0x2026_1224_u64;
-    let holed: Vec<Depth> = (0..frames.len() as u32)
-        .map(|i| {
-            let t = sim.truth(i);
-            let d = render(&sim.scene, &depth_k, &(t.world_from_camera * color_from_depth));
-            let mut mm = d.depth_mm();
-            for z in &mut mm {
+    let holed: Vec<Depth> = frames
+        .iter()
+        .map(|d| {
+            let mut d = d.clone();
+            let DepthValues::Millimetres(mm) = &mut d.values else { unreachable!("rendered in millimetres") };
+            for z in mm.iter_mut() {
                 state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
                 if (state >> 33) % 100 < 5 {
                     *z = 0;
                 }
             }
-            Depth::millimetres(d.width, d.height, mm)
+            d
         })
         .collect();
     let (mut best_reg, mut best_holed) = (f64::INFINITY, f64::INFINITY);
